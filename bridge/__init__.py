@@ -1,0 +1,1 @@
+"""The integration layer: wire contract, scenarios, MAVLink edge, MCAP recording, launcher."""

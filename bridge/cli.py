@@ -1,0 +1,77 @@
+"""``arc-sitl``: the user-facing command.
+
+    arc-sitl run                       fly the default scenario (three processes, lockstep)
+    arc-sitl run --in-process          the same cores in one process, no Zenoh
+    arc-sitl run --mode realtime       paced by the wall clock
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import scenario as scn
+from .launcher import LaunchError, RunOptions, run
+from .summary import LogError, table
+
+
+def _run_parser(sub) -> None:
+    from flightsw.presets import PRESETS
+
+    p = sub.add_parser("run", help="fly one SITL flight and summarise it",
+                       description="Fly one SITL flight: plant-server, flightsw and arc-bridge "
+                                   "as three processes over Zenoh (or --in-process).")
+    p.add_argument("--scenario", default="vanguard",
+                   help=f"built-in scenario ({', '.join(scn.builtin_names())}) or a TOML file")
+    p.add_argument("--controller", default=None,
+                   help=f"controller preset, default the scenario's ({', '.join(PRESETS)})")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
+                   help="lockstep: as fast as the processes go, every sample answered; "
+                        "realtime: paced by the wall clock")
+    p.add_argument("--in-process", action="store_true",
+                   help="step plant and flight software in this process, without Zenoh")
+    p.add_argument("--until", choices=("apogee", "landing"), default=None,
+                   help="end of the flight (default: the scenario's, apogee)")
+    p.add_argument("--imu-rate", type=int, default=None, metavar="HZ",
+                   help="IMU sample rate, up to 1000 (default: the scenario's)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output folder (default: a new folder under runs/)")
+    p.add_argument("--port", type=int, default=None,
+                   help="Zenoh ports PORT and PORT+1 on 127.0.0.1 (default: free ones)")
+    p.add_argument("--mavlink-out", "--gcs", dest="mavlink_out", default=None, metavar="URL",
+                   help="forward MAVLink to this pymavlink connection string, "
+                        "e.g. udpout:127.0.0.1:14550")
+    p.add_argument("--no-plot", dest="plot", action="store_false", help="skip flight.png")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="arc-sitl", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    _run_parser(sub)
+    args = ap.parse_args(argv)
+    if args.command == "run":
+        opts = RunOptions(scenario=args.scenario, controller=args.controller, mode=args.mode,
+                          in_process=args.in_process, until=args.until, imu_rate=args.imu_rate,
+                          out=args.out, port=args.port, mavlink_out=args.mavlink_out,
+                          plot=args.plot)
+        try:
+            result, out = run(opts)
+        except (LaunchError, LogError, ValueError, OSError) as exc:
+            print(f"arc-sitl: {exc}", file=sys.stderr)
+            return 1
+        if args.json:
+            import json
+
+            print(json.dumps(result, indent=2))
+        else:
+            print(table(result))
+            print(f"\nwrote {out}/summary.json, flight.mcap" + (", flight.png" if args.plot
+                                                                 else ""))
+        return 0
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,245 @@
+"""The wire contract: every Zenoh key, every message, its units, and its encoding.
+
+Nothing else in the project spells a key or a field by hand. Each process imports the keys
+and the message classes from here; the recorder takes each MCAP channel's JSON Schema from
+here too, so what a viewer shows is exactly what was on the wire.
+
+Conventions
+-----------
+- Time is simulated time in integer nanoseconds (``t_ns``), owned by the plant.
+- Every stream carries a ``seq`` that counts up by one per message, so a receiver can tell a
+  lost, duplicated or reordered message from a good one.
+- Body axes are FRD (x forward along the rocket's axis, y right, z down); the roll rate is
+  the x component of the gyro.
+- Contract messages are msgspec Structs and travel as compact UTF-8 JSON. Floats are written
+  in their shortest exact form and so survive the trip bit for bit. A non-finite float travels
+  as ``null`` (JSON has no NaN) and is read back as NaN: a consumer that needs finite values
+  must check.
+- MAVLink travels as raw MAVLink 2 frames (one or more back to back) on ``KEY_FSW_MAVLINK``.
+- Every message carries a 16-byte attachment, ``stamp(t_ns, seq)`` (little-endian int64,
+  uint64), so the recorder can time-stamp and sequence-check a message without decoding it.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from typing import Annotated, Any, get_args, get_origin
+
+import msgspec
+
+# --- Keys ------------------------------------------------------------------------------------
+
+KEY_ROOT = "arc"
+KEY_ALL = "arc/**"
+KEY_IMU = "arc/plant/imu"  # ImuSample, plant -> flight software
+KEY_TRUTH = "arc/plant/truth"  # VehicleTruth, plant -> recorder (never read by flight software)
+KEY_PLANT_REPORT = "arc/plant/report"  # NodeReport, sent once when the plant ends the flight
+KEY_FSW_MAVLINK = "arc/fsw/mavlink"  # raw MAVLink 2 frames, flight software -> plant, bridge
+KEY_FSW_CONTROL = "arc/fsw/control"  # ControlInfo, what the controller computed each step
+KEY_FSW_REPORT = "arc/fsw/report"  # NodeReport, sent once when the flight software stops
+KEY_BRIDGE_REPORT = "arc/bridge/report"  # NodeReport of the recorder, written to the log only
+KEY_ALIVE_PREFIX = "arc/alive"  # liveliness tokens: arc/alive/<node name>
+
+NODE_PLANT = "plant-server"
+NODE_FSW = "flightsw"
+NODE_BRIDGE = "arc-bridge"
+
+
+def alive_key(node: str) -> str:
+    return f"{KEY_ALIVE_PREFIX}/{node}"
+
+
+# --- Encoding helpers ------------------------------------------------------------------------
+
+_STAMP = struct.Struct("<qQ")
+
+
+def stamp(t_ns: int, seq: int) -> bytes:
+    """The attachment of every message: simulated time [ns] and stream sequence number."""
+    return _STAMP.pack(t_ns, seq)
+
+
+def unstamp(raw: bytes | None) -> tuple[int, int] | None:
+    if raw is None or len(raw) != _STAMP.size:
+        return None
+    return _STAMP.unpack(raw)
+
+
+_F32 = struct.Struct("<f")
+
+
+def float32(x: float) -> float:
+    """Round to the float32 that a MAVLink float field carries (the fin command's wire type)."""
+    return _F32.unpack(_F32.pack(x))[0]
+
+
+class ContractError(ValueError):
+    """A message that does not match the contract (wrong fields, wrong types, not JSON)."""
+
+
+_ENCODER = msgspec.json.Encoder()  # NaN and infinities are written as null
+
+
+def _doc(text: str) -> Any:
+    return msgspec.Meta(description=text)
+
+
+Vec3 = tuple[float, float, float]
+
+
+class Message(msgspec.Struct, frozen=True):
+    """Base of every JSON message: encode, decode, and the JSON Schema of its MCAP channel."""
+
+    def encode(self) -> bytes:
+        return _ENCODER.encode(self)
+
+    @classmethod
+    def decode(cls, payload: bytes):
+        """Decode and validate. null (a non-finite value on the wire) reads back as NaN."""
+        try:
+            obj = _wire_decoder(cls).decode(payload)
+        except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+            raise ContractError(f"{cls.__name__}: {exc}") from None
+        return _from_wire(cls, obj)
+
+    def to_dict(self) -> dict[str, Any]:
+        return msgspec.structs.asdict(self)
+
+    @classmethod
+    def json_schema(cls) -> dict[str, Any]:
+        schema = msgspec.json.schema(cls)
+        root = dict(schema["$defs"][cls.__name__])
+        root["title"] = f"arc.{cls.__name__}"
+        return _nullable_numbers(root)
+
+
+def _nullable_numbers(node: Any) -> Any:
+    """In the schema, every number may also be null (a non-finite value)."""
+    if isinstance(node, dict):
+        out = {k: _nullable_numbers(v) for k, v in node.items()}
+        if out.get("type") == "number":
+            out["type"] = ["number", "null"]
+        return out
+    if isinstance(node, list):
+        return [_nullable_numbers(v) for v in node]
+    return node
+
+
+_WIRE: dict[type, tuple[msgspec.json.Decoder, tuple[str, ...]]] = {}
+
+
+def _wire_decoder(cls: type) -> msgspec.json.Decoder:
+    """A decoder for cls's wire form, where every float may be null."""
+    entry = _WIRE.get(cls)
+    if entry is None:
+        hints = msgspec.structs.fields(cls)
+        fields_ = []
+        float_fields = []
+        for f in hints:
+            typ = f.type
+            if get_origin(typ) is Annotated:
+                typ = get_args(typ)[0]
+            if typ is float:
+                typ = float | None
+                float_fields.append(f.name)
+            elif typ == Vec3:
+                typ = tuple[float | None, float | None, float | None]
+                float_fields.append(f.name)
+            fields_.append((f.name, typ))
+        wire = msgspec.defstruct(f"{cls.__name__}Wire", fields_, frozen=True)
+        entry = (msgspec.json.Decoder(wire), tuple(float_fields))
+        _WIRE[cls] = entry
+    return entry[0]
+
+
+def _from_wire(cls: type, obj: Any):
+    values = msgspec.structs.astuple(obj)
+    if None in values or any(type(v) is tuple and None in v for v in values):
+        values = tuple(
+            math.nan if v is None
+            else tuple(math.nan if x is None else x for x in v) if type(v) is tuple
+            else v
+            for v in values
+        )
+    return cls(*values)
+
+
+class ImuSample(Message, frozen=True):
+    """One IMU sample as the flight computer's sensors would deliver it."""
+
+    seq: Annotated[int, _doc("sample counter, +1 per sample")]
+    t_ns: Annotated[int, _doc("simulated time of the sample [ns]")]
+    gyro_rad_s: Annotated[Vec3, _doc("body rates p, q, r, FRD body frame [rad/s]")]
+    accel_m_s2: Annotated[Vec3, _doc("specific force, FRD body frame [m/s^2]")]
+    baro_alt_m: Annotated[float, _doc("barometric altitude above the launch site [m]")]
+
+
+class VehicleTruth(Message, frozen=True):
+    """The plant's true state, for the log and the summary. Flight software never reads it."""
+
+    seq: int
+    t_ns: Annotated[int, _doc("simulated time [ns]")]
+    altitude_m: Annotated[float, _doc("height above the launch site [m]")]
+    downrange_m: Annotated[float, _doc("horizontal distance from the launch site [m]")]
+    speed_m_s: Annotated[float, _doc("airspeed (no wind) [m/s]")]
+    flight_path_deg: Annotated[float, _doc("flight-path angle above the horizon [deg]")]
+    mach: float
+    qbar_pa: Annotated[float, _doc("dynamic pressure [Pa]")]
+    mass_kg: float
+    thrust_n: Annotated[float, _doc("thrust, back-pressure corrected [N]")]
+    drag_n: Annotated[float, _doc("axial drag [N]")]
+    roll_rate_rad_s: Annotated[float, _doc("true roll rate about the body x axis [rad/s]")]
+    roll_angle_rad: Annotated[float, _doc("roll angle since launch [rad]")]
+    fin_cmd_rad: Annotated[float, _doc("last fin deflection command received [rad]")]
+    fin_pos_rad: Annotated[float, _doc("fin deflection the plant applies [rad]")]
+
+
+class ControlInfo(Message, frozen=True):
+    """What the controller computed in one step (ArduPilot's AP_PIDInfo, in spirit)."""
+
+    seq: Annotated[int, _doc("control step counter")]
+    sample_seq: Annotated[int, _doc("seq of the IMU sample this step answered")]
+    t_ns: Annotated[int, _doc("simulated time of that sample [ns]")]
+    reference_rad_s: float
+    measurement_rad_s: float
+    error_rad_s: float
+    p: Annotated[float, _doc("proportional term, controller units")]
+    i: Annotated[float, _doc("integral term, controller units")]
+    d: Annotated[float, _doc("derivative term, controller units")]
+    output_raw_rad: Annotated[float, _doc("fin command before saturation [rad]")]
+    output_rad: Annotated[float, _doc("fin command sent [rad]")]
+    saturated: Annotated[bool, _doc("true when the command was limited")]
+
+
+class NodeReport(Message, frozen=True):
+    """A process's own account of its run, sent once at the end."""
+
+    node: str
+    pid: int
+    reason: Annotated[str, _doc("why the node stopped: apogee, landing, max_time, "
+                                "plant_report, reports_complete, error: ...")]
+    sim_time_s: float
+    wall_time_s: Annotated[float, _doc("wall-clock time of the flight loop, startup "
+                                       "excluded [s]")]
+    steps: int
+    counters: Annotated[dict[str, int], _doc("event counts; keys starting with 'dropped_' "
+                                             "count lost or bad messages")] = {}
+    stats: Annotated[dict[str, float], _doc("measured figures, e.g. loop period error "
+                                            "[s]")] = {}
+
+    def dropped(self) -> int:
+        return sum(v for k, v in self.counters.items() if k.startswith("dropped_"))
+
+
+# Which message each JSON key carries; the recorder and the log reader use this.
+JSON_TOPICS: dict[str, type[Message]] = {
+    KEY_IMU: ImuSample,
+    KEY_TRUTH: VehicleTruth,
+    KEY_PLANT_REPORT: NodeReport,
+    KEY_FSW_CONTROL: ControlInfo,
+    KEY_FSW_REPORT: NodeReport,
+    KEY_BRIDGE_REPORT: NodeReport,
+}
+RAW_MAVLINK_TOPICS = (KEY_FSW_MAVLINK,)
+MAVLINK_DECODED_PREFIX = "mavlink"  # decoded frames are logged on mavlink/<MESSAGE_NAME>

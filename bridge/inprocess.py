@@ -1,0 +1,67 @@
+"""The whole flight in one process: the same plant and flight-software cores, stepped
+directly, with no Zenoh. For speed and for tests; in lockstep its fin commands equal the
+three-process run's value for value, because both run the same code on the same numbers (the
+IMU sample survives its JSON trip bit for bit, and the command is rounded to float32 in
+``flightsw.core`` whichever way it then travels).
+
+The log has the same contract channels as a three-process run. There is no MAVLink link here,
+so there are no MAVLink channels; the commands are in ``arc/fsw/control``.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+from flightsw.core import LoopState, control_step, is_control_sample, make_config
+from plant_server.dynamics import Plant
+
+from . import contract as c
+from .recorder import Recorder
+from .scenario import Scenario
+
+
+def fly(sc: Scenario, mcap_path: Path, controller: str | None = None,
+        metadata: dict[str, str] | None = None) -> None:
+    t = sc.timing
+    plant = Plant(sc)
+    cfg = make_config(sc, controller)
+    state = LoopState()
+    steps = t.imu_period_ns // t.physics_step_ns
+    rec = Recorder(mcap_path, metadata=metadata)
+    write = rec.write_contract
+    fin = 0.0
+    reason = None
+    t_wall = time.perf_counter()
+    try:
+        while True:
+            sample = plant.imu_sample()
+            write(c.KEY_IMU, sample.t_ns, sample.encode())
+            truth = plant.truth()
+            write(c.KEY_TRUTH, truth.t_ns, truth.encode())
+            if is_control_sample(cfg, sample):
+                state, fin, info = control_step(cfg, state, sample)
+                write(c.KEY_FSW_CONTROL, info.t_ns, info.encode())
+            plant.advance(fin, steps)
+            reason = plant.ended(t.until)
+            if reason:
+                truth = plant.truth()
+                write(c.KEY_TRUTH, truth.t_ns, truth.encode())
+                break
+    except BaseException as exc:
+        reason = f"error: {exc!r}"
+        raise
+    finally:
+        wall = time.perf_counter() - t_wall
+        sim = plant.t_ns * 1e-9
+        for node, steps_done in ((c.NODE_PLANT, plant.imu_seq), (c.NODE_FSW, state.steps)):
+            rep = c.NodeReport(node=node, pid=os.getpid(), reason=reason or "error",
+                               sim_time_s=sim, wall_time_s=wall, steps=steps_done,
+                               stats={"apogee_m": plant.apogee_m} if node == c.NODE_PLANT
+                               else {},
+                               counters={"invalid_samples": state.invalid_samples}
+                               if node == c.NODE_FSW else {})
+            key = c.KEY_PLANT_REPORT if node == c.NODE_PLANT else c.KEY_FSW_REPORT
+            write(key, plant.t_ns, rep.encode())
+        rec.close()

@@ -1,0 +1,213 @@
+"""``arc-sitl run``: start plant-server, flightsw and arc-bridge as three OS processes wired
+over Zenoh on loopback, watch them, and summarise the flight from its log.
+
+Wiring (no router, no discovery; the same in ``docker/compose.yaml``)::
+
+    plant-server  listens  tcp/127.0.0.1:P
+    flightsw      listens  tcp/127.0.0.1:P+1, connects to P
+    arc-bridge    connects to P and P+1
+
+Start-up order is enforced by liveliness tokens, not by sleeping: flightsw waits for the bridge,
+and the plant publishes its first sample only once it sees both.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import contract as c
+from . import scenario as scn
+
+
+class LaunchError(RuntimeError):
+    """A run that could not start or did not finish; the message is one line for the user."""
+
+
+@dataclass
+class RunOptions:
+    scenario: str = "vanguard"
+    controller: str | None = None
+    mode: str = "lockstep"
+    in_process: bool = False
+    until: str | None = None
+    imu_rate: int | None = None
+    out: Path | None = None
+    port: int | None = None
+    mavlink_out: str | None = None
+    plot: bool = True
+    extra: dict[str, list[str]] = field(default_factory=dict)  # more flags per node
+
+
+def port_free(port: int, host: str = "127.0.0.1") -> bool:
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def free_ports(n: int) -> list[int]:
+    """n distinct ports the kernel says are free now."""
+    socks = []
+    try:
+        for _ in range(n):
+            s = socket.socket()
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def default_out_dir(sc_name: str) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    base = Path("runs") / f"{stamp}-{sc_name}"
+    out, i = base, 1
+    while out.exists():
+        i += 1
+        out = Path(f"{base}-{i}")
+    return out
+
+
+def node_commands(sc_path: Path, opts: RunOptions, plant_port: int, fsw_port: int,
+                  mcap: Path, meta: dict[str, str]) -> dict[str, list[str]]:
+    """The three command lines, as lists for subprocess. ``python -m`` of the same
+    interpreter, so the run never depends on what is on PATH."""
+    py = [sys.executable, "-m"]
+    common = ["--scenario", str(sc_path), "--mode", opts.mode]
+    if opts.imu_rate:
+        common += ["--imu-rate", str(opts.imu_rate)]
+    plant_ep, fsw_ep = f"tcp/127.0.0.1:{plant_port}", f"tcp/127.0.0.1:{fsw_port}"
+    plant = py + ["plant_server.node", *common, "--listen", plant_ep,
+                  "--wait-for", c.NODE_FSW, "--wait-for", c.NODE_BRIDGE]
+    if opts.until:
+        plant += ["--until", opts.until]
+    fsw = py + ["flightsw.node", *common, "--listen", fsw_ep, "--connect", plant_ep,
+                "--wait-for", c.NODE_BRIDGE]
+    if opts.controller:
+        fsw += ["--controller", opts.controller]
+    bridge = py + ["bridge.node", "--out", str(mcap), "--connect", plant_ep,
+                   "--connect", fsw_ep]
+    for k, v in meta.items():
+        bridge += ["--meta", f"{k}={v}"]
+    if opts.mavlink_out:
+        bridge += ["--mavlink-out", opts.mavlink_out]
+    cmds = {c.NODE_BRIDGE: bridge, c.NODE_FSW: fsw, c.NODE_PLANT: plant}
+    for name, flags in opts.extra.items():
+        cmds[name] = cmds[name] + list(flags)
+    return cmds
+
+
+def _last_line(path: Path) -> str:
+    try:
+        lines = [ln for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+    except OSError:
+        return ""
+    return lines[-1].strip() if lines else ""
+
+
+def _stop(procs: dict[str, subprocess.Popen], grace_s: float = 5.0) -> None:
+    for p in procs.values():
+        if p.poll() is None:
+            p.terminate()
+    deadline = time.monotonic() + grace_s
+    for p in procs.values():
+        try:
+            p.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
+                  meta: dict[str, str]) -> dict[str, dict]:
+    """Fly the three-process run; returns name -> {pid, exit_code}. Raises LaunchError with
+    the cause when a process fails; the others are stopped and the log is still closed."""
+    if opts.port is not None:
+        ports = [opts.port, opts.port + 1]
+        for p in ports:
+            if not port_free(p):
+                raise LaunchError(f"port {p} on 127.0.0.1 is already in use (choose another "
+                                  f"--port, or leave it out to pick free ports)")
+    else:
+        ports = free_ports(2)
+    mcap = out / "flight.mcap"
+    cmds = node_commands(sc.source, opts, ports[0], ports[1], mcap, meta)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    procs: dict[str, subprocess.Popen] = {}
+    logs = {}
+    for name, cmd in cmds.items():
+        logs[name] = out / f"{name}.log"
+        with open(logs[name], "wb") as fh:
+            procs[name] = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env,
+                                           stdin=subprocess.DEVNULL)
+    limit = 60.0 + (sc.timing.max_time_s * (1.5 if opts.mode == "realtime" else 5.0))
+    deadline = time.monotonic() + limit
+    failure = None
+    try:
+        while any(p.poll() is None for p in procs.values()):
+            for name, p in procs.items():
+                code = p.poll()
+                if code not in (None, 0) and failure is None:
+                    why = _last_line(logs[name]) or "no output"
+                    failure = f"{name} exited with code {code}: {why}"
+            if failure:
+                break
+            if time.monotonic() > deadline:
+                failure = f"the flight did not finish within {limit:.0f} s"
+                break
+            time.sleep(0.02)
+    finally:
+        _stop(procs)
+    result = {name: {"pid": p.pid, "exit_code": p.returncode} for name, p in procs.items()}
+    if failure is None:
+        bad = [n for n, r in result.items() if r["exit_code"] != 0]
+        if bad:
+            failure = f"{bad[0]} exited with code {result[bad[0]]['exit_code']}: " \
+                      f"{_last_line(logs[bad[0]])}"
+    if failure:
+        raise LaunchError(failure)
+    return result
+
+
+def run(opts: RunOptions) -> tuple[dict, Path]:
+    """Fly one run as the options say; returns the summary and the output folder."""
+    from flightsw import presets
+
+    from . import inprocess, summary
+
+    sc = scn.with_overrides(scn.load(opts.scenario), until=opts.until,
+                            imu_rate_hz=opts.imu_rate)
+    controller = opts.controller or sc.controller.preset
+    presets.get(controller)
+    if opts.in_process and opts.mode != "lockstep":
+        raise LaunchError("--in-process runs in lockstep only (there is no wall clock to pace)")
+    out = Path(opts.out) if opts.out else default_out_dir(sc.name)
+    out.mkdir(parents=True, exist_ok=True)
+    mode = opts.mode + (" in-process" if opts.in_process else "")
+    meta = {"scenario": sc.name, "controller": controller, "mode": mode,
+            "scenario_file": sc.source.name}
+    mcap = out / "flight.mcap"
+    if opts.in_process:
+        inprocess.fly(sc, mcap, opts.controller, meta)
+        processes = {"arc-sitl": {"pid": os.getpid(), "exit_code": 0}}
+    else:
+        processes = run_processes(sc, opts, out, meta)
+    result = summary.summarize(mcap, processes)
+    import json
+
+    (out / "summary.json").write_text(json.dumps(result, indent=2) + "\n")
+    if opts.plot:
+        from .plot import plot_flight
+
+        plot_flight(mcap, out / "flight.png", sc.fins.max_deflection_deg)
+    return result, out

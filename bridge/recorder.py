@@ -1,0 +1,120 @@
+"""MCAP recording of the project's traffic, and reading it back.
+
+Channels:
+
+- every contract topic (``arc/plant/imu``, ...) as ``json`` with its JSON Schema from
+  ``bridge.contract``: the payload is stored byte for byte as it was on the wire;
+- ``arc/fsw/mavlink``: the raw MAVLink 2 frames byte for byte (message encoding ``mavlink2``,
+  no schema; a viewer skips it);
+- ``mavlink/<MESSAGE>``: each frame decoded to JSON with a schema built from pymavlink's field
+  list and units, so Foxglove can plot ``mavlink/ACTUATOR_OUTPUT_STATUS.actuator[0]``.
+
+Log and publish times are simulated time in nanoseconds. The writer never reads a clock.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import foxglove
+import msgspec
+
+from . import contract as c
+
+CHUNK_SIZE = 256 * 1024
+MAVLINK_ENCODING = "mavlink2"
+
+
+def _json_type(value: Any) -> dict[str, Any]:
+    if isinstance(value, bool):
+        return {"type": "boolean"}
+    if isinstance(value, int):
+        return {"type": "integer"}
+    if isinstance(value, float):
+        return {"type": ["number", "null"]}
+    if isinstance(value, str):
+        return {"type": "string"}
+    if isinstance(value, list | tuple):
+        return {"type": "array", "items": _json_type(value[0]) if value else {}}
+    return {}
+
+
+def mavlink_schema(msg) -> dict[str, Any]:
+    d = msg.to_dict()
+    units = getattr(msg, "fieldunits_by_name", {}) or {}
+    props = {}
+    for name, value in d.items():
+        prop = _json_type(value)
+        if units.get(name):
+            prop["description"] = f"[{units[name]}]"
+        props[name] = prop
+    return {"title": f"mavlink.{msg.get_type()}", "type": "object", "properties": props}
+
+
+def mavlink_json(msg) -> bytes:
+    return msgspec.json.encode(msg.to_dict())  # NaN and inf become null
+
+
+class Recorder:
+    """Writes one MCAP file. Channels are registered on first use.
+
+    Writing goes through foxglove-sdk, whose MCAP writer is native code: about 2 us a message
+    against about 7.5 us for the pure-Python ``mcap`` writer, which is the difference between
+    an in-process flight at 200 times real time and one well below it. Reading stays with
+    ``mcap``. Each recorder has its own SDK context, so two recorders never share channels.
+    """
+
+    def __init__(self, path: Path | str, metadata: dict[str, str] | None = None,
+                 chunk_size: int = CHUNK_SIZE):
+        self.path = Path(path)
+        self._ctx = foxglove.Context()
+        options = foxglove.mcap.MCAPWriteOptions(
+            compression=foxglove.mcap.MCAPCompression.Zstd, chunk_size=chunk_size)
+        self._writer = foxglove.open_mcap(str(self.path), allow_overwrite=True,
+                                          context=self._ctx, writer_options=options)
+        self._channels: dict[str, foxglove.Channel] = {}
+        self.counts: dict[str, int] = {}
+        self.closed = False
+        if metadata:
+            self._writer.write_metadata("run", {k: str(v) for k, v in metadata.items()})
+
+    def _channel(self, topic: str, encoding: str, schema: dict | None) -> foxglove.Channel:
+        ch = self._channels.get(topic)
+        if ch is None:
+            sdk_schema = None
+            if schema is not None:
+                sdk_schema = foxglove.Schema(name=schema.get("title", topic),
+                                             encoding="jsonschema",
+                                             data=json.dumps(schema).encode())
+            ch = foxglove.Channel(topic, message_encoding=encoding, schema=sdk_schema,
+                                  context=self._ctx)
+            self._channels[topic] = ch
+        return ch
+
+    def write(self, topic: str, t_ns: int, data: bytes, encoding: str = "json",
+              schema: dict | None = None) -> None:
+        ch = self._channels.get(topic) or self._channel(topic, encoding, schema)
+        ch.log(data, log_time=t_ns)
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def write_contract(self, topic: str, t_ns: int, data: bytes) -> None:
+        ch = self._channels.get(topic)
+        if ch is None:
+            ch = self._channel(topic, "json", c.JSON_TOPICS[topic].json_schema())
+        ch.log(data, log_time=t_ns)
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def write_mavlink_decoded(self, t_ns: int, decoded: list) -> None:
+        for msg in decoded:
+            topic = f"{c.MAVLINK_DECODED_PREFIX}/{msg.get_type()}"
+            schema = mavlink_schema(msg) if topic not in self._channels else None
+            self.write(topic, t_ns, mavlink_json(msg), "json", schema)
+
+    def close(self) -> None:
+        if not self.closed:
+            self._writer.close()
+            for ch in self._channels.values():
+                ch.close()
+            self.closed = True

@@ -1,0 +1,129 @@
+"""The figures of a flight, computed from its MCAP log alone.
+
+Reading the log rather than trusting the processes means ``summary.json`` describes exactly
+what was recorded; ``arc-sitl run`` adds only what a log cannot know (the processes' exit
+codes).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from mcap.reader import make_reader
+
+from . import contract as c
+
+
+class LogError(ValueError):
+    pass
+
+
+def read_log(path: Path) -> dict[str, Any]:
+    """Decoded contract messages by topic, message counts by topic, and run metadata."""
+    topics: dict[str, list[dict]] = {}
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        meta: dict[str, str] = {}
+        for rec in reader.iter_metadata():
+            if rec.name == "run":
+                meta.update(rec.metadata)
+        counts: dict[str, int] = {}
+        for _schema, channel, message in reader.iter_messages(log_time_order=False):
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic in c.JSON_TOPICS:
+                topics.setdefault(channel.topic, []).append(json.loads(message.data))
+    return {"topics": topics, "counts": dict(sorted(counts.items())), "meta": meta}
+
+
+def _report(topics: dict, key: str) -> dict | None:
+    reps = topics.get(key)
+    return reps[-1] if reps else None
+
+
+def summarize(path: Path, processes: dict[str, dict] | None = None) -> dict[str, Any]:
+    log = read_log(path)
+    topics, meta = log["topics"], log["meta"]
+    truth = sorted(topics.get(c.KEY_TRUTH, []), key=lambda d: d["seq"])
+    control = topics.get(c.KEY_FSW_CONTROL, [])
+    plant = _report(topics, c.KEY_PLANT_REPORT)
+    fsw = _report(topics, c.KEY_FSW_REPORT)
+    bridge = _report(topics, c.KEY_BRIDGE_REPORT)
+    if not truth:
+        raise LogError(f"{path}: no {c.KEY_TRUTH} messages: not a flight log of this project")
+
+    def nz(v):
+        return 0.0 if v is None else v
+
+    rates = [abs(nz(t["roll_rate_rad_s"])) for t in truth]
+    apogee = max(truth, key=lambda t: nz(t["altitude_m"]))
+    fastest = max(truth, key=lambda t: nz(t["speed_m_s"]))
+    qmax = max(truth, key=lambda t: nz(t["qbar_pa"]))
+    burning = [t for t in truth if nz(t["thrust_n"]) > 0.0]
+    reports = [r for r in (plant, fsw, bridge) if r]
+    drops: dict[str, int] = {}
+    for r in reports:
+        for k, v in r["counters"].items():
+            if k.startswith("dropped_") and v:
+                drops[f"{r['node']}.{k}"] = v
+    sim = plant["sim_time_s"] if plant else truth[-1]["t_ns"] * 1e-9
+    wall = plant["wall_time_s"] if plant else None
+    out: dict[str, Any] = {
+        "scenario": meta.get("scenario", ""),
+        "controller": meta.get("controller", ""),
+        "mode": meta.get("mode", ""),
+        "end_reason": plant["reason"] if plant else "no plant report (log truncated?)",
+        "sim_time_s": sim,
+        "wall_time_s": wall,
+        "realtime_factor": sim / wall if wall else None,
+        "control_steps": len(control),
+        "max_abs_roll_rate_rad_s": max(rates),
+        "final_abs_roll_rate_rad_s": rates[-1],
+        "saturated_fraction": (sum(1 for x in control if x["saturated"]) / len(control)
+                               if control else 0.0),
+        "apogee_m": apogee["altitude_m"],
+        "apogee_time_s": apogee["t_ns"] * 1e-9,
+        "max_speed_m_s": fastest["speed_m_s"],
+        "max_speed_time_s": fastest["t_ns"] * 1e-9,
+        "max_qbar_pa": qmax["qbar_pa"],
+        "max_qbar_time_s": qmax["t_ns"] * 1e-9,
+        "burnout_s": burning[-1]["t_ns"] * 1e-9 if burning else 0.0,
+        "messages": log["counts"],
+        "dropped_messages": sum(drops.values()),
+        "drops": drops,
+    }
+    if fsw and "period_error_median_s" in fsw.get("stats", {}):
+        st = fsw["stats"]
+        out["loop_period_s"] = st["period_s"]
+        out["loop_period_error_median_s"] = st["period_error_median_s"]
+        out["loop_period_error_p99_s"] = st["period_error_p99_s"]
+        out["loop_period_error_max_s"] = st["period_error_max_s"]
+        out["missed_deadlines"] = fsw["counters"].get("missed_deadlines", 0)
+    if processes is not None:
+        out["processes"] = processes
+    return out
+
+
+def table(summary: dict[str, Any]) -> str:
+    """The summary as aligned text for the terminal."""
+    lines = []
+    for k, v in summary.items():
+        if isinstance(v, dict):
+            if not v:
+                lines.append(f"{k:28s} -")
+                continue
+            lines.append(f"{k}:")
+            for kk, vv in v.items():
+                lines.append(f"  {kk:26s} {_fmt(vv)}")
+        else:
+            lines.append(f"{k:28s} {_fmt(v)}")
+    return "\n".join(lines)
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, dict):
+        return ", ".join(f"{k}={_fmt(x)}" for k, x in v.items())
+    return str(v)

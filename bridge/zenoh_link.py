@@ -1,0 +1,218 @@
+"""Zenoh plumbing shared by the three processes.
+
+- ``session_config``: peer mode, no multicast or gossip scouting, explicit TCP endpoints. The
+  launcher gives each process its own listen port and the ports of the processes it connects
+  to, so nothing is discovered and nothing leaves loopback.
+- ``Node``: one process's session with its liveliness token, the peers it watches, and a way to
+  wake its own blocking inbox. Inboxes are FIFO channel subscribers read with a blocking
+  ``recv()``: that is the cheapest hand-off zenoh-python has (a Python callback per sample
+  costs far more), but it has no timeout. Every event that must interrupt a wait (a peer's
+  token vanishing, a signal, a watchdog) therefore puts an empty payload on the inbox's own key
+  with ``Locality.SESSION_LOCAL``, which reaches only this process.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterable
+
+import zenoh
+
+from .contract import KEY_ALIVE_PREFIX, alive_key
+
+WAKE = b""  # the payload of a local wake-up; no real message is empty
+
+
+class LinkError(RuntimeError):
+    """Zenoh could not be set up (port in use, bad endpoint, peer never came)."""
+
+
+def session_config(listen: Iterable[str] = (), connect: Iterable[str] = ()) -> zenoh.Config:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    # Keep retrying a peer that is not up yet instead of failing the open.
+    conf.insert_json5("connect/timeout_ms", "-1")
+    conf.insert_json5("connect/exit_on_failure", "false")
+    conf.insert_json5(
+        "connect/retry",
+        '{"period_init_ms": 20, "period_max_ms": 200, "period_increase_factor": 2}',
+    )
+    return conf
+
+
+def tcp(port: int, host: str = "127.0.0.1") -> str:
+    return f"tcp/{host}:{port}"
+
+
+class Node:
+    """A process's Zenoh session. Use as a context manager so the session is always closed
+    (an open session keeps the process alive after ``main`` returns)."""
+
+    def __init__(self, name: str, listen: Iterable[str] = (), connect: Iterable[str] = ()):
+        self.name = name
+        listen = list(listen)
+        try:
+            self.session = zenoh.open(session_config(listen, connect))
+        except zenoh.ZError as exc:
+            raise LinkError(f"{name}: cannot open Zenoh session on {listen or connect}: "
+                            f"{exc}") from None
+        self._token = None
+        self._watch = None
+        self._alive: set[str] = set()
+        self._alive_cv = threading.Condition()
+        self.lost_peer: str | None = None
+        self._on_lost: list[Callable[[str], None]] = []
+        self._peer_watch = self.session.liveliness().declare_subscriber(
+            f"{KEY_ALIVE_PREFIX}/*", self._on_liveliness, history=True
+        )
+
+    # --- liveliness --------------------------------------------------------------------------
+
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        peer = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self._alive_cv:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(peer)
+            else:
+                self._alive.discard(peer)
+                if self.lost_peer is None:
+                    self.lost_peer = peer
+            self._alive_cv.notify_all()
+        if sample.kind != zenoh.SampleKind.PUT:
+            for fn in self._on_lost:
+                fn(peer)
+
+    def announce(self) -> None:
+        """Declare this node alive. Call after its subscribers are declared: a peer that sees
+        the token also sees those subscriptions (declarations travel in order)."""
+        self._token = self.session.liveliness().declare_token(alive_key(self.name))
+
+    def wait_for(self, peers: Iterable[str], timeout_s: float) -> None:
+        peers = set(peers)
+        deadline = time.monotonic() + timeout_s
+        with self._alive_cv:
+            while not peers <= self._alive:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    missing = ", ".join(sorted(peers - self._alive))
+                    raise LinkError(f"{self.name}: no sign of {missing} after {timeout_s:.0f} s")
+                self._alive_cv.wait(left)
+
+    def wait_gone(self, peers: Iterable[str], timeout_s: float) -> bool:
+        """Wait until none of ``peers`` is alive any more; False on time-out."""
+        peers = set(peers)
+        deadline = time.monotonic() + timeout_s
+        with self._alive_cv:
+            while peers & self._alive:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._alive_cv.wait(left)
+        return True
+
+    def on_peer_lost(self, fn: Callable[[str], None]) -> None:
+        self._on_lost.append(fn)
+
+    # --- data ----------------------------------------------------------------------------------
+
+    def inbox(self, key: str, capacity: int = 4096):
+        return self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+
+    def publisher(self, key: str):
+        return self.session.declare_publisher(
+            key, express=True, congestion_control=zenoh.CongestionControl.BLOCK
+        )
+
+    def wake(self, key: str) -> None:
+        """Unblock this process's own ``recv()`` on ``key``."""
+        if not self.session.is_closed():
+            self.session.put(key, WAKE, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+
+    def close(self) -> None:
+        if not self.session.is_closed():
+            if self._token is not None:
+                self._token.undeclare()
+            self.session.close()
+
+    def __enter__(self) -> Node:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class Watchdog:
+    """Calls ``on_expire`` (from its own thread) once when ``kick`` has not been called for
+    ``timeout_s``. ``kick`` is one attribute store, cheap enough for every loop cycle."""
+
+    def __init__(self, timeout_s: float, on_expire: Callable[[], None]):
+        self.timeout_s = timeout_s
+        self.last = time.monotonic()
+        self.expired = False
+        self._stop = threading.Event()
+        self._fn = on_expire
+        self._thread = threading.Thread(target=self._run, daemon=True, name="watchdog")
+        self._thread.start()
+
+    def kick(self) -> None:
+        self.last = time.monotonic()
+
+    def _run(self) -> None:
+        period = min(0.1, self.timeout_s / 4)
+        while not self._stop.wait(period):
+            if time.monotonic() - self.last > self.timeout_s:
+                self.expired = True
+                self._fn()
+                return
+
+    def stop(self) -> None:
+        self._stop.set()
+
+
+class Signals:
+    """SIGINT/SIGTERM handled by a thread of their own.
+
+    The main thread spends its life inside zenoh's blocking ``recv()``, where Python signal
+    handlers never run; so the signals are blocked in every thread (call ``Signals.block()``
+    first thing in ``main``, before zenoh starts its threads) and one thread takes them with
+    ``sigwait`` and runs the callback."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    @classmethod
+    def block(cls) -> None:
+        signal.pthread_sigmask(signal.SIG_BLOCK, cls.SIGNALS)
+
+    def __init__(self, on_signal: Callable[[int], None]):
+        self.received: int | None = None
+        self._fn = on_signal
+        threading.Thread(target=self._run, daemon=True, name="signals").start()
+
+    def _run(self) -> None:
+        sig = signal.sigwait(self.SIGNALS)
+        self.received = sig
+        self._fn(sig)
+
+
+def pid() -> int:
+    return os.getpid()
+
+
+def add_link_args(parser) -> None:
+    """The command-line options every process shares."""
+    parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                        help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                        help="Zenoh endpoint of a peer to connect to (repeatable)")
+    parser.add_argument("--wait-for", action="append", default=[], metavar="NODE",
+                        help="do not start until this node is up (repeatable)")
+    parser.add_argument("--startup-timeout", type=float, default=30.0, metavar="S",
+                        help="how long to wait for the nodes of --wait-for [s]")

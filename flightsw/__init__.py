@@ -1,0 +1,1 @@
+"""The flight software: a fixed-rate roll-rate loop written the way flight code is written."""

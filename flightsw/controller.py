@@ -1,0 +1,109 @@
+"""The roll-rate controller: one PID that is P, PI, PD or PID by its gains.
+
+C-style, as it would be ported to the flight computer: the state is one record, the gains and
+limits another, and ``pid_step`` is a pure function of them, the reference, the measurement and
+``dt``. It reads no clock, touches no I/O and keeps nothing between calls that the caller does
+not hold.
+
+Transfer function (MATLAB parallel form ``pid(Kp, Ki, Kd, Tf)``)::
+
+    C(s) = Kp + Ki / s + Kd s / (Tf s + 1)
+
+Discretisation: backward Euler, ``s = (1 - z^-1) / dt``, for both dynamic terms::
+
+    I_k = I_{k-1} + Ki e_k dt
+    D_k = (Tf D_{k-1} + Kd (e_k - e_{k-1})) / (Tf + dt)
+
+With ``Tf = 0`` the derivative is the plain backward difference. The thesis's code computed
+``(Kd / Tf) de/dt``, which is not this filter; see SPEC section 4.
+
+Output saturation is applied here, in controller units, so the anti-windup rule sees exactly
+the limit that was applied:
+
+- ``none``: integrate always (the thesis's loop; shows windup);
+- ``clamp``: the integral term is held within the output limit;
+- ``conditional`` (default): while the output is saturated, the integrator may only move
+  back towards the unsaturated range (PX4's rule), and it is also clamped.
+
+A non-finite measurement, reference or dt returns the state unchanged and a zero output with
+``valid = False``; it never reaches the integrator or the output.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+ANTI_WINDUP_MODES = ("none", "clamp", "conditional")
+
+
+class PidGains(NamedTuple):
+    kp: float
+    ki: float = 0.0
+    kd: float = 0.0
+    tf: float = 0.0  # derivative filter time constant [s]
+
+
+class PidLimits(NamedTuple):
+    output_limit: float  # |u| <= output_limit, controller units
+    anti_windup: str = "conditional"
+
+
+class PidState(NamedTuple):
+    integrator: float = 0.0  # the integral term I (already multiplied by Ki)
+    derivative: float = 0.0  # the filtered derivative term D
+    prev_error: float = 0.0
+    output: float = 0.0  # last saturated output
+    started: bool = False  # False until the first valid step (no derivative kick)
+
+
+class PidInfo(NamedTuple):
+    error: float
+    p: float
+    i: float
+    d: float
+    output_raw: float
+    output: float
+    saturated: bool
+    valid: bool
+
+
+def saturate(u: float, limit: float) -> float:
+    return limit if u > limit else -limit if u < -limit else u
+
+
+def pid_step(
+    gains: PidGains,
+    limits: PidLimits,
+    state: PidState,
+    reference: float,
+    measurement: float,
+    dt: float,
+) -> tuple[PidState, PidInfo]:
+    error = reference - measurement
+    if not (math.isfinite(error) and math.isfinite(dt) and dt > 0.0):
+        return state, PidInfo(error, 0.0, 0.0, 0.0, 0.0, 0.0, False, False)
+
+    p = gains.kp * error
+    if state.started:
+        d = (gains.tf * state.derivative + gains.kd * (error - state.prev_error)) / (gains.tf + dt)
+    else:
+        d = 0.0
+    lim = limits.output_limit
+    i_new = state.integrator + gains.ki * error * dt
+    mode = limits.anti_windup
+    if mode != "none":
+        i_new = saturate(i_new, lim)
+    if mode == "conditional":
+        u_try = p + i_new + d
+        growing_into_limit = (u_try > lim and i_new > state.integrator) or (
+            u_try < -lim and i_new < state.integrator
+        )
+        if growing_into_limit:
+            i_new = state.integrator  # saturated: the integrator may only shrink
+    if not math.isfinite(i_new):
+        i_new = state.integrator
+    u_raw = p + i_new + d
+    u = saturate(u_raw, lim)
+    new_state = PidState(i_new, d, error, u, True)
+    return new_state, PidInfo(error, p, i_new, d, u_raw, u, u != u_raw, True)

@@ -1,0 +1,216 @@
+"""The ``flightsw`` process: the roll-rate loop behind Zenoh, its commands out as MAVLink 2.
+
+Lockstep (default): every IMU sample is checked for sequence (lost, duplicated, out of order:
+counted, and duplicates and old samples dropped); on each sample that falls on the control
+period the loop runs once and answers at once.
+
+Realtime: the loop runs on its own absolute deadlines (``t0 + k * period``), takes the newest
+sample that has arrived, and measures its own period error and missed deadlines, the way the
+flight computer's loop would.
+
+Either way HEARTBEAT (MAV_TYPE_ROCKET) goes out at 1 Hz, by simulated time in lockstep and by
+the wall clock in real time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+
+from bridge import contract as c
+from bridge import scenario as scn
+from bridge.mavlink_codec import Encoder
+from bridge.zenoh_link import LinkError, Node, Signals, add_link_args, pid
+from flightsw import presets
+from flightsw.controller import ANTI_WINDUP_MODES
+
+from .core import LoopState, control_step, is_control_sample, make_config
+
+HEARTBEAT_PERIOD_NS = 1_000_000_000
+
+
+class FlightSoftware:
+    def __init__(self, node: Node, sc: scn.Scenario, controller: str | None, anti_windup: str):
+        self.node, self.sc = node, sc
+        self.cfg = make_config(sc, controller, anti_windup)
+        self.state = LoopState()
+        self.max_rad = sc.fins.max_deflection_rad
+        self.n_fins = sc.fins.count
+        self.inbox = node.inbox(c.KEY_IMU)
+        node.session.declare_subscriber(c.KEY_PLANT_REPORT, self._on_plant_report)
+        self.pub_mav = node.publisher(c.KEY_FSW_MAVLINK)
+        self.pub_control = node.publisher(c.KEY_FSW_CONTROL)
+        self.pub_report = node.publisher(c.KEY_FSW_REPORT)
+        self.encoder = Encoder()
+        self.last_seq = -1
+        self.next_heartbeat_ns = 0
+        self.counters = {"samples": 0, "dropped_lost_samples": 0, "dropped_duplicate_samples": 0,
+                         "dropped_out_of_order_samples": 0, "dropped_bad_samples": 0,
+                         "invalid_samples": 0, "heartbeats": 0}
+        self.stats: dict[str, float] = {}
+        self.stop_reason: str | None = None
+        node.on_peer_lost(lambda peer: self.interrupt(f"error: {peer} went away")
+                          if peer == c.NODE_PLANT else None)
+
+    def interrupt(self, reason: str) -> None:
+        if self.stop_reason is None:
+            self.stop_reason = reason
+        self.node.wake(c.KEY_IMU)
+
+    def _on_plant_report(self, _sample) -> None:
+        self.interrupt("plant_report")
+
+    # --- one sample, one cycle ------------------------------------------------------------
+
+    def accept(self, payload: bytes) -> c.ImuSample | None:
+        """Decode and sequence-check a sample; None for one that must not be used."""
+        try:
+            sample = c.ImuSample.decode(payload)
+        except c.ContractError:
+            self.counters["dropped_bad_samples"] += 1
+            return None
+        self.counters["samples"] += 1
+        if sample.seq == self.last_seq:
+            self.counters["dropped_duplicate_samples"] += 1
+            return None
+        if sample.seq < self.last_seq:
+            self.counters["dropped_out_of_order_samples"] += 1
+            return None
+        if self.last_seq >= 0 and sample.seq > self.last_seq + 1:
+            self.counters["dropped_lost_samples"] += sample.seq - self.last_seq - 1
+        self.last_seq = sample.seq
+        return sample
+
+    def cycle(self, sample: c.ImuSample, heartbeat_due: bool) -> None:
+        self.state, fin, info = control_step(self.cfg, self.state, sample)
+        frames = self.encoder.fin_command(sample.t_ns // 1000, [fin] * self.n_fins, self.max_rad)
+        if heartbeat_due:
+            frames += self.encoder.heartbeat()
+            self.counters["heartbeats"] += 1
+        stamp = c.stamp(sample.t_ns, info.seq)
+        self.pub_mav.put(frames, attachment=stamp)
+        self.pub_control.put(info.encode(), attachment=stamp)
+
+    # --- the two schedulers -------------------------------------------------------------------
+
+    def run_lockstep(self) -> str:
+        recv = self.inbox.recv
+        cfg = self.cfg
+        while True:
+            payload = recv().payload.to_bytes()
+            if payload == b"":
+                if self.stop_reason:
+                    return self.stop_reason
+                continue
+            sample = self.accept(payload)
+            if sample is None or not is_control_sample(cfg, sample):
+                continue
+            due = sample.t_ns >= self.next_heartbeat_ns
+            if due:
+                self.next_heartbeat_ns += HEARTBEAT_PERIOD_NS
+            self.cycle(sample, due)
+
+    def run_realtime(self) -> str:
+        period = self.cfg.control_period_ns * 1e-9
+        periods: list[float] = []
+        missed = stale = 0
+        newest: c.ImuSample | None = None
+        used_seq = -1
+        t0 = time.perf_counter()
+        next_hb = t0
+        prev_wake = None
+        k = 0
+        while self.stop_reason is None:
+            k += 1
+            deadline = t0 + k * period
+            now = time.perf_counter()
+            if deadline > now:
+                time.sleep(deadline - now)
+            wake = time.perf_counter()
+            if prev_wake is not None:
+                periods.append(wake - prev_wake)
+            prev_wake = wake
+            late = wake - deadline
+            if late > period:  # one or more whole periods lost: count them and skip ahead
+                skipped = int(late // period)
+                missed += skipped
+                k += skipped
+            while (msg := self.inbox.try_recv()) is not None:
+                payload = msg.payload.to_bytes()
+                if payload:
+                    sample = self.accept(payload)
+                    if sample is not None:
+                        newest = sample
+            if newest is None or newest.seq == used_seq:
+                stale += 1
+                continue
+            used_seq = newest.seq
+            due = wake >= next_hb
+            if due:
+                next_hb += 1.0
+            self.cycle(newest, due)
+        errors = sorted(abs(p - period) for p in periods)
+        self.counters.update(missed_deadlines=missed, cycles_without_new_sample=stale)
+        if errors:
+            self.stats = {
+                "period_error_median_s": statistics.median(errors),
+                "period_error_p99_s": errors[int(0.99 * (len(errors) - 1))],
+                "period_error_max_s": errors[-1],
+                "period_s": period,
+            }
+        return self.stop_reason
+
+    def run(self, mode: str) -> int:
+        t_wall = time.perf_counter()
+        reason = self.run_lockstep() if mode == "lockstep" else self.run_realtime()
+        wall = time.perf_counter() - t_wall
+        self.counters["invalid_samples"] = self.state.invalid_samples
+        report = c.NodeReport(
+            node=c.NODE_FSW, pid=pid(), reason=reason,
+            sim_time_s=max(self.state.last_t_ns, 0) * 1e-9, wall_time_s=wall,
+            steps=self.state.steps, counters=self.counters, stats=self.stats,
+        )
+        self.pub_report.put(report.encode(), attachment=c.stamp(max(self.state.last_t_ns, 0), 0))
+        return 1 if reason.startswith("error") else 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="flightsw", description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", default="vanguard", help="scenario name or TOML file")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--controller", default=None,
+                   help=f"controller preset (default: the scenario's); one of "
+                        f"{', '.join(sorted(presets.PRESETS))}")
+    p.add_argument("--anti-windup", choices=ANTI_WINDUP_MODES, default="conditional")
+    p.add_argument("--imu-rate", type=int, default=None, metavar="HZ")
+    add_link_args(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    Signals.block()
+    args = build_parser().parse_args(argv)
+    try:
+        sc = scn.with_overrides(scn.load(args.scenario), imu_rate_hz=args.imu_rate)
+        presets.get(args.controller or sc.controller.preset)
+    except (scn.ScenarioError, presets.UnknownPreset) as exc:
+        print(f"flightsw: {exc}", file=sys.stderr)
+        return 2
+    try:
+        with Node(c.NODE_FSW, args.listen, args.connect) as node:
+            fsw = FlightSoftware(node, sc, args.controller, args.anti_windup)
+            Signals(lambda sig: fsw.interrupt(f"error: stopped by signal {sig}"))
+            node.wait_for(args.wait_for, args.startup_timeout)
+            node.announce()
+            code = fsw.run(args.mode)
+            node.wait_gone([n for n in args.wait_for if n == c.NODE_BRIDGE], timeout_s=5.0)
+            return code
+    except LinkError as exc:
+        print(f"flightsw: {exc}", file=sys.stderr)
+        return 3
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,149 @@
+"""The plant's fixed-step integration kernel, compiled with numba.
+
+This is the one hot loop of the stack: 1,000 steps per simulated second, four derivative
+evaluations each. In plain CPython the same code runs the default flight at about 75 times real
+time, which leaves no room for the flight software and the recorder in an in-process run; under
+numba it costs well under a microsecond a step. The functions are ordinary Python (numba
+compiles them on first use and caches the result beside this file), so they read, and can be
+debugged with ``NUMBA_DISABLE_JIT=1``, like the rest of the code.
+
+Layouts (float64 arrays, indices below):
+
+- state ``y``: x, h, V, gamma, phi, p, rail
+- parameters ``k``: see ``K_*``
+- ``out`` after a call: dv/dt, dgamma/dt, mass, thrust, drag, qbar, mach, apogee
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from .atmosphere import EARTH_RADIUS_M, G0, GAMMA_AIR, P_SL, R_AIR
+
+Y_X, Y_H, Y_V, Y_GAMMA, Y_PHI, Y_P, Y_RAIL = range(7)
+N_STATE = 7
+
+(K_WET, K_DRY, K_BURN, K_EXIT_AREA, K_REF_AREA, K_RAIL, K_RADIUS, K_DAMPING, K_CONTROL,
+ K_MISALIGN) = range(10)
+N_PARAM = 10
+
+O_DV, O_DGAMMA, O_MASS, O_THRUST, O_DRAG, O_QBAR, O_MACH, O_APOGEE = range(8)
+N_OUT = 8
+
+G = G0
+
+
+@njit(cache=True)
+def interp(xs, ys, x):
+    """Linear interpolation, held constant beyond the ends (xs increasing)."""
+    n = xs.shape[0]
+    if x <= xs[0]:
+        return ys[0]
+    if x >= xs[n - 1]:
+        return ys[n - 1]
+    lo, hi = 0, n - 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if xs[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    return ys[lo] + (ys[hi] - ys[lo]) * (x - xs[lo]) / (xs[hi] - xs[lo])
+
+
+@njit(cache=True)
+def air(h_m, layers):
+    """ISA pressure [Pa], density [kg/m^3], speed of sound [m/s] at geometric altitude h_m.
+    ``layers`` rows: base geopotential altitude, lapse rate, base temperature, base pressure."""
+    hg = EARTH_RADIUS_M * h_m / (EARTH_RADIUS_M + h_m)
+    i = 0
+    if hg >= layers[1, 0]:  # above the troposphere: find the layer
+        while i + 1 < layers.shape[0] and hg >= layers[i + 1, 0]:
+            i += 1
+    dh = hg - layers[i, 0]
+    lapse, t0, p0 = layers[i, 1], layers[i, 2], layers[i, 3]
+    if lapse == 0.0:
+        t = t0
+        p = p0 * math.exp(-G * dh / (R_AIR * t0))
+    else:
+        t = t0 + lapse * dh
+        p = p0 * (t / t0) ** (-G / (R_AIR * lapse))
+    return p, p / (R_AIR * t), math.sqrt(GAMMA_AIR * R_AIR * t)
+
+
+@njit(cache=True)
+def derivs(t, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, dy, out):
+    """Fill dy with dy/dt at time t; fill out with the forces behind it."""
+    frac = min(max(t / k[K_BURN], 0.0), 1.0)
+    m = k[K_WET] - (k[K_WET] - k[K_DRY]) * frac
+    h, vel, gamma, p = y[Y_H], y[Y_V], y[Y_GAMMA], y[Y_P]
+    pres, rho, a = air(h, layers)
+    t_sl = 0.0
+    if curve_t[0] < t < curve_t[curve_t.shape[0] - 1]:
+        t_sl = interp(curve_t, curve_f, t)
+    thrust = t_sl + (P_SL - pres) * k[K_EXIT_AREA] if t_sl > 0.0 else 0.0
+    qbar = 0.5 * rho * vel * vel
+    mach = vel / a
+    drag = qbar * k[K_REF_AREA] * interp(mach_tab, cd_tab, mach)
+    sg, cg = math.sin(gamma), math.cos(gamma)
+    dv = (thrust - drag) / m - G * sg
+    if y[Y_RAIL] < k[K_RAIL]:
+        dgamma = 0.0
+        if vel <= 0.0 and dv < 0.0:
+            dv = 0.0  # on the pad, the rail carries the weight
+    elif vel > 1e-6:
+        dgamma = -(G / vel) * cg
+    else:
+        dgamma = 0.0
+    inertia = 0.5 * m * k[K_RADIUS] * k[K_RADIUS]
+    moment = -rho * vel * k[K_DAMPING] * p + qbar * (k[K_CONTROL] * fin + k[K_MISALIGN])
+    dy[Y_X] = vel * cg
+    dy[Y_H] = vel * sg
+    dy[Y_V] = dv
+    dy[Y_GAMMA] = dgamma
+    dy[Y_PHI] = p
+    dy[Y_P] = moment / inertia
+    dy[Y_RAIL] = vel if y[Y_RAIL] < k[K_RAIL] else 0.0
+    out[O_DV] = dv
+    out[O_DGAMMA] = dgamma
+    out[O_MASS] = m
+    out[O_THRUST] = thrust
+    out[O_DRAG] = drag
+    out[O_QBAR] = qbar
+    out[O_MACH] = mach
+
+
+@njit(cache=True)
+def advance(y, t0, dt, steps, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, out, scratch):
+    """Integrate ``steps`` classical RK4 steps of ``dt`` from time ``t0`` holding ``fin``.
+    Updates y and out in place (out[O_APOGEE] keeps the highest altitude seen). ``scratch`` is
+    a (5, N_STATE) work array, passed in so the hot loop allocates nothing."""
+    n = y.shape[0]
+    k1 = scratch[0]
+    k2 = scratch[1]
+    k3 = scratch[2]
+    k4 = scratch[3]
+    tmp = scratch[4]
+    half = 0.5 * dt
+    for i in range(steps):
+        t = t0 + i * dt
+        derivs(t, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, k1, out)
+        for j in range(n):
+            tmp[j] = y[j] + half * k1[j]
+        derivs(t + half, tmp, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, k2, out)
+        for j in range(n):
+            tmp[j] = y[j] + half * k2[j]
+        derivs(t + half, tmp, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, k3, out)
+        for j in range(n):
+            tmp[j] = y[j] + dt * k3[j]
+        derivs(t + dt, tmp, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, k4, out)
+        for j in range(n):
+            y[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        if y[Y_RAIL] < k[K_RAIL] and y[Y_V] < 0.0:
+            y[Y_V] = 0.0
+        if y[Y_H] > out[O_APOGEE]:
+            out[O_APOGEE] = y[Y_H]
+    # forces at the end point, for sensors and the log
+    derivs(t0 + steps * dt, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, k1, out)

@@ -1,0 +1,208 @@
+"""The ``plant-server`` process: steps the plant and talks to the flight software over Zenoh.
+
+Lockstep (default): publish the IMU sample of time t; if it falls on a control period, block
+until the flight software's ACTUATOR_OUTPUT_STATUS for exactly that sample arrives
+(``time_usec`` == the sample's time); then integrate to the next sample. Answers for older
+samples are counted and dropped; a missing answer ends the run after ``answer_timeout_s``.
+
+Realtime: the plant integrates one IMU period ahead, sleeps until the wall clock reaches it,
+publishes, and applies the newest fin command that has arrived by then.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+
+from bridge import contract as c
+from bridge import scenario as scn
+from bridge.mavlink_codec import Decoder, fin_command_of
+from bridge.zenoh_link import LinkError, Node, Signals, Watchdog, add_link_args, pid
+
+from .dynamics import Plant
+
+
+class Flight:
+    """One flight of the plant behind a Zenoh node."""
+
+    def __init__(self, node: Node, sc: scn.Scenario, mode: str):
+        self.node, self.sc, self.mode = node, sc, mode
+        self.plant = Plant(sc)
+        self.answers = node.inbox(c.KEY_FSW_MAVLINK)
+        self.pub_imu = node.publisher(c.KEY_IMU)
+        self.pub_truth = node.publisher(c.KEY_TRUTH)
+        self.pub_report = node.publisher(c.KEY_PLANT_REPORT)
+        self.decoder = Decoder(track_seq=False)  # the bridge watches the link
+        self.counters = {"answers": 0, "dropped_stale_answers": 0, "dropped_future_answers": 0,
+                         "dropped_missing_answers": 0}
+        self.stop_reason: str | None = None
+        node.on_peer_lost(self._peer_lost)
+
+    # events that must interrupt a blocking wait ------------------------------------------------
+
+    def interrupt(self, reason: str) -> None:
+        if self.stop_reason is None:
+            self.stop_reason = reason
+        self.node.wake(c.KEY_FSW_MAVLINK)
+
+    def _peer_lost(self, peer: str) -> None:
+        self.interrupt(f"error: {peer} went away")
+
+    # ------------------------------------------------------------------------------------------
+
+    def _publish(self) -> c.ImuSample:
+        sample = self.plant.imu_sample()
+        self.pub_imu.put(sample.encode(), attachment=c.stamp(sample.t_ns, sample.seq))
+        self._publish_truth()
+        return sample
+
+    def _publish_truth(self) -> None:
+        truth = self.plant.truth()
+        self.pub_truth.put(truth.encode(), attachment=c.stamp(truth.t_ns, truth.seq))
+
+    def _fins(self, payload: bytes, expected_us: int | None) -> float | None:
+        """Fin command in a MAVLink payload; with expected_us, only the answer to that sample."""
+        fin = None
+        for msg in self.decoder.feed_first(payload):
+            cmd = fin_command_of(msg)
+            if cmd is None:
+                continue
+            t_us, fins = cmd
+            if expected_us is None or t_us == expected_us:
+                fin = sum(fins) / len(fins) if fins else 0.0
+                self.counters["answers"] += 1
+            elif t_us < expected_us:
+                self.counters["dropped_stale_answers"] += 1
+            else:
+                self.counters["dropped_future_answers"] += 1
+        return fin
+
+    def run_lockstep(self) -> str:
+        plant, t = self.plant, self.sc.timing
+        steps = t.imu_period_ns // t.physics_step_ns
+        ctl = t.control_period_ns
+        watchdog = Watchdog(t.answer_timeout_s, lambda: self.interrupt(
+            f"error: no fin command within {t.answer_timeout_s:g} s (answer_timeout_s)"))
+        fin = 0.0
+        try:
+            while True:
+                sample = self._publish()
+                if sample.t_ns % ctl == 0:
+                    expected_us = sample.t_ns // 1000
+                    got = None
+                    while got is None:
+                        payload = self.answers.recv().payload.to_bytes()
+                        if payload == b"":
+                            if self.stop_reason:
+                                self.counters["dropped_missing_answers"] += 1
+                                return self.stop_reason
+                            continue
+                        got = self._fins(payload, expected_us)
+                    fin = got
+                    watchdog.kick()
+                plant.advance(fin, steps)
+                reason = plant.ended(t.until)
+                if reason or self.stop_reason:
+                    self._publish_truth()
+                    return reason or self.stop_reason
+        finally:
+            watchdog.stop()
+
+    def run_realtime(self) -> str:
+        plant, t = self.plant, self.sc.timing
+        steps = t.imu_period_ns // t.physics_step_ns
+        lateness: list[float] = []
+        fin = 0.0
+        self._publish()
+        t0 = time.perf_counter()
+        while True:
+            while (msg := self.answers.try_recv()) is not None:
+                payload = msg.payload.to_bytes()
+                if payload:
+                    got = self._fins(payload, None)
+                    if got is not None:
+                        fin = got
+            if self.stop_reason:
+                reason = self.stop_reason
+                break
+            plant.advance(fin, steps)
+            reason = plant.ended(t.until)
+            if reason:
+                break
+            deadline = t0 + plant.t_ns * 1e-9
+            now = time.perf_counter()
+            if deadline > now:
+                time.sleep(deadline - now)
+            lateness.append(time.perf_counter() - deadline)
+            self._publish()
+        self._publish_truth()
+        if lateness:
+            lateness.sort()
+            self.pacing = {
+                "publish_lateness_median_s": statistics.median(lateness),
+                "publish_lateness_p99_s": lateness[int(0.99 * (len(lateness) - 1))],
+                "publish_lateness_max_s": lateness[-1],
+            }
+        return reason
+
+    def run(self) -> int:
+        self.pacing: dict[str, float] = {}
+        t_wall = time.perf_counter()
+        reason = self.run_lockstep() if self.mode == "lockstep" else self.run_realtime()
+        wall = time.perf_counter() - t_wall
+        st = self.decoder.stats
+        counters = dict(self.counters, mavlink_frames=st.frames,
+                        dropped_bad_frames=st.bad_frames, dropped_seq_gaps=st.seq_gaps,
+                        dropped_duplicate_frames=st.duplicates)
+        report = c.NodeReport(
+            node=c.NODE_PLANT, pid=pid(), reason=reason, sim_time_s=self.plant.t_ns * 1e-9,
+            wall_time_s=wall, steps=self.plant.imu_seq, counters=counters,
+            stats=dict(self.pacing, apogee_m=self.plant.apogee_m),
+        )
+        self.pub_report.put(report.encode(), attachment=c.stamp(self.plant.t_ns, 0))
+        print(f"plant-server: {reason} at {report.sim_time_s:.2f} s simulated, "
+              f"{wall:.2f} s wall ({report.sim_time_s / max(wall, 1e-9):.1f}x real time)",
+              file=sys.stderr)
+        return 1 if reason.startswith("error") else 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="plant-server", description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", default="vanguard", help="scenario name or TOML file")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    p.add_argument("--until", choices=("apogee", "landing"), default=None,
+                   help="end of flight (default: the scenario's)")
+    p.add_argument("--imu-rate", type=int, default=None, metavar="HZ",
+                   help="IMU sample rate (default: the scenario's)")
+    add_link_args(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    Signals.block()
+    args = build_parser().parse_args(argv)
+    try:
+        sc = scn.with_overrides(scn.load(args.scenario), until=args.until,
+                                imu_rate_hz=args.imu_rate)
+    except scn.ScenarioError as exc:
+        print(f"plant-server: {exc}", file=sys.stderr)
+        return 2
+    try:
+        with Node(c.NODE_PLANT, args.listen, args.connect) as node:
+            flight = Flight(node, sc, args.mode)
+            Signals(lambda sig: flight.interrupt(f"error: stopped by signal {sig}"))
+            node.announce()
+            node.wait_for(args.wait_for, args.startup_timeout)
+            code = flight.run()
+            # Stay until the others have left, so the report surely reached them.
+            node.wait_gone(args.wait_for, timeout_s=5.0)
+            return code
+    except LinkError as exc:
+        print(f"plant-server: {exc}", file=sys.stderr)
+        return 3
+
+
+if __name__ == "__main__":
+    sys.exit(main())
