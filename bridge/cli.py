@@ -35,6 +35,8 @@ def _run_parser(sub) -> None:
                    help="end of the flight (default: the scenario's, apogee)")
     p.add_argument("--imu-rate", type=int, default=None, metavar="HZ",
                    help="IMU sample rate, up to 1000 (default: the scenario's)")
+    p.add_argument("--max-time", type=float, default=None, metavar="S",
+                   help="stop after this much simulated time (default: the scenario's)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default: a new folder under runs/)")
     p.add_argument("--port", type=int, default=None,
@@ -54,6 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "run":
         opts = RunOptions(scenario=args.scenario, controller=args.controller, mode=args.mode,
                           in_process=args.in_process, until=args.until, imu_rate=args.imu_rate,
+                          max_time=args.max_time,
                           out=args.out, port=args.port, mavlink_out=args.mavlink_out,
                           plot=args.plot)
         try:

@@ -37,6 +37,7 @@ class RunOptions:
     in_process: bool = False
     until: str | None = None
     imu_rate: int | None = None
+    max_time: float | None = None
     out: Path | None = None
     port: int | None = None
     mavlink_out: str | None = None
@@ -91,6 +92,8 @@ def node_commands(sc_path: Path, opts: RunOptions, plant_port: int, fsw_port: in
                   "--wait-for", c.NODE_FSW, "--wait-for", c.NODE_BRIDGE]
     if opts.until:
         plant += ["--until", opts.until]
+    if opts.max_time:
+        plant += ["--max-time", repr(opts.max_time)]
     fsw = py + ["flightsw.node", *common, "--listen", fsw_ep, "--connect", plant_ep,
                 "--wait-for", c.NODE_BRIDGE]
     if opts.controller:
@@ -186,7 +189,7 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
     from . import inprocess, summary
 
     sc = scn.with_overrides(scn.load(opts.scenario), until=opts.until,
-                            imu_rate_hz=opts.imu_rate)
+                            imu_rate_hz=opts.imu_rate, max_time_s=opts.max_time)
     controller = opts.controller or sc.controller.preset
     presets.get(controller)
     if opts.in_process and opts.mode != "lockstep":

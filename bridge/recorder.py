@@ -83,11 +83,12 @@ class Recorder:
     def _channel(self, topic: str, encoding: str, schema: dict | None) -> foxglove.Channel:
         ch = self._channels.get(topic)
         if ch is None:
-            sdk_schema = None
             if schema is not None:
                 sdk_schema = foxglove.Schema(name=schema.get("title", topic),
                                              encoding="jsonschema",
                                              data=json.dumps(schema).encode())
+            else:  # MCAP: an empty schema encoding means "no schema available"
+                sdk_schema = foxglove.Schema(name=encoding, encoding="", data=b"")
             ch = foxglove.Channel(topic, message_encoding=encoding, schema=sdk_schema,
                                   context=self._ctx)
             self._channels[topic] = ch

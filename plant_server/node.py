@@ -176,6 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="end of flight (default: the scenario's)")
     p.add_argument("--imu-rate", type=int, default=None, metavar="HZ",
                    help="IMU sample rate (default: the scenario's)")
+    p.add_argument("--max-time", type=float, default=None, metavar="S",
+                   help="stop the flight after this much simulated time")
     add_link_args(p)
     return p
 
@@ -185,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         sc = scn.with_overrides(scn.load(args.scenario), until=args.until,
-                                imu_rate_hz=args.imu_rate)
+                                imu_rate_hz=args.imu_rate, max_time_s=args.max_time)
     except scn.ScenarioError as exc:
         print(f"plant-server: {exc}", file=sys.stderr)
         return 2

@@ -1,0 +1,50 @@
+"""Shared helpers: run the real command line in a subprocess, read real MCAP logs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+from bridge.launcher import free_ports
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def arc_sitl(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
+    """Run ``arc-sitl`` as a user would, as its own process."""
+    return subprocess.run([sys.executable, "-m", "bridge.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, cwd=ROOT, stdin=subprocess.DEVNULL)
+
+
+def free_port_pair() -> int:
+    """A base port P with P and P+1 free now (each test gets its own)."""
+    for _ in range(50):
+        (p,) = free_ports(1)
+        if p < 65000 and free_ports_ok(p + 1):
+            return p
+    raise RuntimeError("no two adjacent free ports")
+
+
+def free_ports_ok(port: int) -> bool:
+    from bridge.launcher import port_free
+
+    return port_free(port)
+
+
+def read_messages(path: Path) -> dict[str, list]:
+    """topic -> list of (log_time, data bytes), in file order."""
+    out: dict[str, list] = {}
+    with open(path, "rb") as fh:
+        for _schema, channel, msg in make_reader(fh).iter_messages(log_time_order=False):
+            out.setdefault(channel.topic, []).append((msg.log_time, msg.data))
+    return out
+
+
+def fin_commands(path: Path) -> list[tuple[int, float]]:
+    """(t_ns, fin command) of every control step in a log, from arc/fsw/control."""
+    rows = [json.loads(d) for _, d in read_messages(path)["arc/fsw/control"]]
+    return [(r["t_ns"], r["output_rad"]) for r in sorted(rows, key=lambda r: r["seq"])]

@@ -1,0 +1,124 @@
+"""Bad input ends a run with one clear line naming the cause, stops every process, and leaves
+whatever was recorded as a readable MCAP file."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from bridge import contract as c
+from bridge.scenario import BUILTIN_DIR
+from bridge.summary import summarize
+
+from sitl_helpers import ROOT, arc_sitl, read_messages
+
+pytestmark = pytest.mark.integration
+
+
+def _scenario_copy(tmp_path: Path, edit) -> Path:
+    text = (BUILTIN_DIR / "vanguard.toml").read_text()
+    for name in ("kerberos.eng", "vanguard_cd.csv"):
+        text = text.replace(f'"{name}"', f'"{(BUILTIN_DIR / name).as_posix()}"')
+    p = tmp_path / "broken.toml"
+    p.write_text(edit(text))
+    return p
+
+
+def _one_line_error(proc: subprocess.CompletedProcess) -> str:
+    assert proc.returncode != 0
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    return lines[0]
+
+
+def test_malformed_scenario_names_the_field(tmp_path):
+    bad = _scenario_copy(tmp_path, lambda t: t.replace("dry_mass_kg = 5.00", 'dry_mass_kg = "5"'))
+    line = _one_line_error(arc_sitl("run", "--scenario", str(bad), "--out", str(tmp_path / "o")))
+    assert "broken.toml" in line and "[vehicle] dry_mass_kg" in line and "number" in line
+
+
+def test_incomplete_scenario_names_the_missing_field(tmp_path):
+    bad = _scenario_copy(tmp_path, lambda t: t.replace("launch_rail_m = 5.0\n", ""))
+    line = _one_line_error(arc_sitl("run", "--scenario", str(bad), "--out", str(tmp_path / "o")))
+    assert "missing field 'launch_rail_m'" in line
+
+
+def test_unknown_scenario_and_controller_are_named(tmp_path):
+    line = _one_line_error(arc_sitl("run", "--scenario", "saturn-v"))
+    assert "unknown scenario 'saturn-v'" in line and "vanguard" in line
+    line = _one_line_error(arc_sitl("run", "--controller", "lqr", "--out", str(tmp_path)))
+    assert "unknown controller 'lqr'" in line and "pi-vanguard" in line
+
+
+def test_port_in_use_is_reported(tmp_path, port):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", port))
+        s.listen()
+        line = _one_line_error(arc_sitl("run", "--port", str(port), "--out", str(tmp_path)))
+    assert f"port {port}" in line and "already in use" in line
+
+
+def test_node_alone_reports_a_port_in_use(port):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", port))
+        s.listen()
+        proc = subprocess.run(
+            [sys.executable, "-m", "plant_server.node", "--listen", f"tcp/127.0.0.1:{port}"],
+            capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert proc.returncode == 3
+    assert "Address already in use" in _one_line_error(proc)
+
+
+def _pids_with(*needles: str) -> list[int]:
+    pids = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if all(n in cmd for n in needles):
+            pids.append(int(d.name))
+    return pids
+
+
+def test_a_child_that_dies_ends_the_run_and_the_log_stays_readable(tmp_path, port):
+    out = tmp_path / "run"
+    launcher = subprocess.Popen(
+        [sys.executable, "-m", "bridge.cli", "run", "--mode", "realtime", "--max-time", "30",
+         "--port", str(port), "--out", str(out), "--no-plot"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        victim = []
+        while not victim and time.monotonic() < deadline:
+            victim = _pids_with("flightsw.node", f"127.0.0.1:{port + 1}")
+            time.sleep(0.1)
+        assert victim, "flightsw never started"
+        time.sleep(3.0)  # start-up (imports, Zenoh) and a second or more of flight
+        os.kill(victim[0], signal.SIGKILL)
+        _, err = launcher.communicate(timeout=60)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    assert launcher.returncode == 1
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "flightsw exited with code -9" in lines[0], err
+    # The others were stopped, not left running.
+    assert not _pids_with("plant_server.node", f"127.0.0.1:{port}")
+    assert not _pids_with("bridge.node", f"127.0.0.1:{port + 1}")
+    # What was recorded up to the failure reads back, and says how it ended.
+    msgs = read_messages(out / "flight.mcap")
+    assert len(msgs[c.KEY_IMU]) > 50
+    s = summarize(out / "flight.mcap")
+    assert s["end_reason"].startswith("error")
+    assert 1.0 < s["sim_time_s"] < 30.0

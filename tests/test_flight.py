@@ -1,0 +1,140 @@
+"""Whole flights: three real OS processes over real Zenoh sessions on loopback, and the same
+cores in one process. Every log is a real MCAP file read back."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from bridge import contract as c
+from bridge.mavlink_codec import Decoder, fin_command_of
+
+from sitl_helpers import arc_sitl, fin_commands, free_port_pair, read_messages
+
+pytestmark = pytest.mark.integration
+
+
+def _fly(out: Path, *extra: str) -> dict:
+    proc = arc_sitl("run", "--out", str(out), "--no-plot", "--port", str(free_port_pair()),
+                    *extra)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads((out / "summary.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory) -> dict[str, tuple[Path, dict]]:
+    """Two three-process lockstep flights and one in-process flight of the default scenario."""
+    out = {}
+    for name, extra in (("a", ()), ("b", ()), ("inproc", ("--in-process",))):
+        d = tmp_path_factory.mktemp(f"flight-{name}")
+        out[name] = (d / "flight.mcap", _fly(d, *extra))
+    return out
+
+
+def test_default_pi_drives_roll_rate_to_near_zero(flights):
+    _, s = flights["a"]
+    assert s["end_reason"] == "apogee"
+    assert s["final_abs_roll_rate_rad_s"] < 0.01
+    assert s["max_abs_roll_rate_rad_s"] < 5.0  # uncontrolled, it spins up to tens of rad/s
+    assert s["control_steps"] == round(s["sim_time_s"] * 100)
+
+
+def test_three_process_flight_drops_nothing_and_every_process_exits_cleanly(flights):
+    _, s = flights["a"]
+    assert s["dropped_messages"] == 0, s["drops"]
+    assert set(s["processes"]) == {c.NODE_PLANT, c.NODE_FSW, c.NODE_BRIDGE}
+    assert all(p["exit_code"] == 0 for p in s["processes"].values())
+    n = s["control_steps"]
+    assert s["messages"][c.KEY_IMU] == n
+    assert s["messages"][c.KEY_FSW_MAVLINK] == n
+    assert s["messages"]["mavlink/ACTUATOR_OUTPUT_STATUS"] == n
+    assert s["messages"]["mavlink/HEARTBEAT"] == pytest.approx(s["sim_time_s"], abs=1.5)
+
+
+def test_every_channel_has_a_schema_and_every_message_decodes(flights):
+    path, _ = flights["a"]
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        for channel in summary.channels.values():
+            if channel.message_encoding == "json":
+                schema = summary.schemas[channel.schema_id]
+                assert schema.encoding == "jsonschema"
+                assert json.loads(schema.data)["type"] == "object"
+            else:
+                assert channel.topic == c.KEY_FSW_MAVLINK
+                assert channel.message_encoding == "mavlink2"
+        for _schema, channel, msg in reader.iter_messages():
+            if channel.topic in c.JSON_TOPICS:
+                c.JSON_TOPICS[channel.topic].decode(msg.data)  # raises if it does not fit
+            elif channel.message_encoding == "json":
+                assert isinstance(json.loads(msg.data), dict)
+
+
+def test_raw_mavlink_frames_are_kept_byte_for_byte_and_carry_the_commands(flights):
+    path, _ = flights["a"]
+    msgs = read_messages(path)
+    decoder = Decoder()
+    commands = []
+    for _t, raw in msgs[c.KEY_FSW_MAVLINK]:
+        for m in decoder.feed(raw):
+            cmd = fin_command_of(m)
+            if cmd:
+                commands.append(cmd[1][0])
+    assert decoder.stats.bad_frames == 0 and decoder.stats.seq_gaps == 0
+    assert commands == [f for _, f in fin_commands(path)]
+
+
+def test_two_lockstep_runs_give_identical_fin_commands(flights):
+    a = fin_commands(flights["a"][0])
+    b = fin_commands(flights["b"][0])
+    assert len(a) > 1000
+    assert a == b
+
+
+def test_in_process_equals_three_process_value_for_value(flights):
+    three = fin_commands(flights["a"][0])
+    one = fin_commands(flights["inproc"][0])
+    assert one == three
+    s3, s1 = flights["a"][1], flights["inproc"][1]
+    for key in ("apogee_m", "max_speed_m_s", "max_qbar_pa", "final_abs_roll_rate_rad_s"):
+        assert s1[key] == s3[key]
+
+
+def test_log_timestamps_are_simulated_time(flights):
+    path, s = flights["a"]
+    imu = read_messages(path)[c.KEY_IMU]
+    times = [t for t, _ in imu]
+    assert times[0] == 0
+    assert times == sorted(times)
+    assert times[1] - times[0] == 10_000_000  # 100 Hz
+    assert all(json.loads(d)["t_ns"] == t for t, d in imu)
+
+
+def test_realtime_flight_keeps_pace_and_reports_its_loop_timing(tmp_path):
+    s = _fly(tmp_path, "--mode", "realtime", "--max-time", "2")
+    assert s["end_reason"] == "max_time"
+    assert 0.8 < s["realtime_factor"] < 1.2
+    assert s["loop_period_s"] == pytest.approx(0.01)
+    for key in ("loop_period_error_median_s", "loop_period_error_p99_s",
+                "loop_period_error_max_s", "missed_deadlines"):
+        assert key in s
+    assert s["loop_period_error_median_s"] < 0.002
+    assert s["control_steps"] > 150
+
+
+def test_landing_flight_flies_on_past_apogee(tmp_path):
+    s = _fly(tmp_path, "--in-process", "--until", "landing")
+    assert s["end_reason"] == "landing"
+    assert s["sim_time_s"] > 35.0  # the thesis: about 40 s of ballistic flight
+
+
+def test_run_writes_the_plot(tmp_path):
+    proc = arc_sitl("run", "--in-process", "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    png = (tmp_path / "flight.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
+    assert "realtime_factor" in proc.stdout

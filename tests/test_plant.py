@@ -1,0 +1,114 @@
+"""The plant's physics by behaviour, and its calibration against the thesis's flight."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+
+from bridge import scenario
+from plant_server import kernel as kn
+from plant_server.dynamics import Plant
+
+
+@pytest.fixture(scope="module")
+def vanguard():
+    return scenario.load("vanguard")
+
+
+def _without_misalignment(sc):
+    return dataclasses.replace(sc, roll=dataclasses.replace(sc.roll, misalignment=0.0))
+
+
+def _fly_open_loop(sc, fin=0.0):
+    pl = Plant(sc)
+    rows = []
+    while not pl.ended("apogee"):
+        pl.advance(fin, 10)
+        rows.append(pl.truth())
+    return pl, rows
+
+
+@pytest.fixture(scope="module")
+def flight(vanguard):
+    return _fly_open_loop(vanguard)
+
+
+def test_flight_reproduces_the_thesis_figures(flight):
+    """SPEC section 1: 198.43 m/s and 23,372 Pa at burnout (3.39 s), apogee ~1,850 m at ~20 s."""
+    pl, rows = flight
+    fastest = max(rows, key=lambda r: r.speed_m_s)
+    qmax = max(rows, key=lambda r: r.qbar_pa)
+    top = max(rows, key=lambda r: r.altitude_m)
+    burnout = max(r.t_ns for r in rows if r.thrust_n > 0) * 1e-9
+    assert fastest.speed_m_s == pytest.approx(198.43, rel=0.03)
+    assert qmax.qbar_pa == pytest.approx(23372, rel=0.05)
+    assert qmax.t_ns * 1e-9 == pytest.approx(3.39, abs=0.05)
+    assert burnout == pytest.approx(3.39, abs=0.02)
+    assert top.altitude_m == pytest.approx(1850, rel=0.05)
+    assert top.t_ns * 1e-9 == pytest.approx(20, abs=2)
+
+
+def test_mass_falls_linearly_from_wet_to_dry(flight, vanguard):
+    _, rows = flight
+    v, tb = vanguard.vehicle, vanguard.motor.burn_time_s
+    for r in rows[::50]:
+        t = r.t_ns * 1e-9
+        expect = v.wet_mass_kg - (v.wet_mass_kg - v.dry_mass_kg) * min(t / tb, 1.0)
+        assert r.mass_kg == pytest.approx(expect, rel=1e-12)
+
+
+def test_thrust_gains_with_altitude_from_back_pressure(flight, vanguard):
+    pl, rows = flight
+    r = next(r for r in rows if r.t_ns == 3_000_000_000)
+    t_sl = pl.curve.thrust(3.0)
+    assert r.thrust_n > t_sl
+    assert (r.thrust_n - t_sl) / t_sl == pytest.approx(0.015, abs=0.01)  # thesis: about 1.5 %
+
+
+def test_misalignment_spins_the_uncontrolled_rocket_up(flight):
+    _, rows = flight
+    assert abs(rows[-1].roll_rate_rad_s) > 20.0
+
+
+def test_positive_fin_deflection_reads_as_negative_roll_rate(vanguard):
+    pl = Plant(_without_misalignment(vanguard))
+    pl.advance(0.0, 1000)
+    pl.advance(math.radians(5), 200)
+    assert pl.imu_sample().gyro_rad_s[0] < -0.1
+
+
+def test_roll_damping_opposes_the_roll_rate(vanguard):
+    for p0 in (3.0, -3.0):
+        sc = _without_misalignment(vanguard)
+        sc = dataclasses.replace(sc, roll=dataclasses.replace(sc.roll, initial_roll_rate_rad_s=p0))
+        pl = Plant(sc)
+        pl.advance(0.0, 3000)  # fast, dense air: the damping has something to work with
+        p = pl.y[kn.Y_P]
+        assert 0 < abs(p) < abs(p0) and math.copysign(1, p) == math.copysign(1, p0)
+
+
+def test_fin_command_is_limited_to_the_fins_travel(vanguard):
+    pl = Plant(vanguard)
+    pl.advance(1.0, 1)
+    assert pl.fin_cmd_rad == 1.0
+    assert pl.fin_pos_rad == pytest.approx(vanguard.fins.max_deflection_rad)
+
+
+def test_same_inputs_give_the_same_trajectory_bit_for_bit(vanguard):
+    a, b = Plant(vanguard), Plant(vanguard)
+    for k in range(300):
+        fin = 0.1 * math.sin(k / 7)
+        a.advance(fin, 10)
+        b.advance(fin, 10)
+    assert a.truth() == b.truth()
+
+
+def test_imu_gyro_is_the_true_roll_rate_and_time_is_exact(vanguard):
+    pl = Plant(vanguard)
+    pl.advance(0.0, 2500)
+    s, t = pl.imu_sample(), pl.truth()
+    assert s.gyro_rad_s[0] == t.roll_rate_rad_s
+    assert s.t_ns == t.t_ns == 2_500_000_000
+    assert s.baro_alt_m == t.altitude_m
