@@ -3,6 +3,7 @@
     arc-sitl run                       fly the default scenario (three processes, lockstep)
     arc-sitl run --in-process          the same cores in one process, no Zenoh
     arc-sitl run --mode realtime       paced by the wall clock
+    arc-sitl bench                     the speed figures, measured on this machine
 """
 
 from __future__ import annotations
@@ -52,7 +53,18 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="arc-sitl", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
     _run_parser(sub)
+    b = sub.add_parser("bench", help="measure the speed figures quoted in the README")
+    b.add_argument("--runs", type=int, default=5, help="flights per configuration")
+    b.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    if args.command == "bench":
+        import json
+
+        from .bench import bench, format_bench
+
+        result = bench(args.runs)
+        print(json.dumps(result, indent=2) if args.json else format_bench(result))
+        return 0
     if args.command == "run":
         opts = RunOptions(scenario=args.scenario, controller=args.controller, mode=args.mode,
                           in_process=args.in_process, until=args.until, imu_rate=args.imu_rate,

@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from bridge.contract import ImuSample, VehicleTruth
-from bridge.scenario import Scenario
+from bridge.scenario import Roll, Scenario
 
 from . import kernel as kn
 from .aero import read_drag_table
@@ -46,19 +46,13 @@ class Plant:
         drag = read_drag_table(sc.aero.drag_table)
         self.step_ns = sc.timing.physics_step_ns
         self.dt_s = self.step_ns * 1e-9
-        # Roll damping derivative (thesis eq. 4-2); positive, the roll equation opposes p.
-        self.clp = (r.cl_alpha_per_rad + r.cd0_per_rad) * r.root_chord_m / (
-            24.0 * r.stabiliser_area_m2
-        ) * (1.0 + 3.0 * r.taper_ratio)
         k = np.zeros(kn.N_PARAM)
         k[kn.K_WET], k[kn.K_DRY], k[kn.K_BURN] = v.wet_mass_kg, v.dry_mass_kg, m.burn_time_s
         k[kn.K_EXIT_AREA] = m.nozzle_exit_area_m2
         k[kn.K_REF_AREA] = v.reference_area_m2
         k[kn.K_RAIL] = v.launch_rail_m
         k[kn.K_RADIUS] = v.outer_diameter_m / 2.0
-        # qbar * l^2 S / (2V) * Clp  ==  rho V * (l^2 S Clp / 4)
-        k[kn.K_DAMPING] = r.reference_length_m**2 * r.stabiliser_area_m2 * self.clp / 4.0
-        k[kn.K_CONTROL] = r.fin_moment_sign * r.fin_arm_m * r.fin_area_m2 * r.cl_delta_per_rad
+        k[kn.K_DAMPING], k[kn.K_CONTROL] = roll_coefficients(r)
         k[kn.K_MISALIGN] = r.misalignment
         self.k = k
         self.curve_t = np.array(self.curve.times_s)
@@ -139,3 +133,32 @@ class Plant:
         )
         self.truth_seq += 1
         return out
+
+
+def roll_coefficients(r: Roll) -> tuple[float, float]:
+    """(k_d, k_c) of the roll equation ``I1 dp/dt = -rho V k_d p + qbar (k_c delta + e)``.
+
+    ``qbar l^2 S / (2V) Clp`` is written ``rho V (l^2 S Clp / 4)`` so it stays finite on the pad;
+    ``Clp`` (thesis eq. 4-2) is positive and the minus sign makes the damping oppose p."""
+    clp = (r.cl_alpha_per_rad + r.cd0_per_rad) * r.root_chord_m / (
+        24.0 * r.stabiliser_area_m2) * (1.0 + 3.0 * r.taper_ratio)
+    k_d = r.reference_length_m**2 * r.stabiliser_area_m2 * clp / 4.0
+    k_c = r.fin_moment_sign * r.fin_arm_m * r.fin_area_m2 * r.cl_delta_per_rad
+    return k_d, k_c
+
+
+def roll_first_order(sc: Scenario, mass_kg: float, speed_m_s: float,
+                     qbar_pa: float) -> tuple[float, float]:
+    """The roll equation at a fixed flight condition as ``A / (tau s + 1)``: the gain from fin
+    deflection [rad] to steady roll rate [rad/s] (sign included) and the time constant [s].
+
+    With V, qbar and m held, the roll equation is linear in p:
+    ``dp/dt = -(rho V k_d / I1) p + (qbar k_c / I1) delta``, so ``tau = I1 / (rho V k_d)`` and
+    ``A = qbar k_c / (rho V k_d)``. This is how the thesis's table 4.2 was made (fixed-condition
+    runs, first-order fits)."""
+    k_d, k_c = roll_coefficients(sc.roll)
+    radius = sc.vehicle.outer_diameter_m / 2.0
+    inertia = 0.5 * mass_kg * radius * radius
+    rho = 2.0 * qbar_pa / (speed_m_s * speed_m_s)
+    tau = inertia / (rho * speed_m_s * k_d)
+    return qbar_pa * k_c / (rho * speed_m_s * k_d), tau

@@ -9,7 +9,7 @@ import pytest
 
 from bridge import scenario
 from plant_server import kernel as kn
-from plant_server.dynamics import Plant
+from plant_server.dynamics import Plant, roll_first_order
 
 
 @pytest.fixture(scope="module")
@@ -112,3 +112,47 @@ def test_imu_gyro_is_the_true_roll_rate_and_time_is_exact(vanguard):
     assert s.gyro_rad_s[0] == t.roll_rate_rad_s
     assert s.t_ns == t.t_ns == 2_500_000_000
     assert s.baro_alt_m == t.altitude_m
+
+
+# Thesis table 4.2: (mass kg, speed m/s, qbar Pa) -> (A for a 5 deg step, tau s)
+TABLE_4_2 = [
+    ((5.669, 69.94, 2983), (3150, 305)),
+    ((5.0, 198.4, 23372), (8960, 97)),
+    ((5.0, 160.0, 14517), (7230, 127)),
+    ((5.0, 99.7, 5319), (4500, 216)),
+    ((5.0, 70.0, 2561), (3157, 314)),
+    ((5.0, 19.47, 194), (870, 1150)),
+]
+
+
+@pytest.mark.parametrize(("point", "published"), TABLE_4_2)
+def test_roll_model_reproduces_the_thesis_table_4_2(vanguard, point, published):
+    gain_per_rad, tau = roll_first_order(vanguard, *point)
+    a_5deg = abs(gain_per_rad) * math.radians(5)
+    assert a_5deg == pytest.approx(published[0], rel=0.015)
+    assert tau == pytest.approx(published[1], rel=0.015)
+
+
+def test_kernel_integrates_the_same_roll_equation_as_the_first_order_model(vanguard):
+    """At a fixed condition the kernel's dp/dt must be (A delta - p) / tau."""
+    import numpy as np
+
+    mass, speed, qbar = 5.0, 160.0, 14517.0
+    gain, tau = roll_first_order(vanguard, mass, speed, qbar)
+    pl = Plant(_without_misalignment(vanguard))
+    pl.k[kn.K_WET] = pl.k[kn.K_DRY] = mass
+    # find the altitude whose ISA density gives this qbar at this speed
+    rho = 2 * qbar / speed**2
+    lo, hi = 0.0, 5000.0
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        _, r, _ = kn.air(mid, pl.layers)
+        lo, hi = (mid, hi) if r > rho else (lo, mid)
+    y = np.zeros(kn.N_STATE)
+    y[kn.Y_H], y[kn.Y_V], y[kn.Y_GAMMA], y[kn.Y_P] = lo, speed, 1.0, 2.0
+    y[kn.Y_RAIL] = 100.0
+    dy, out = np.zeros(kn.N_STATE), np.zeros(kn.N_OUT)
+    delta = 0.05
+    kn.derivs(10.0, y, delta, pl.k, pl.curve_t, pl.curve_f, pl.mach_tab, pl.cd_tab, pl.layers,
+              dy, out)
+    assert dy[kn.Y_P] == pytest.approx((gain * delta - 2.0) / tau, rel=1e-6)
