@@ -126,42 +126,66 @@ def _nullable_numbers(node: Any) -> Any:
     return node
 
 
-_WIRE: dict[type, tuple[msgspec.json.Decoder, tuple[str, ...]]] = {}
+_WIRE: dict[type, msgspec.json.Decoder] = {}
+
+
+def _nullable(typ: Any) -> Any:
+    """The wire form of a field type: every float in it may also be null."""
+    if get_origin(typ) is Annotated:
+        typ = get_args(typ)[0]
+    if typ is float:
+        return float | None
+    origin, args = get_origin(typ), get_args(typ)
+    if origin is tuple:
+        return tuple[tuple(_nullable(a) for a in args)]
+    if origin is dict:
+        return dict[args[0], _nullable(args[1])]
+    return typ
 
 
 def _wire_decoder(cls: type) -> msgspec.json.Decoder:
     """A decoder for cls's wire form, where every float may be null."""
-    entry = _WIRE.get(cls)
-    if entry is None:
-        hints = msgspec.structs.fields(cls)
-        fields_ = []
-        float_fields = []
-        for f in hints:
-            typ = f.type
-            if get_origin(typ) is Annotated:
-                typ = get_args(typ)[0]
-            if typ is float:
-                typ = float | None
-                float_fields.append(f.name)
-            elif typ == Vec3:
-                typ = tuple[float | None, float | None, float | None]
-                float_fields.append(f.name)
-            fields_.append((f.name, typ))
-        wire = msgspec.defstruct(f"{cls.__name__}Wire", fields_, frozen=True)
-        entry = (msgspec.json.Decoder(wire), tuple(float_fields))
-        _WIRE[cls] = entry
-    return entry[0]
+    dec = _WIRE.get(cls)
+    if dec is None:
+        wire_fields = []
+        for f in msgspec.structs.fields(cls):
+            entry = (f.name, _nullable(f.type))
+            if f.default is not msgspec.NODEFAULT:
+                entry += (f.default,)
+            elif f.default_factory is not msgspec.NODEFAULT:
+                entry += (msgspec.field(default_factory=f.default_factory),)
+            wire_fields.append(entry)
+        dec = _WIRE[cls] = msgspec.json.Decoder(
+            msgspec.defstruct(f"{cls.__name__}Wire", wire_fields, frozen=True))
+    return dec
+
+
+def _has_null(v: Any) -> bool:
+    if v is None:
+        return True
+    if type(v) is tuple:
+        return None in v
+    if type(v) is dict:
+        return None in v.values()
+    return False
+
+
+def _nan_for_null(v: Any) -> Any:
+    if v is None:
+        return math.nan
+    if type(v) is tuple:
+        return tuple(math.nan if x is None else x for x in v)
+    if type(v) is dict:
+        return {k: math.nan if x is None else x for k, x in v.items()}
+    return v
 
 
 def _from_wire(cls: type, obj: Any):
     values = msgspec.structs.astuple(obj)
-    if None in values or any(type(v) is tuple and None in v for v in values):
-        values = tuple(
-            math.nan if v is None
-            else tuple(math.nan if x is None else x for x in v) if type(v) is tuple
-            else v
-            for v in values
-        )
+    for v in values:
+        if _has_null(v):
+            values = tuple(_nan_for_null(x) for x in values)
+            break
     return cls(*values)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import bisect
 import csv
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,6 +42,8 @@ def read_drag_table(path: Path) -> DragTable:
             except (ValueError, IndexError):
                 msg = f"{path.name}:{lineno}: expected 'mach,cd', got {row}"
                 raise DragTableError(msg) from None
+            if not (math.isfinite(mach) and math.isfinite(cd)):
+                raise DragTableError(f"{path.name}:{lineno}: not finite: {row}")
             if rows and mach <= rows[-1][0]:
                 raise DragTableError(f"{path.name}:{lineno}: Mach numbers must increase")
             if cd < 0:

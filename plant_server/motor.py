@@ -10,6 +10,7 @@ that does not start at t = 0 is taken to ramp from zero at t = 0.
 from __future__ import annotations
 
 import bisect
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,6 +60,11 @@ def read_eng(path: Path) -> ThrustCurve:
         if header is None:
             if len(parts) < 7:
                 raise EngFileError(f"{path.name}:{lineno}: header needs 7 fields, got {parts}")
+            try:
+                nums = [float(x) for x in parts[1:3]] + [float(x) for x in parts[4:6]]
+            except ValueError:
+                raise EngFileError(f"{path.name}:{lineno}: header fields 2, 3, 5, 6 must be "
+                                   f"numbers, got {parts}") from None
             header = parts
             continue
         if len(parts) != 2:
@@ -67,6 +73,8 @@ def read_eng(path: Path) -> ThrustCurve:
             t, f = float(parts[0]), float(parts[1])
         except ValueError:
             raise EngFileError(f"{path.name}:{lineno}: not numbers: {line!r}") from None
+        if not (math.isfinite(t) and math.isfinite(f)):
+            raise EngFileError(f"{path.name}:{lineno}: not finite: {line!r}")
         if points and t <= points[-1][0]:
             raise EngFileError(f"{path.name}:{lineno}: times must increase")
         if f < 0:
@@ -76,10 +84,6 @@ def read_eng(path: Path) -> ThrustCurve:
         raise EngFileError(f"{path.name}: no thrust curve")
     if points[0][0] > 0.0:
         points.insert(0, (0.0, 0.0))
-    try:
-        nums = [float(x) for x in header[1:3]] + [float(x) for x in header[4:6]]
-    except ValueError:
-        raise EngFileError(f"{path.name}: header fields 2, 3, 5, 6 must be numbers") from None
     return ThrustCurve(
         name=header[0],
         diameter_mm=nums[0],
