@@ -118,6 +118,15 @@ def _last_line(path: Path) -> str:
     return lines[-1].strip() if lines else ""
 
 
+GRACE_S = 5.0
+
+
+def _wait_all(procs: dict[str, subprocess.Popen], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while any(p.poll() is None for p in procs.values()) and time.monotonic() < deadline:
+        time.sleep(0.02)
+
+
 def _stop(procs: dict[str, subprocess.Popen], grace_s: float = 5.0) -> None:
     for p in procs.values():
         if p.poll() is None:
@@ -169,6 +178,11 @@ def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
                 failure = f"the flight did not finish within {limit:.0f} s"
                 break
             time.sleep(0.02)
+        if failure:
+            # The others see the failed peer's liveliness token vanish and wind down in order
+            # (the plant reports, the bridge records it and closes the log); give them the
+            # chance before stopping them.
+            _wait_all(procs, GRACE_S)
     finally:
         _stop(procs)
     result = {name: {"pid": p.pid, "exit_code": p.returncode} for name, p in procs.items()}
