@@ -1,0 +1,460 @@
+"""Unit tests of the roll-rate PID (flightsw/controller.py) and the control cycle
+(flightsw/core.py) with its presets (flightsw/presets.py)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from bridge import scenario as scn
+from bridge.contract import ControlInfo, ImuSample, float32
+from flightsw import core, presets
+from flightsw.controller import (
+    ANTI_WINDUP_MODES,
+    PidGains,
+    PidLimits,
+    PidState,
+    pid_step,
+    saturate,
+)
+
+DT = 0.01
+
+
+@pytest.fixture(scope="module")
+def vanguard():
+    return scn.load("vanguard")
+
+
+def run(gains, limits, errors, dt=DT, state=None):
+    """pid_step over an error sequence (reference 0, measurement -e, so error = e)."""
+    state = state or PidState()
+    infos = []
+    for e in errors:
+        state, info = pid_step(gains, limits, state, 0.0, -e, dt)
+        infos.append(info)
+    return state, infos
+
+
+def sample(t_ns: int, p: float, seq: int = 0) -> ImuSample:
+    return ImuSample(seq=seq, t_ns=t_ns, gyro_rad_s=(p, 0.0, 0.0), accel_m_s2=(0.0, 0.0, 0.0),
+                     baro_alt_m=0.0)
+
+
+# --- saturation --------------------------------------------------------------------------------
+
+
+def test_saturate():
+    assert saturate(2.0, 1.0) == 1.0
+    assert saturate(-2.0, 1.0) == -1.0
+    assert saturate(0.25, 1.0) == 0.25
+    assert saturate(1.0, 1.0) == 1.0
+    assert saturate(-1.0, 1.0) == -1.0
+
+
+@pytest.mark.parametrize("mode", ANTI_WINDUP_MODES)
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_output_is_limited_to_deflection(mode, sign):
+    gains = PidGains(kp=50.0, ki=5.0, kd=0.5, tf=0.02)
+    limits = PidLimits(output_limit=0.2, anti_windup=mode)
+    _, infos = run(gains, limits, [sign * 1.0] * 50)
+    for info in infos:
+        assert abs(info.output) <= 0.2
+        assert info.output == sign * 0.2
+        assert info.saturated
+        assert abs(info.output_raw) > 0.2
+        assert info.valid
+
+
+def test_output_inside_the_limit_is_not_saturated():
+    gains = PidGains(kp=2.0)
+    _, (info,) = run(gains, PidLimits(output_limit=1.0), [0.1])
+    assert info.output == info.output_raw == pytest.approx(0.2, rel=1e-15)
+    assert not info.saturated
+
+
+def test_proportional_term_is_kp_times_error():
+    gains = PidGains(kp=2.89)
+    state, info = pid_step(gains, PidLimits(10.0), PidState(), 0.5, 0.25, DT)
+    assert info.error == 0.25
+    assert info.p == 2.89 * 0.25
+    assert info.i == 0.0 and info.d == 0.0
+    assert info.output == info.p
+    assert state.prev_error == 0.25
+    assert state.output == info.output
+    assert state.started
+
+
+# --- anti-windup -------------------------------------------------------------------------------
+
+
+def test_conditional_anti_windup_stops_integrator_growing_while_saturated():
+    gains = PidGains(kp=10.0, ki=2.0)
+    limits = PidLimits(output_limit=0.5, anti_windup="conditional")
+    state, infos = run(gains, limits, [1.0] * 500)
+    assert all(info.saturated for info in infos)
+    assert state.integrator == 0.0  # P alone saturates, so I may not grow at all
+    state, infos = run(gains, limits, [-1.0] * 500)
+    assert state.integrator == 0.0
+
+
+def test_conditional_anti_windup_integrates_when_not_saturated():
+    gains = PidGains(kp=0.1, ki=2.0)
+    limits = PidLimits(output_limit=0.5, anti_windup="conditional")
+    state, infos = run(gains, limits, [0.1] * 10)
+    assert not any(info.saturated for info in infos)
+    assert state.integrator == pytest.approx(10 * 2.0 * 0.1 * DT, rel=1e-12)
+
+
+def test_conditional_anti_windup_stops_short_of_the_limit_and_recovers_at_once():
+    gains = PidGains(kp=0.1, ki=3.0)
+    limits = PidLimits(output_limit=0.5, anti_windup="conditional")
+    step = 3.0 * 1.0 * DT
+    state, infos = run(gains, limits, [1.0] * 1000)  # 10 s at e = 1
+    # the integrator grew while the output stayed inside the limit, then stopped
+    assert 0.5 - step < state.integrator + 0.1 <= 0.5
+    assert all(info.output <= 0.5 for info in infos)
+    assert infos[-1].i == infos[-2].i == state.integrator
+    # the error reverses: the output comes off the limit on the first step
+    _, (info,) = run(gains, limits, [-1.0], state=state)
+    assert info.output == pytest.approx(state.integrator - step - 0.1, rel=1e-12)
+
+
+def test_conditional_anti_windup_lets_integrator_unwind_while_saturated():
+    # a large filtered derivative holds the output at the upper limit while the error is
+    # negative: the integrator moves back towards zero, which it may
+    gains = PidGains(kp=0.0, ki=1.0, kd=0.0, tf=1.0)
+    limits = PidLimits(output_limit=0.5, anti_windup="conditional")
+    state = PidState(integrator=0.3, derivative=10.0, prev_error=-0.2, started=True)
+    new, info = pid_step(gains, limits, state, 0.0, 0.2, DT)
+    assert info.saturated and info.output == 0.5
+    assert new.integrator == pytest.approx(0.3 - 0.2 * DT, rel=1e-12)
+
+
+def test_without_anti_windup_integrator_winds_up():
+    gains = PidGains(kp=10.0, ki=2.0)
+    limits = PidLimits(output_limit=0.5, anti_windup="none")
+    state, infos = run(gains, limits, [1.0] * 500)
+    assert all(info.saturated for info in infos)
+    assert state.integrator == pytest.approx(500 * 2.0 * 1.0 * DT, rel=1e-9)  # = 10
+    assert state.integrator > 10 * limits.output_limit
+    # wound up: a reversed error leaves the output saturated high for a long time
+    state, infos = run(gains, limits, [-0.01] * 100, state=state)
+    assert all(info.output == 0.5 for info in infos)
+
+
+def test_clamp_mode_bounds_integral_term():
+    gains = PidGains(kp=10.0, ki=2.0)
+    limits = PidLimits(output_limit=0.5, anti_windup="clamp")
+    state, infos = run(gains, limits, [1.0] * 500)
+    assert all(abs(info.i) <= 0.5 for info in infos)
+    assert state.integrator == 0.5  # unlike conditional, it grows to the limit
+    state, infos = run(gains, limits, [-1.0] * 1000, state=state)
+    assert state.integrator == -0.5
+    assert min(info.i for info in infos) == -0.5
+
+
+@pytest.mark.parametrize("mode", ANTI_WINDUP_MODES)
+def test_anti_windup_modes_agree_while_unsaturated(mode):
+    gains = PidGains(kp=0.5, ki=0.7, kd=0.05, tf=0.1)
+    errors = [0.1 * math.sin(0.05 * k) for k in range(300)]
+    _, ref = run(gains, PidLimits(100.0, "none"), errors)
+    _, got = run(gains, PidLimits(100.0, mode), errors)
+    assert [i.output for i in got] == [i.output for i in ref]
+
+
+# --- invalid input -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("reference", "measurement", "dt"),
+    [
+        (0.0, math.nan, DT),
+        (0.0, math.inf, DT),
+        (0.0, -math.inf, DT),
+        (math.nan, 0.1, DT),
+        (math.inf, 0.1, DT),
+        (0.0, 0.1, math.nan),
+        (0.0, 0.1, math.inf),
+        (0.0, 0.1, 0.0),
+        (0.0, 0.1, -DT),
+    ],
+)
+def test_nonfinite_measurement_leaves_state_unchanged_and_output_zero(reference, measurement,
+                                                                      dt):
+    gains = PidGains(kp=2.0, ki=1.0, kd=0.3, tf=0.05)
+    limits = PidLimits(output_limit=0.5)
+    state, _ = run(gains, limits, [0.0, 0.1, 0.2, 0.15])
+    new, info = pid_step(gains, limits, state, reference, measurement, dt)
+    assert new == state
+    assert info.output == 0.0
+    assert info.output_raw == 0.0
+    assert info.p == info.i == info.d == 0.0
+    assert not info.valid
+    assert not info.saturated
+    # and the next good sample carries on from where the state was
+    after_bad, good = pid_step(gains, limits, new, 0.0, -0.1, DT)
+    after_none, expected = pid_step(gains, limits, state, 0.0, -0.1, DT)
+    assert after_bad == after_none and good == expected
+
+
+def test_invalid_first_step_keeps_controller_unstarted():
+    gains = PidGains(kp=1.0, kd=1.0)
+    state, info = pid_step(gains, PidLimits(10.0), PidState(), 0.0, math.nan, DT)
+    assert state == PidState()
+    assert not state.started
+    state, info = pid_step(gains, PidLimits(10.0), state, 0.0, -1.0, DT)
+    assert info.d == 0.0  # still the first valid step: no kick
+
+
+def test_integrator_overflow_keeps_previous_integrator():
+    gains = PidGains(kp=0.0, ki=1e308)
+    limits = PidLimits(output_limit=1.0, anti_windup="none")
+    state = PidState(integrator=0.25, started=True)
+    new, info = pid_step(gains, limits, state, 0.0, -1e10, 1.0)
+    assert new.integrator == 0.25
+    assert math.isfinite(info.output)
+
+
+# --- derivative --------------------------------------------------------------------------------
+
+
+def test_first_step_has_no_derivative_kick():
+    gains = PidGains(kp=0.0, kd=1.0)
+    limits = PidLimits(output_limit=1e6)
+    _, infos = run(gains, limits, [1.0, 1.0, 3.0])
+    assert infos[0].d == 0.0
+    assert infos[0].output == 0.0
+    assert infos[1].d == 0.0  # no change in error
+    assert infos[2].d == pytest.approx(1.0 * (3.0 - 1.0) / DT, rel=1e-12)
+
+
+def test_filtered_derivative_follows_backward_euler_recursion():
+    kd, tf = 0.3, 0.05
+    gains = PidGains(kp=0.0, kd=kd, tf=tf)
+    errors = [0.0, 0.5, 0.7, 0.2, -0.1, -0.1, 0.0]
+    _, infos = run(gains, PidLimits(1e6), errors)
+    d_prev, e_prev = 0.0, 0.0
+    for e, info in zip(errors, infos, strict=True):
+        d = (tf * d_prev + kd * (e - e_prev)) / (tf + DT)
+        assert info.d == pytest.approx(d, rel=1e-12, abs=1e-15)
+        d_prev, e_prev = d, e
+
+
+def pid_transfer_function(kp, ki, kd, tf):
+    """Kp + Ki/s + Kd s/(Tf s + 1) over the common denominator s (Tf s + 1)."""
+    num = [kp * tf + kd, kp + ki * tf, ki]
+    den = [tf, 1.0, 0.0]
+    return num, den
+
+
+@pytest.mark.parametrize("method", ["backward_diff", "gbt"])
+@pytest.mark.parametrize(
+    ("kp", "ki", "kd", "tf", "dt"),
+    [
+        (2.0, 1.5, 0.3, 0.05, 0.01),
+        (0.499, 0.6707, 0.338, 0.778, 0.01),  # pid-ksp
+        (1.0, 0.0, 0.2, 0.1, 0.002),
+        (0.5, 3.0, 0.0, 0.01, 0.02),
+    ],
+)
+def test_discretisation_matches_backward_euler_of_continuous_pid(method, kp, ki, kd, tf, dt):
+    num, den = pid_transfer_function(kp, ki, kd, tf)
+    kw = {"alpha": 1.0} if method == "gbt" else {}
+    numd, dend, _ = signal.cont2discrete((num, den), dt, method=method, **kw)
+    rng = np.random.default_rng(42)
+    e = rng.normal(scale=0.3, size=400)
+    e[0] = 0.0  # the controller skips the derivative on its first step
+    _, y = signal.dlsim((np.ravel(numd), dend, dt), e)
+    _, infos = run(PidGains(kp, ki, kd, tf), PidLimits(1e9, "none"), e, dt=dt)
+    u = np.array([info.output for info in infos])
+    assert not any(info.saturated for info in infos)
+    np.testing.assert_allclose(u, np.ravel(y), rtol=0, atol=1e-9)
+
+
+def test_discretisation_differs_from_transfer_function_only_by_the_skipped_kick():
+    kp, ki, kd, tf, dt = 2.0, 1.5, 0.3, 0.05, 0.01
+    num, den = pid_transfer_function(kp, ki, kd, tf)
+    numd, dend, _ = signal.cont2discrete((num, den), dt, method="backward_diff")
+    e = np.random.default_rng(3).normal(size=200)
+    e[0] = 0.8
+    _, y = signal.dlsim((np.ravel(numd), dend, dt), e)
+    _, infos = run(PidGains(kp, ki, kd, tf), PidLimits(1e9, "none"), e, dt=dt)
+    u = np.array([info.output for info in infos])
+    k = np.arange(len(e))
+    kick = kd * e[0] / (tf + dt) * (tf / (tf + dt)) ** k  # the filter's response to e[0]
+    np.testing.assert_allclose(u + kick, np.ravel(y), rtol=0, atol=1e-9)
+    assert abs(u[0] - y[0, 0]) > 1.0  # so the kick is really there in the transfer function
+
+
+def test_pi_matches_scipy_with_any_first_error():
+    kp, ki, dt = 2.89, 1.877, 0.01
+    numd, dend, _ = signal.cont2discrete(([kp, ki], [1.0, 0.0]), dt, method="backward_diff")
+    e = np.random.default_rng(5).normal(size=300)
+    _, y = signal.dlsim((np.ravel(numd), dend, dt), e)
+    _, infos = run(PidGains(kp, ki), PidLimits(1e9, "none"), e, dt=dt)
+    np.testing.assert_allclose([i.output for i in infos], np.ravel(y), rtol=0, atol=1e-9)
+
+
+# --- the control cycle -------------------------------------------------------------------------
+
+
+def test_make_config_from_scenario(vanguard):
+    cfg = core.make_config(vanguard)
+    assert cfg.controller == "pi-vanguard"
+    assert cfg.gains == presets.PRESETS["pi-vanguard"].gains
+    assert cfg.limits.output_limit == pytest.approx(math.radians(10.0), rel=1e-15)
+    assert cfg.limits.anti_windup == "conditional"
+    assert cfg.sign == -1
+    assert cfg.control_period_ns == 10_000_000
+    assert cfg.nominal_dt_s == pytest.approx(0.01, rel=1e-15)
+
+
+def test_make_config_uses_the_smaller_deflection_and_controller_units(vanguard):
+    sc = dataclasses.replace(vanguard, fins=dataclasses.replace(vanguard.fins,
+                                                                max_deflection_deg=5.0))
+    cfg = core.make_config(sc, controller="pi-ksp", anti_windup="clamp")
+    # KSP gains command a fraction of 10 deg: 5 deg is half a unit
+    assert cfg.limits.output_limit == pytest.approx(0.5, rel=1e-12)
+    assert cfg.output_scale_rad == presets.KSP_UNIT_RAD
+    assert cfg.limits.anti_windup == "clamp"
+
+
+def test_sign_correction_flips_fin_command(vanguard):
+    cfg = core.make_config(vanguard)
+    assert cfg.sign == -1
+    flipped = core.make_config(dataclasses.replace(
+        vanguard, controller=dataclasses.replace(vanguard.controller, sign=1)))
+    s = sample(0, 0.05)  # rolling at +0.05 rad/s: error -0.05, controller output negative
+    _, fin, info = core.control_step(cfg, core.LoopState(), s)
+    _, fin_flipped, info_flipped = core.control_step(flipped, core.LoopState(), s)
+    assert fin_flipped < 0.0
+    assert fin > 0.0  # sign -1 turns it into a positive deflection
+    assert fin == -fin_flipped
+    assert info.output_rad == fin and info_flipped.output_rad == fin_flipped
+    assert info.p == info_flipped.p  # the controller itself is unchanged
+    expected = float32(-1 * cfg.gains.kp * -0.05 + -1 * cfg.gains.ki * -0.05 * 0.01)
+    assert fin == expected
+
+
+def test_fin_command_is_limited_to_the_scenario_deflection(vanguard):
+    cfg = core.make_config(vanguard)
+    state = core.LoopState()
+    limit = float32(math.radians(10.0))
+    for k, p in enumerate([10.0, 10.0, -10.0, -10.0]):
+        state, fin, info = core.control_step(cfg, state, sample(k * 10_000_000, p, seq=k))
+        assert abs(fin) == limit
+        assert info.saturated
+        assert fin == math.copysign(limit, p)  # error = -p, and sign -1 flips the output
+
+
+def test_dt_from_timestamps_is_clamped_to_band(vanguard):
+    cfg = core.make_config(vanguard, anti_windup="none")
+    ki, e, nominal = cfg.gains.ki, 0.01, cfg.nominal_dt_s
+    times = [0, 1, 12_000_001, 1_000_000_000, 1_000_000_000 + 3_000_000]
+    expected_dt = [nominal, core.DT_BAND[0] * nominal, 0.012, core.DT_BAND[1] * nominal,
+                   core.DT_BAND[0] * nominal]
+    state = core.LoopState()
+    prev_i = 0.0
+    for k, (t, dt) in enumerate(zip(times, expected_dt, strict=True)):
+        state, _, info = core.control_step(cfg, state, sample(t, -e, seq=k))
+        assert info.i - prev_i == pytest.approx(ki * e * dt, rel=1e-9)
+        prev_i = info.i
+        assert state.last_t_ns == t
+    assert state.steps == len(times)
+
+
+def test_fin_command_is_float32(vanguard):
+    cfg = core.make_config(vanguard)
+    state = core.LoopState()
+    rounded = 0
+    for k in range(50):
+        p = 0.01 * math.sin(0.3 * k) + 0.0002 * k
+        state, fin, info = core.control_step(cfg, state, sample(k * 10_000_000, p, seq=k))
+        assert type(fin) is float
+        assert fin == float(np.float32(fin))
+        assert info.output_rad == fin
+        assert not info.saturated
+        assert fin == float(np.float32(info.output_raw_rad))  # the float64 command, rounded
+        rounded += fin != info.output_raw_rad
+    assert rounded > 40  # the rounding really happens
+
+
+def test_control_info_describes_the_step(vanguard):
+    cfg = core.make_config(vanguard)
+    state, _, _ = core.control_step(cfg, core.LoopState(), sample(0, 0.01, seq=4))
+    state, fin, info = core.control_step(cfg, state, sample(10_000_000, 0.02, seq=5))
+    assert isinstance(info, ControlInfo)
+    assert info.seq == 1
+    assert info.sample_seq == 5
+    assert info.t_ns == 10_000_000
+    assert info.reference_rad_s == 0.0
+    assert info.measurement_rad_s == 0.02
+    assert info.error_rad_s == -0.02
+    assert info.output_raw_rad == pytest.approx(-(info.p + info.i + info.d), rel=1e-12)
+    assert ControlInfo.decode(info.encode()) == info
+
+
+def test_invalid_sample_gives_neutral_fin_and_counts(vanguard):
+    cfg = core.make_config(vanguard)
+    state, _, _ = core.control_step(cfg, core.LoopState(), sample(0, 0.05))
+    bad, fin, info = core.control_step(cfg, state, sample(10_000_000, math.nan, seq=1))
+    assert fin == 0.0
+    assert info.output_rad == 0.0
+    assert not info.saturated
+    assert bad.pid == state.pid
+    assert bad.last_t_ns == state.last_t_ns == 0
+    assert bad.invalid_samples == 1
+    assert bad.steps == 2
+    # the next good sample sees dt from the last good one (20 ms, inside the band)
+    good, _, info = core.control_step(cfg._replace(gains=cfg.gains._replace(kp=0.0)), bad,
+                                      sample(20_000_000, 0.05, seq=2))
+    assert info.i - state.pid.integrator == pytest.approx(cfg.gains.ki * -0.05 * 0.02,
+                                                          rel=1e-9)
+    assert good.invalid_samples == 1
+
+
+def test_is_control_sample(vanguard):
+    sc = scn.with_overrides(vanguard, imu_rate_hz=500)
+    sc = dataclasses.replace(sc, timing=dataclasses.replace(sc.timing, control_rate_hz=100))
+    cfg = core.make_config(sc)
+    assert core.is_control_sample(cfg, sample(0, 0.0))
+    assert not core.is_control_sample(cfg, sample(2_000_000, 0.0))
+    assert core.is_control_sample(cfg, sample(10_000_000, 0.0))
+
+
+def test_open_loop_preset_holds_fins_neutral(vanguard):
+    cfg = core.make_config(vanguard, controller="open-loop")
+    state = core.LoopState()
+    for k in range(20):
+        state, fin, _ = core.control_step(cfg, state, sample(k * 10_000_000, 1.0, seq=k))
+        assert fin == 0.0
+
+
+# --- presets -----------------------------------------------------------------------------------
+
+
+def test_unknown_preset_names_known_ones(vanguard):
+    with pytest.raises(presets.UnknownPreset) as info:
+        presets.get("bang-bang")
+    msg = str(info.value)
+    assert "bang-bang" in msg
+    for name in presets.PRESETS:
+        assert name in msg
+    assert issubclass(presets.UnknownPreset, ValueError)
+    with pytest.raises(presets.UnknownPreset, match="pi-vanguard"):
+        core.make_config(vanguard, controller="bang-bang")
+
+
+def test_presets_have_thesis_gains():
+    assert presets.get("pi-vanguard").gains == PidGains(kp=2.89, ki=1.877)
+    assert presets.get("pi-vanguard").output_scale_rad == 1.0
+    assert presets.get("pid-ksp").gains == PidGains(0.499, 0.6707, 0.338, 0.778)
+    assert presets.get("p-ksp").output_scale_rad == pytest.approx(math.radians(10.0))
+    for preset in presets.PRESETS.values():
+        assert preset.output_scale_rad > 0
+        assert preset.gains.tf >= 0

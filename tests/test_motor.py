@@ -1,0 +1,289 @@
+"""Unit tests of the thrust curve (plant_server/motor.py) and drag table (plant_server/aero.py)
+readers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from bridge import scenario as scn
+from plant_server.aero import DragTable, DragTableError, read_drag_table
+from plant_server.motor import EngFileError, ThrustCurve, read_eng
+
+# A trapezoid with binary-exact times and thrusts: the impulse is exactly
+# 0.25 * 100 + 0.75 * 200 + 0.5 * 150 + 0.5 * 50 = 275 N s.
+TRAPEZOID = """\
+; a test motor
+; name diameter length delays propellant total manufacturer
+Test 29 100 0-5-10 0.0625 0.125 Acme Rocket Works
+
+0.0 0.0
+0.25 200.0 ; end of the ramp
+1.0 200.0
+1.5 100.0
+2.0 0.0
+"""
+
+
+def write(tmp_path: Path, text: str, name: str = "test.eng") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture
+def trapezoid(tmp_path) -> ThrustCurve:
+    return read_eng(write(tmp_path, TRAPEZOID))
+
+
+# --- .eng files --------------------------------------------------------------------------------
+
+
+def test_total_impulse_is_exact(trapezoid):
+    assert trapezoid.total_impulse_ns() == 275.0
+
+
+def test_triangle_impulse(tmp_path):
+    curve = read_eng(write(tmp_path, "Tri 18 70 0 0.01 0.02 X\n0 0\n0.5 80\n1.0 0\n"))
+    assert curve.total_impulse_ns() == 40.0
+    assert curve.thrust(0.5) == 80.0
+    assert curve.thrust(0.25) == 40.0
+    assert curve.thrust(0.75) == 40.0
+
+
+def test_header_fields(trapezoid):
+    assert trapezoid.name == "Test"
+    assert trapezoid.diameter_mm == 29.0
+    assert trapezoid.length_mm == 100.0
+    assert trapezoid.propellant_kg == 0.0625
+    assert trapezoid.total_kg == 0.125
+    assert trapezoid.manufacturer == "Acme Rocket Works"
+    assert trapezoid.burn_time_s == 2.0
+    assert trapezoid.times_s == (0.0, 0.25, 1.0, 1.5, 2.0)
+    assert trapezoid.thrusts_n == (0.0, 200.0, 200.0, 100.0, 0.0)
+
+
+@pytest.mark.parametrize(
+    ("t", "f"),
+    [
+        (0.125, 100.0),
+        (0.25, 200.0),
+        (0.5, 200.0),
+        (1.0, 200.0),
+        (1.25, 150.0),
+        (1.5, 100.0),
+        (1.75, 50.0),
+        (1.875, 25.0),
+    ],
+)
+def test_thrust_is_linear_between_points(trapezoid, t, f):
+    assert trapezoid.thrust(t) == pytest.approx(f, rel=1e-12)
+
+
+@pytest.mark.parametrize("t", [-1.0, -1e-9, 0.0, 2.0, 2.0 + 1e-9, 10.0])
+def test_thrust_is_zero_outside_the_burn(trapezoid, t):
+    assert trapezoid.thrust(t) == 0.0
+
+
+def test_thrust_integrates_to_the_total_impulse(trapezoid):
+    n = 20_000
+    dt = 2.0 / n
+    midpoint = sum(trapezoid.thrust((k + 0.5) * dt) for k in range(n)) * dt
+    assert midpoint == pytest.approx(trapezoid.total_impulse_ns(), rel=1e-6)
+
+
+def test_curve_not_starting_at_zero_ramps_from_zero(tmp_path):
+    curve = read_eng(write(tmp_path, "Late 29 100 0 0.1 0.2 X\n0.5 100\n1.0 100\n1.5 0\n"))
+    assert curve.times_s == (0.0, 0.5, 1.0, 1.5)
+    assert curve.thrusts_n == (0.0, 100.0, 100.0, 0.0)
+    assert curve.thrust(0.25) == 50.0
+    assert curve.total_impulse_ns() == 25.0 + 50.0 + 25.0
+
+
+def test_comments_and_blank_lines_are_ignored(tmp_path):
+    text = "\n; one\n   ; two\n" + TRAPEZOID.replace("\n", "   ; note\n\n")
+    assert read_eng(write(tmp_path, text)).total_impulse_ns() == 275.0
+
+
+def eng_error(tmp_path: Path, text: str) -> str:
+    with pytest.raises(EngFileError) as info:
+        read_eng(write(tmp_path, text, name="bad.eng"))
+    assert isinstance(info.value, ValueError)
+    return str(info.value)
+
+
+def test_bad_header_names_file_and_line(tmp_path):
+    msg = eng_error(tmp_path, "; comment\nTest 29 100\n0 0\n1 10\n")
+    assert msg.startswith("bad.eng:2:")
+    assert "header" in msg
+
+
+def test_times_must_increase(tmp_path):
+    msg = eng_error(tmp_path, "T 29 100 0 0.1 0.2 X\n0 0\n0.5 10\n0.4 10\n1.0 0\n")
+    assert msg.startswith("bad.eng:4:")
+    assert "increase" in msg
+
+
+def test_repeated_time_is_rejected(tmp_path):
+    msg = eng_error(tmp_path, "T 29 100 0 0.1 0.2 X\n0 0\n0.5 10\n0.5 20\n1.0 0\n")
+    assert msg.startswith("bad.eng:4:")
+
+
+def test_negative_thrust_is_rejected(tmp_path):
+    msg = eng_error(tmp_path, "; c\nT 29 100 0 0.1 0.2 X\n0 0\n0.5 -10\n1.0 0\n")
+    assert msg.startswith("bad.eng:4:")
+    assert "negative thrust" in msg
+
+
+@pytest.mark.parametrize("line", ["0.5 ten", "half 10", "0.5 1e", "0.5 10,0"])
+def test_non_numbers_are_rejected(tmp_path, line):
+    msg = eng_error(tmp_path, f"T 29 100 0 0.1 0.2 X\n0 0\n{line}\n1.0 0\n")
+    assert msg.startswith("bad.eng:3:")
+    assert "not numbers" in msg
+
+
+@pytest.mark.parametrize("line", ["0.5", "0.5 10 20"])
+def test_wrong_number_of_columns_is_rejected(tmp_path, line):
+    msg = eng_error(tmp_path, f"T 29 100 0 0.1 0.2 X\n0 0\n{line}\n1.0 0\n")
+    assert msg.startswith("bad.eng:3:")
+
+
+@pytest.mark.parametrize("text", ["", "; only a comment\n", "T 29 100 0 0.1 0.2 X\n",
+                                  "T 29 100 0 0.1 0.2 X\n0.5 10\n"])
+def test_file_without_a_curve_is_rejected(tmp_path, text):
+    msg = eng_error(tmp_path, text)
+    assert msg.startswith("bad.eng")
+    assert "no thrust curve" in msg
+
+
+def test_non_numeric_header_fields_are_rejected(tmp_path):
+    msg = eng_error(tmp_path, "T big 100 0 0.1 0.2 X\n0 0\n1 10\n")
+    assert msg.startswith("bad.eng")
+    assert "header" in msg
+
+
+def test_non_numeric_header_fields_error_names_the_line(tmp_path):
+    msg = eng_error(tmp_path, "; c\nT big 100 0 0.1 0.2 X\n0 0\n1 10\n")
+    assert msg.startswith("bad.eng:2:")
+
+
+@pytest.mark.parametrize("line", ["0.5 nan", "nan 10", "0.5 inf"])
+def test_nonfinite_values_are_rejected(tmp_path, line):
+    msg = eng_error(tmp_path, f"T 29 100 0 0.1 0.2 X\n0 0\n{line}\n1.0 0\n")
+    assert msg.startswith("bad.eng:3:")
+
+
+def test_builtin_kerberos_motor():
+    curve = read_eng(scn.BUILTIN_DIR / "kerberos.eng")
+    assert curve.name == "Kerberos"
+    assert curve.manufacturer == "CTU-Space"
+    assert curve.diameter_mm == 75.0
+    assert curve.burn_time_s == 3.39
+    assert 1200.0 < curve.total_impulse_ns() < 1450.0
+    assert curve.thrust(0.0) == 0.0
+    assert curve.thrust(3.39) == 0.0
+    assert max(curve.thrusts_n) == curve.thrust(0.08) == 452.0
+    assert all(b > a for a, b in zip(curve.times_s, curve.times_s[1:], strict=False))
+
+
+def test_builtin_motor_matches_the_scenario():
+    sc = scn.load("vanguard")
+    curve = read_eng(sc.motor.thrust_curve)
+    assert curve.burn_time_s == sc.motor.burn_time_s
+
+
+# --- drag tables -------------------------------------------------------------------------------
+
+DRAG = """\
+mach,cd
+# a comment
+0.0,0.5
+0.5,0.4
+
+1.0,0.6
+2.0,0.5
+"""
+
+
+@pytest.fixture
+def drag(tmp_path) -> DragTable:
+    return read_drag_table(write(tmp_path, DRAG, name="cd.csv"))
+
+
+def test_drag_table_reads_rows(drag):
+    assert drag.mach == (0.0, 0.5, 1.0, 2.0)
+    assert drag.cd == (0.5, 0.4, 0.6, 0.5)
+
+
+@pytest.mark.parametrize(
+    ("mach", "cd"),
+    [(0.0, 0.5), (0.25, 0.45), (0.5, 0.4), (0.75, 0.5), (1.0, 0.6), (1.5, 0.55), (2.0, 0.5)],
+)
+def test_drag_table_interpolates(drag, mach, cd):
+    assert drag(mach) == pytest.approx(cd, rel=1e-12)
+
+
+@pytest.mark.parametrize(("mach", "cd"), [(-1.0, 0.5), (-1e-9, 0.5), (2.5, 0.5), (100.0, 0.5)])
+def test_drag_table_holds_the_end_values(drag, mach, cd):
+    assert drag(mach) == cd
+
+
+def test_drag_table_without_header(tmp_path):
+    table = read_drag_table(write(tmp_path, "0.1,0.3\n0.9,0.5\n", name="cd.csv"))
+    assert table(0.5) == pytest.approx(0.4, rel=1e-12)
+    assert table(0.0) == 0.3 and table(1.0) == 0.5
+
+
+def drag_error(tmp_path: Path, text: str) -> str:
+    with pytest.raises(DragTableError) as info:
+        read_drag_table(write(tmp_path, text, name="bad.csv"))
+    assert isinstance(info.value, ValueError)
+    return str(info.value)
+
+
+@pytest.mark.parametrize("row", ["0.5,abc", "half,0.4", "0.5", "0.5,"])
+def test_drag_table_rejects_bad_rows_with_line_number(tmp_path, row):
+    msg = drag_error(tmp_path, f"mach,cd\n0.0,0.5\n{row}\n1.0,0.6\n")
+    assert msg.startswith("bad.csv:3:")
+    assert "mach,cd" in msg
+
+
+def test_drag_table_header_only_on_the_first_line(tmp_path):
+    msg = drag_error(tmp_path, "0.0,0.5\nmach,cd\n1.0,0.6\n")
+    assert msg.startswith("bad.csv:2:")
+
+
+def test_drag_table_mach_must_increase(tmp_path):
+    msg = drag_error(tmp_path, "mach,cd\n0.0,0.5\n0.5,0.4\n0.5,0.6\n")
+    assert msg.startswith("bad.csv:4:")
+    assert "increase" in msg
+
+
+def test_drag_table_rejects_negative_cd(tmp_path):
+    msg = drag_error(tmp_path, "mach,cd\n0.0,0.5\n0.5,-0.4\n")
+    assert msg.startswith("bad.csv:3:")
+    assert "negative" in msg
+
+
+@pytest.mark.parametrize("text", ["", "mach,cd\n", "mach,cd\n0.0,0.5\n", "# c\n0.3,0.2\n"])
+def test_drag_table_needs_two_rows(tmp_path, text):
+    msg = drag_error(tmp_path, text)
+    assert msg.startswith("bad.csv")
+    assert "two rows" in msg
+
+
+@pytest.mark.parametrize("row", ["0.5,nan", "nan,0.4", "0.5,inf"])
+def test_drag_table_rejects_nonfinite_values(tmp_path, row):
+    msg = drag_error(tmp_path, f"mach,cd\n0.0,0.5\n{row}\n1.0,0.6\n")
+    assert msg.startswith("bad.csv:3:")
+
+
+def test_builtin_drag_table():
+    table = read_drag_table(scn.BUILTIN_DIR / "vanguard_cd.csv")
+    assert table.mach[0] == 0.0
+    assert table.cd[0] == 0.2847
+    assert table.mach[-1] == 1.2
+    assert table(0.05) == pytest.approx((0.2847 + 0.2733) / 2, rel=1e-12)
+    assert table(3.0) == table.cd[-1] == 0.4100
+    assert all(cd > 0 for cd in table.cd)
