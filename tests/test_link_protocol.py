@@ -1,0 +1,144 @@
+"""The lockstep protocol seen from outside: a test process speaks Zenoh to a real plant-server
+or flightsw process and misbehaves on purpose (lost, duplicated, reordered, stale messages),
+and a real pymavlink peer listens to what the bridge forwards."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from bridge import contract as c
+from bridge.mavlink_codec import Decoder, Encoder, fin_command_of
+from bridge.zenoh_link import Node, tcp
+
+from sitl_helpers import ROOT, arc_sitl
+
+pytestmark = pytest.mark.integration
+
+
+def _start(module: str, *args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", module, *args], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _sample(seq: int) -> c.ImuSample:
+    return c.ImuSample(seq=seq, t_ns=seq * 10_000_000, gyro_rad_s=(0.1, 0.0, 0.0),
+                       accel_m_s2=(0.0, 0.0, 0.0), baro_alt_m=0.0)
+
+
+def test_flight_software_counts_lost_duplicated_and_reordered_samples(port):
+    fsw = _start("flightsw.node", "--listen", tcp(port))
+    try:
+        with Node(c.NODE_PLANT, connect=[tcp(port)]) as node:
+            answers = node.inbox(c.KEY_FSW_MAVLINK)
+            reports = node.inbox(c.KEY_FSW_REPORT)
+            node.wait_for([c.NODE_FSW], timeout_s=30)
+            pub = node.publisher(c.KEY_IMU)
+            for seq in (0, 1, 1, 3, 2, 4):  # duplicate 1, lose 2, then 2 arrives late
+                s = _sample(seq)
+                pub.put(s.encode(), attachment=c.stamp(s.t_ns, s.seq))
+            pub.put(b"not json", attachment=c.stamp(0, 99))
+            answered = []
+            decoder = Decoder()
+            while len(answered) < 4:
+                for m in decoder.feed(answers.recv().payload.to_bytes()):
+                    if cmd := fin_command_of(m):
+                        answered.append(cmd[0])
+            node.session.put(c.KEY_PLANT_REPORT, b"{}")
+            report = c.NodeReport.decode(reports.recv().payload.to_bytes())
+    finally:
+        fsw.wait(timeout=30)
+    assert answered == [0, 10_000, 30_000, 40_000]  # time_usec of samples 0, 1, 3, 4
+    k = report.counters
+    assert k["dropped_duplicate_samples"] == 1
+    assert k["dropped_lost_samples"] == 1
+    assert k["dropped_out_of_order_samples"] == 1
+    assert k["dropped_bad_samples"] == 1
+    assert fsw.returncode == 0
+
+
+def test_plant_drops_stale_answers_and_waits_for_the_right_one(port):
+    plant = _start("plant_server.node", "--listen", tcp(port), "--max-time", "0.05",
+                   "--wait-for", c.NODE_FSW)
+    enc = Encoder()
+    try:
+        with Node(c.NODE_FSW, connect=[tcp(port)]) as node:
+            samples = node.inbox(c.KEY_IMU)
+            reports = node.inbox(c.KEY_PLANT_REPORT)
+            pub = node.publisher(c.KEY_FSW_MAVLINK)
+            node.announce()
+            seen = []
+            while len(seen) < 5:
+                s = c.ImuSample.decode(samples.recv().payload.to_bytes())
+                seen.append(s.seq)
+                t_us = s.t_ns // 1000
+                if s.seq >= 1:  # first an answer to the previous sample: must be ignored
+                    pub.put(enc.fin_command(t_us - 10_000, [0.1, 0.1], 0.17),
+                            attachment=c.stamp(s.t_ns, s.seq))
+                pub.put(enc.fin_command(t_us, [0.0, 0.0], 0.17),
+                        attachment=c.stamp(s.t_ns, s.seq))
+            report = c.NodeReport.decode(reports.recv().payload.to_bytes())
+    finally:
+        plant.wait(timeout=30)
+    assert seen == [0, 1, 2, 3, 4]
+    assert report.reason == "max_time"
+    assert report.counters["dropped_stale_answers"] == 4
+    assert report.counters["answers"] == 5
+    assert plant.returncode == 0
+
+
+def test_plant_gives_up_when_no_answer_comes(port, tmp_path):
+    sc = tmp_path / "impatient.toml"
+    from bridge.scenario import BUILTIN_DIR
+
+    text = (BUILTIN_DIR / "vanguard.toml").read_text().replace(
+        "answer_timeout_s = 5.0", "answer_timeout_s = 0.5")
+    for name in ("kerberos.eng", "vanguard_cd.csv"):
+        text = text.replace(f'"{name}"', f'"{(BUILTIN_DIR / name).as_posix()}"')
+    sc.write_text(text)
+    plant = _start("plant_server.node", "--scenario", str(sc), "--listen", tcp(port),
+                   "--wait-for", c.NODE_FSW)
+    with Node(c.NODE_FSW, connect=[tcp(port)]) as node:
+        node.announce()
+        out, _ = plant.communicate(timeout=30)  # never answers
+    assert plant.returncode == 1
+    assert "no fin command within 0.5 s" in out
+
+
+LISTENER = textwrap.dedent("""
+    import json, sys, time
+    from pymavlink import mavutil
+    conn = mavutil.mavlink_connection(sys.argv[1], dialect="common")
+    counts, deadline, last = {}, time.time() + 60, time.time()
+    while time.time() < deadline and time.time() - last < 3:
+        m = conn.recv_match(blocking=True, timeout=0.5)
+        if m is None:
+            continue
+        last = time.time()
+        counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+        if m.get_type() == "HEARTBEAT":
+            counts["heartbeat_type"] = m.type
+    print(json.dumps(counts))
+""")
+
+
+def test_bridge_forwards_mavlink_to_a_ground_station_peer(tmp_path, port):
+    udp = port + 7
+    listener = subprocess.Popen([sys.executable, "-c", LISTENER, f"udpin:127.0.0.1:{udp}"],
+                                stdout=subprocess.PIPE, text=True)
+    time.sleep(1.0)  # let it bind
+    run = arc_sitl("run", "--out", str(tmp_path), "--no-plot", "--port", str(port),
+                   "--gcs", f"udpout:127.0.0.1:{udp}")
+    out, _ = listener.communicate(timeout=90)
+    assert run.returncode == 0, run.stderr
+    counts = json.loads(out)
+    steps = json.loads((tmp_path / "summary.json").read_text())["control_steps"]
+    assert counts["ACTUATOR_OUTPUT_STATUS"] == steps  # loopback UDP: nothing lost
+    assert counts["SERVO_OUTPUT_RAW"] == steps
+    assert counts["HEARTBEAT"] >= 20
+    assert counts["heartbeat_type"] == 9  # MAV_TYPE_ROCKET
