@@ -45,7 +45,6 @@ class Plant:
         self.curve = read_eng(m.thrust_curve)
         drag = read_drag_table(sc.aero.drag_table)
         self.step_ns = sc.timing.physics_step_ns
-        self.dt_s = self.step_ns * 1e-9
         k = np.zeros(kn.N_PARAM)
         k[kn.K_WET], k[kn.K_DRY], k[kn.K_BURN] = v.wet_mass_kg, v.dry_mass_kg, m.burn_time_s
         k[kn.K_EXIT_AREA] = m.nozzle_exit_area_m2
@@ -82,7 +81,7 @@ class Plant:
         self.fin_cmd_rad = fin_cmd_rad
         fin = min(max(fin_cmd_rad, -self.max_fin_rad), self.max_fin_rad)
         self.fin_pos_rad = fin
-        kn.advance(self.y, self.t_ns * 1e-9, self.dt_s, steps, fin, self.k, self.curve_t,
+        kn.advance(self.y, self.t_ns, self.step_ns, steps, fin, self.k, self.curve_t,
                    self.curve_f, self.mach_tab, self.cd_tab, self.layers, self.out, self._scratch)
         self.t_ns += steps * self.step_ns
 

@@ -116,8 +116,11 @@ def derivs(t, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, dy, out):
 
 
 @njit(cache=True)
-def advance(y, t0, dt, steps, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, out, scratch):
-    """Integrate ``steps`` classical RK4 steps of ``dt`` from time ``t0`` holding ``fin``.
+def advance(y, t0_ns, step_ns, steps, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, out,
+            scratch):
+    """Integrate ``steps`` classical RK4 steps of ``step_ns`` from ``t0_ns`` holding ``fin``.
+    Time is kept in integer nanoseconds, so the result does not depend on how a flight is cut
+    into calls (ten calls of one step give the same bits as one call of ten).
     Updates y and out in place (out[O_APOGEE] keeps the highest altitude seen). ``scratch`` is
     a (5, N_STATE) work array, passed in so the hot loop allocates nothing."""
     n = y.shape[0]
@@ -126,9 +129,10 @@ def advance(y, t0, dt, steps, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers
     k3 = scratch[2]
     k4 = scratch[3]
     tmp = scratch[4]
+    dt = step_ns * 1e-9
     half = 0.5 * dt
     for i in range(steps):
-        t = t0 + i * dt
+        t = (t0_ns + i * step_ns) * 1e-9
         derivs(t, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, k1, out)
         for j in range(n):
             tmp[j] = y[j] + half * k1[j]
@@ -146,4 +150,5 @@ def advance(y, t0, dt, steps, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers
         if y[Y_H] > out[O_APOGEE]:
             out[O_APOGEE] = y[Y_H]
     # forces at the end point, for sensors and the log
-    derivs(t0 + steps * dt, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, k1, out)
+    t_end = (t0_ns + steps * step_ns) * 1e-9
+    derivs(t_end, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, k1, out)

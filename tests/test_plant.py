@@ -156,3 +156,12 @@ def test_kernel_integrates_the_same_roll_equation_as_the_first_order_model(vangu
     kn.derivs(10.0, y, delta, pl.k, pl.curve_t, pl.curve_f, pl.mach_tab, pl.cd_tab, pl.layers,
               dy, out)
     assert dy[kn.Y_P] == pytest.approx((gain * delta - 2.0) / tau, rel=1e-6)
+
+
+def test_trajectory_does_not_depend_on_how_the_flight_is_cut_into_steps(vanguard):
+    whole, pieces = Plant(vanguard), Plant(vanguard)
+    for _ in range(200):
+        whole.advance(0.05, 10)
+        for _ in range(10):
+            pieces.advance(0.05, 1)
+    assert whole.truth() == pieces.truth()
