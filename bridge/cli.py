@@ -18,6 +18,7 @@ from .summary import LogError, table
 
 
 def _run_parser(sub) -> None:
+    from flightsw.controller import ANTI_WINDUP_MODES
     from flightsw.presets import PRESETS
 
     p = sub.add_parser("run", help="fly one SITL flight and summarise it",
@@ -27,6 +28,8 @@ def _run_parser(sub) -> None:
                    help=f"built-in scenario ({', '.join(scn.builtin_names())}) or a TOML file")
     p.add_argument("--controller", default=None,
                    help=f"controller preset, default the scenario's ({', '.join(PRESETS)})")
+    p.add_argument("--anti-windup", choices=ANTI_WINDUP_MODES, default="conditional",
+                   help="integrator protection of the controller (none shows the windup)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
                    help="lockstep: as fast as the processes go, every sample answered; "
                         "realtime: paced by the wall clock")
@@ -66,7 +69,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(result, indent=2) if args.json else format_bench(result))
         return 0
     if args.command == "run":
-        opts = RunOptions(scenario=args.scenario, controller=args.controller, mode=args.mode,
+        opts = RunOptions(scenario=args.scenario, controller=args.controller,
+                          anti_windup=args.anti_windup, mode=args.mode,
                           in_process=args.in_process, until=args.until, imu_rate=args.imu_rate,
                           max_time=args.max_time,
                           out=args.out, port=args.port, mavlink_out=args.mavlink_out,

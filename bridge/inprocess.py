@@ -23,10 +23,10 @@ from .scenario import Scenario
 
 
 def fly(sc: Scenario, mcap_path: Path, controller: str | None = None,
-        metadata: dict[str, str] | None = None) -> None:
+        metadata: dict[str, str] | None = None, anti_windup: str = "conditional") -> None:
     t = sc.timing
     plant = Plant(sc)
-    cfg = make_config(sc, controller)
+    cfg = make_config(sc, controller, anti_windup)
     state = LoopState()
     steps = t.imu_period_ns // t.physics_step_ns
     rec = Recorder(mcap_path, metadata=metadata)

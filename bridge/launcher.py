@@ -33,6 +33,7 @@ class LaunchError(RuntimeError):
 class RunOptions:
     scenario: str = "vanguard"
     controller: str | None = None
+    anti_windup: str = "conditional"
     mode: str = "lockstep"
     in_process: bool = False
     until: str | None = None
@@ -98,6 +99,7 @@ def node_commands(sc_path: Path, opts: RunOptions, plant_port: int, fsw_port: in
                 "--wait-for", c.NODE_BRIDGE]
     if opts.controller:
         fsw += ["--controller", opts.controller]
+    fsw += ["--anti-windup", opts.anti_windup]
     bridge = py + ["bridge.node", "--out", str(mcap), "--connect", plant_ep,
                    "--connect", fsw_ep]
     for k, v in meta.items():
@@ -212,10 +214,11 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
     out.mkdir(parents=True, exist_ok=True)
     mode = opts.mode + (" in-process" if opts.in_process else "")
     meta = {"scenario": sc.name, "controller": controller, "mode": mode,
+            "anti_windup": opts.anti_windup,
             "scenario_file": sc.source.name}
     mcap = out / "flight.mcap"
     if opts.in_process:
-        inprocess.fly(sc, mcap, opts.controller, meta)
+        inprocess.fly(sc, mcap, opts.controller, meta, anti_windup=opts.anti_windup)
         processes = {"arc-sitl": {"pid": os.getpid(), "exit_code": 0}}
     else:
         processes = run_processes(sc, opts, out, meta)

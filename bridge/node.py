@@ -119,6 +119,12 @@ class Bridge:
             self.forward.close()
 
 
+def _key_value(text: str) -> str:
+    if "=" not in text or text.startswith("="):
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    return text
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="arc-bridge", description=__doc__.splitlines()[0])
     p.add_argument("--out", required=True, help="MCAP file to write")
@@ -131,7 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--nice", type=int, default=10,
                    help="lower this process's CPU priority by this much (default 10): the "
                         "recorder must keep up, not compete with the control loop")
-    p.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE",
+    p.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE", type=_key_value,
                    help="run metadata to store in the MCAP file (repeatable)")
     add_link_args(p)
     return p
@@ -140,7 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     Signals.block()
     args = build_parser().parse_args(argv)
-    meta = dict(kv.split("=", 1) for kv in args.meta if "=" in kv)
+    meta = dict(kv.split("=", 1) for kv in args.meta)
     expect = args.expect or [c.NODE_PLANT, c.NODE_FSW]
     if args.nice:
         os.nice(args.nice)
@@ -162,6 +168,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"arc-bridge: {exc}", file=sys.stderr)
             return 2
         Signals(lambda sig: bridge.interrupt(f"error: stopped by signal {sig}"))
+        try:
+            node.wait_for(args.wait_for, args.startup_timeout)
+        except LinkError as exc:
+            recorder.close()
+            print(f"arc-bridge: {exc}", file=sys.stderr)
+            return 3
         node.announce()
         t0 = time.perf_counter()
         reason = "error"

@@ -35,7 +35,17 @@ N_OUT = 8
 G = G0
 
 
-@njit(cache=True)
+def _jit(fn):
+    """Compile with numba, caching the machine code beside this file (or wherever numba's
+    cache locators find room). Where no cache can be written, compile on every start instead
+    of failing: a few seconds of start-up, the same code."""
+    try:
+        return njit(cache=True)(fn)
+    except RuntimeError:  # "cannot cache function ...: no locator available"
+        return njit(cache=False)(fn)
+
+
+@_jit
 def interp(xs, ys, x):
     """Linear interpolation, held constant beyond the ends (xs increasing)."""
     n = xs.shape[0]
@@ -53,7 +63,7 @@ def interp(xs, ys, x):
     return ys[lo] + (ys[hi] - ys[lo]) * (x - xs[lo]) / (xs[hi] - xs[lo])
 
 
-@njit(cache=True)
+@_jit
 def air(h_m, layers):
     """ISA pressure [Pa], density [kg/m^3], speed of sound [m/s] at geometric altitude h_m.
     ``layers`` rows: base geopotential altitude, lapse rate, base temperature, base pressure."""
@@ -73,7 +83,7 @@ def air(h_m, layers):
     return p, p / (R_AIR * t), math.sqrt(GAMMA_AIR * R_AIR * t)
 
 
-@njit(cache=True)
+@_jit
 def derivs(t, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, dy, out):
     """Fill dy with dy/dt at time t; fill out with the forces behind it."""
     frac = min(max(t / k[K_BURN], 0.0), 1.0)
@@ -115,7 +125,7 @@ def derivs(t, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, dy, out):
     out[O_MACH] = mach
 
 
-@njit(cache=True)
+@_jit
 def advance(y, t0_ns, step_ns, steps, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, out,
             scratch):
     """Integrate ``steps`` classical RK4 steps of ``step_ns`` from ``t0_ns`` holding ``fin``.

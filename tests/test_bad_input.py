@@ -16,6 +16,7 @@ import pytest
 from bridge import contract as c
 from bridge.scenario import BUILTIN_DIR
 from bridge.summary import summarize
+from bridge.zenoh_link import Node
 
 from sitl_helpers import ROOT, arc_sitl, read_messages
 
@@ -91,6 +92,20 @@ def _pids_with(*needles: str) -> list[int]:
     return pids
 
 
+def _wait_for_flight_time(port: int, seconds: float) -> None:
+    """Listen to the plant's IMU stream until the flight has lasted ``seconds``."""
+    with Node("observer", connect=[f"tcp/127.0.0.1:{port}"]) as node:
+        imu = node.inbox(c.KEY_IMU)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            msg = imu.try_recv()
+            if msg is None:
+                time.sleep(0.01)
+            elif c.ImuSample.decode(msg.payload.to_bytes()).t_ns >= seconds * 1e9:
+                return
+    raise AssertionError("the flight never got going")
+
+
 def test_a_child_that_dies_ends_the_run_and_the_log_stays_readable(tmp_path, port):
     out = tmp_path / "run"
     launcher = subprocess.Popen(
@@ -104,7 +119,7 @@ def test_a_child_that_dies_ends_the_run_and_the_log_stays_readable(tmp_path, por
             victim = _pids_with("flightsw.node", f"127.0.0.1:{port + 1}")
             time.sleep(0.1)
         assert victim, "flightsw never started"
-        time.sleep(3.0)  # start-up (imports, Zenoh) and a second or more of flight
+        _wait_for_flight_time(port, seconds=1.0)
         os.kill(victim[0], signal.SIGKILL)
         _, err = launcher.communicate(timeout=60)
     finally:

@@ -1,0 +1,26 @@
+# One image for the three SITL processes: plant-server, flightsw and arc-bridge.
+# The build context is the repository root:
+#   docker build -f docker/Dockerfile -t arc-sitl .
+FROM python:3.11-slim
+
+ENV PYTHONUNBUFFERED=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    NUMBA_CACHE_DIR=/tmp/numba-cache
+
+# Only what the package needs, so local runs/ and caches never end up in the image.
+WORKDIR /opt/arc-sitl
+COPY pyproject.toml README.md ./
+COPY bridge ./bridge
+COPY flightsw ./flightsw
+COPY plant_server ./plant_server
+
+RUN pip install --no-cache-dir . \
+    && useradd --create-home --uid 10001 --shell /usr/sbin/nologin arc \
+    && mkdir /runs \
+    && chown arc:arc /runs
+
+USER arc
+WORKDIR /runs
+
+# docker/compose.yaml gives each service its own command; this default only prints usage.
+CMD ["arc-sitl", "--help"]

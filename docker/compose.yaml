@@ -1,0 +1,87 @@
+# plant-server, flightsw and arc-bridge in three containers, wired as `arc-sitl run` wires them
+# on loopback (see bridge/launcher.py):
+#
+#   plant-server  listens  tcp/0.0.0.0:7447
+#   flightsw      listens  tcp/0.0.0.0:7448, connects to plant-server:7447
+#   arc-bridge    connects to plant-server:7447 and flightsw:7448
+#
+# Start-up order is enforced by liveliness tokens (--wait-for); depends_on only makes sure a
+# container's hostname resolves before a peer connects to it. Every process exits on its own
+# when the flight ends. The log is written to the named volume "runs" at /runs/flight.mcap.
+#
+#   docker compose -f docker/compose.yaml up --build
+
+name: arc-sitl
+
+x-node: &node
+  build:
+    context: ..
+    dockerfile: docker/Dockerfile
+  image: arc-sitl:latest
+  restart: "no"
+  networks: [sitl]
+
+services:
+  plant-server:
+    <<: *node
+    command:
+      - plant-server
+      - --scenario
+      - vanguard
+      - --mode
+      - lockstep
+      - --listen
+      - tcp/0.0.0.0:7447
+      - --wait-for
+      - flightsw
+      - --wait-for
+      - arc-bridge
+
+  flightsw:
+    <<: *node
+    depends_on: [plant-server]
+    command:
+      - flightsw
+      - --scenario
+      - vanguard
+      - --mode
+      - lockstep
+      - --anti-windup
+      - conditional
+      - --listen
+      - tcp/0.0.0.0:7448
+      - --connect
+      - tcp/plant-server:7447
+      - --wait-for
+      - arc-bridge
+
+  arc-bridge:
+    <<: *node
+    depends_on: [plant-server, flightsw]
+    volumes:
+      - runs:/runs
+    command:
+      - arc-bridge
+      - --out
+      - /runs/flight.mcap
+      - --connect
+      - tcp/plant-server:7447
+      - --connect
+      - tcp/flightsw:7448
+      - --meta
+      - scenario=vanguard
+      - --meta
+      - controller=pi-vanguard
+      - --meta
+      - mode=lockstep
+      - --meta
+      - anti_windup=conditional
+      - --meta
+      - scenario_file=vanguard.toml
+
+networks:
+  sitl:
+    internal: true  # the nodes talk only to each other
+
+volumes:
+  runs:

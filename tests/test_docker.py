@@ -1,0 +1,411 @@
+"""Static checks of ``docker/``: no Docker engine is needed.
+
+The compose services must run the nodes' own console scripts with flags their parsers accept,
+wired as ``arc-sitl run`` wires them (``bridge/launcher.py``); only the hosts differ. The image
+must install the project and may only point at declared console scripts.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import re
+import shlex
+import sys
+import tomllib
+from pathlib import Path, PurePosixPath
+
+import pytest
+import yaml
+
+from bridge import contract as c
+from bridge import launcher
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCKER = ROOT / "docker"
+COMPOSE = DOCKER / "compose.yaml"
+DOCKERFILE = DOCKER / "Dockerfile"
+
+NODES = (c.NODE_PLANT, c.NODE_FSW, c.NODE_BRIDGE)
+PLANT_PORT, FSW_PORT = 7447, 7448
+LISTEN_HOST = "0.0.0.0"
+
+
+# --- helpers ---------------------------------------------------------------------------------
+
+
+def load_pyproject() -> dict:
+    return tomllib.loads((ROOT / "pyproject.toml").read_text())
+
+
+def parse_node_args(module: str, argv: list[str]):
+    """Parse argv with the node's own parser; fail (not exit) on a flag it does not know."""
+    parser = importlib.import_module(module).build_parser()
+    try:
+        return parser.parse_args(argv)
+    except SystemExit:
+        pytest.fail(f"{module}.build_parser() rejects {argv}")
+
+
+def flag_names(argv: list[str]) -> set[str]:
+    return {a.split("=", 1)[0] for a in argv if a.startswith("--")}
+
+
+def split_endpoint(endpoint: str) -> tuple[str, str, int]:
+    proto, _, rest = endpoint.partition("/")
+    host, _, port = rest.rpartition(":")
+    return proto, host, int(port)
+
+
+def dockerfile_instructions(text: str) -> list[tuple[str, str]]:
+    """(INSTRUCTION, arguments) pairs, continuation lines joined, comments dropped."""
+    out: list[tuple[str, str]] = []
+    pending = ""
+    for raw in text.splitlines():
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        if line.endswith("\\"):
+            pending += line[:-1] + " "
+            continue
+        line = pending + line
+        pending = ""
+        word, _, args = line.partition(" ")
+        out.append((word.upper(), args.strip()))
+    if pending:
+        word, _, args = pending.strip().partition(" ")
+        out.append((word.upper(), args.strip()))
+    return out
+
+
+def final_stage(instructions: list[tuple[str, str]]) -> list[tuple[str, str]]:
+    starts = [i for i, (word, _) in enumerate(instructions) if word == "FROM"]
+    assert starts, "the Dockerfile has no FROM"
+    return instructions[starts[-1]:]
+
+
+def exec_or_shell_words(args: str) -> list[str]:
+    if args.startswith("["):
+        return json.loads(args)
+    return shlex.split(args)
+
+
+def without_options(args: str) -> list[str]:
+    """Words of a COPY/RUN/FROM line without its leading --options (--chown=..., --from=...)."""
+    words = shlex.split(args)
+    while words and words[0].startswith("--"):
+        words.pop(0)
+    return words
+
+
+# --- fixtures --------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def compose() -> dict:
+    return yaml.safe_load(COMPOSE.read_text())
+
+
+@pytest.fixture(scope="module")
+def services(compose) -> dict:
+    return compose["services"]
+
+
+@pytest.fixture(scope="module")
+def scripts() -> dict[str, str]:
+    return load_pyproject()["project"]["scripts"]
+
+
+@pytest.fixture(scope="module")
+def commands(services) -> dict[str, list[str]]:
+    cmds = {}
+    for name in NODES:
+        cmd = services[name]["command"]
+        cmds[name] = shlex.split(cmd) if isinstance(cmd, str) else cmd
+    return cmds
+
+
+@pytest.fixture(scope="module")
+def launch(tmp_path_factory):
+    """What ``arc-sitl run`` (vanguard, lockstep) would hand the processes: the real
+    ``launcher.run`` is stopped just before it starts them, so its metadata is the real one."""
+    seen = {}
+
+    class Captured(Exception):
+        pass
+
+    def capture(sc, opts, out, meta):
+        seen.update(sc=sc, opts=opts, out=out, meta=meta)
+        raise Captured
+
+    opts = launcher.RunOptions(scenario="vanguard", mode="lockstep",
+                               out=tmp_path_factory.mktemp("run"), plot=False)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(launcher, "run_processes", capture)
+        with pytest.raises(Captured):
+            launcher.run(opts)
+    cmds = launcher.node_commands(seen["sc"].source, seen["opts"], PLANT_PORT, FSW_PORT,
+                                  seen["out"] / "flight.mcap", seen["meta"])
+    return {"cmds": cmds, "meta": seen["meta"], "sc": seen["sc"]}
+
+
+@pytest.fixture(scope="module")
+def launcher_modules(launch) -> dict[str, str]:
+    """Node name -> the module the launcher runs with ``python -m``."""
+    mods = {}
+    for name, cmd in launch["cmds"].items():
+        assert cmd[:2] == [sys.executable, "-m"], cmd
+        mods[name] = cmd[2]
+    return mods
+
+
+@pytest.fixture(scope="module")
+def compose_args(commands, launcher_modules) -> dict:
+    """Parsed service commands. Unknown flags are left to the parser test, so one bad flag
+    fails that test instead of every test that reads the wiring."""
+    return {name: importlib.import_module(launcher_modules[name]).build_parser()
+            .parse_known_args(commands[name][1:])[0] for name in NODES}
+
+
+@pytest.fixture(scope="module")
+def launcher_args(launch, launcher_modules) -> dict:
+    return {name: parse_node_args(launcher_modules[name], launch["cmds"][name][3:])
+            for name in NODES}
+
+
+@pytest.fixture(scope="module")
+def stage() -> list[tuple[str, str]]:
+    return final_stage(dockerfile_instructions(DOCKERFILE.read_text()))
+
+
+# --- compose: services and commands ----------------------------------------------------------
+
+
+def test_compose_defines_exactly_the_three_node_services(services):
+    assert set(services) == set(NODES)
+
+
+@pytest.mark.parametrize("name", NODES)
+def test_command_arguments_are_all_strings(commands, name):
+    # An unquoted YAML value such as 7447 or "no" would not be a string.
+    assert commands[name], f"{name} has an empty command"
+    assert all(isinstance(a, str) for a in commands[name]), commands[name]
+
+
+@pytest.mark.parametrize("name", NODES)
+def test_service_runs_the_console_script_of_its_node(commands, scripts, launcher_modules, name):
+    script = commands[name][0]
+    assert script == name, f"service {name} runs {script}"
+    assert script in scripts, f"{script} is not declared in [project.scripts]"
+    module = scripts[script].partition(":")[0]
+    assert module == launcher_modules[name], (
+        f"{script} runs {module}, the launcher runs {launcher_modules[name]}")
+
+
+@pytest.mark.parametrize("name", NODES)
+def test_command_is_accepted_by_the_node_parser(commands, launcher_modules, name):
+    args = parse_node_args(launcher_modules[name], commands[name][1:])
+    assert args is not None
+
+
+def test_node_parser_check_rejects_an_unknown_flag():
+    with pytest.raises(pytest.fail.Exception):
+        parse_node_args("plant_server.node", ["--no-such-flag"])
+
+
+@pytest.mark.parametrize("name", NODES)
+def test_service_passes_the_same_flags_as_the_launcher(commands, launch, name):
+    assert flag_names(commands[name][1:]) == flag_names(launch["cmds"][name][3:])
+
+
+@pytest.mark.parametrize("name", NODES)
+def test_wait_for_and_mode_match_the_launcher(compose_args, launcher_args, name):
+    ours, theirs = compose_args[name], launcher_args[name]
+    assert sorted(ours.wait_for) == sorted(theirs.wait_for)
+    assert getattr(ours, "mode", None) == getattr(theirs, "mode", None)
+
+
+def test_plant_and_flight_software_fly_the_launcher_scenario(compose_args, launch):
+    from bridge import scenario as scn
+
+    plant, fsw = compose_args[c.NODE_PLANT], compose_args[c.NODE_FSW]
+    assert plant.scenario == fsw.scenario
+    assert scn.load(plant.scenario).source == launch["sc"].source
+
+
+def test_bridge_metadata_matches_what_the_launcher_records(compose_args, launch):
+    meta = dict(kv.split("=", 1) for kv in compose_args[c.NODE_BRIDGE].meta)
+    assert meta == launch["meta"]
+
+
+# --- compose: wiring -------------------------------------------------------------------------
+
+
+def test_endpoints_form_the_launcher_topology(compose_args):
+    plant, fsw, bridge = (compose_args[n] for n in NODES)
+    assert plant.listen == [f"tcp/{LISTEN_HOST}:{PLANT_PORT}"]
+    assert plant.connect == []
+    assert fsw.listen == [f"tcp/{LISTEN_HOST}:{FSW_PORT}"]
+    assert fsw.connect == [f"tcp/{c.NODE_PLANT}:{PLANT_PORT}"]
+    assert bridge.listen == []
+    assert sorted(bridge.connect) == sorted([f"tcp/{c.NODE_PLANT}:{PLANT_PORT}",
+                                             f"tcp/{c.NODE_FSW}:{FSW_PORT}"])
+
+
+@pytest.mark.parametrize("name", NODES)
+def test_ports_and_protocols_are_the_launcher_ones(compose_args, launcher_args, name):
+    def ports(endpoints):
+        return sorted((proto, port) for proto, _, port in map(split_endpoint, endpoints))
+
+    ours, theirs = compose_args[name], launcher_args[name]
+    assert ports(ours.listen) == ports(theirs.listen)
+    assert ports(ours.connect) == ports(theirs.connect)
+
+
+@pytest.mark.parametrize("name", NODES)
+def test_services_listen_on_all_interfaces(compose_args, name):
+    for endpoint in compose_args[name].listen:
+        assert split_endpoint(endpoint)[1] == LISTEN_HOST, endpoint
+
+
+@pytest.mark.parametrize("name", NODES)
+def test_connect_hosts_are_the_services_listening_on_those_ports(compose_args, name):
+    listeners = {split_endpoint(ep)[2]: node
+                 for node in NODES for ep in compose_args[node].listen}
+    for endpoint in compose_args[name].connect:
+        _, host, port = split_endpoint(endpoint)
+        assert port in listeners, f"{name} connects to {endpoint}, where nothing listens"
+        assert host == listeners[port], f"{name} connects to {endpoint}, {listeners[port]} " \
+                                        f"listens on {port}"
+        assert host != name, f"{name} connects to itself"
+
+
+def test_peers_start_after_the_services_they_connect_to(compose_args, services):
+    for name in NODES:
+        hosts = {split_endpoint(ep)[1] for ep in compose_args[name].connect}
+        depends = services[name].get("depends_on", [])
+        assert hosts <= set(depends), f"{name} connects to {hosts}, depends on {depends}"
+
+
+def test_services_share_a_network(services):
+    nets = [set(services[n].get("networks", ["default"])) for n in NODES]
+    assert set.intersection(*nets), nets
+
+
+@pytest.mark.parametrize("name", NODES)
+def test_services_do_not_restart_after_the_flight(services, name):
+    assert services[name].get("restart") == "no"
+
+
+def test_bridge_writes_its_log_into_a_mounted_volume(compose, compose_args):
+    out = PurePosixPath(compose_args[c.NODE_BRIDGE].out)
+    assert out.is_absolute(), out
+    mounts = {}
+    for vol in compose["services"][c.NODE_BRIDGE].get("volumes", []):
+        if isinstance(vol, str):
+            source, target = vol.split(":")[:2]
+        else:
+            source, target = vol.get("source"), vol["target"]
+        mounts[PurePosixPath(target)] = source
+    assert out.parent in mounts, f"{out} is not inside any of {list(mounts)}"
+    source = mounts[out.parent]
+    if not source.startswith((".", "/", "~")):  # a named volume must be declared
+        assert source in (compose.get("volumes") or {}), f"volume {source} is not declared"
+
+
+@pytest.mark.parametrize("name", NODES)
+def test_services_build_the_image_from_the_repository_root(services, name):
+    build = services[name]["build"]
+    assert (DOCKER / build["context"]).resolve() == ROOT
+    assert (DOCKER / build["context"] / build["dockerfile"]).resolve() == DOCKERFILE
+
+
+# --- Dockerfile ------------------------------------------------------------------------------
+
+
+def test_dockerfile_base_image_is_python_3_11(stage):
+    image = without_options(stage[0][1])[0]
+    assert re.fullmatch(r"python:3\.11(\.\d+)?(-[\w.]+)?", image), image
+
+
+def test_dockerfile_copies_the_project_and_pip_installs_it(stage):
+    copied: dict[PurePosixPath, str] = {}  # path in the image -> repository path copied there
+    workdir = PurePosixPath("/")
+    target = None
+    for word, args in stage:
+        if word == "WORKDIR":
+            workdir = workdir / args
+        elif word in ("COPY", "ADD") and "--from" not in args:
+            *sources, dest = without_options(args)
+            for src in sources:
+                src_path = PurePosixPath(src)
+                into_dir = len(sources) > 1 or dest.endswith("/")
+                if (ROOT / src).is_dir():  # a directory's contents land in dest
+                    copied[workdir / dest] = str(src_path)
+                else:
+                    copied[workdir / dest / src_path.name if into_dir
+                           else workdir / dest] = str(src_path)
+        elif word == "RUN" and re.search(r"\bpip3? install\b", args):
+            rest = re.split(r"\bpip3? install\b", args, maxsplit=1)[1]
+            words = shlex.split(re.split(r"&&|;", rest)[0])
+            positional = [w for w in words if not w.startswith("-")]
+            assert positional, f"pip install with nothing to install: {args}"
+            target = workdir / positional[0]
+    assert target is not None, "no RUN pip install in the final stage"
+
+    pyproject = load_pyproject()
+    found = pyproject["tool"]["setuptools"]["packages"]["find"]["include"]
+    packages = [p.rstrip("*") for p in found]
+    readme = pyproject["project"].get("readme")
+    readme = [readme] if isinstance(readme, str) else [readme["file"]] if readme else []
+    for part in ["pyproject.toml", *readme, *packages]:
+        assert (ROOT / part).exists(), part
+        inside = copied.get(target) == "." or copied.get(target / part) == part
+        assert inside, f"{part} is not copied to {target}, where pip installs from"
+
+
+def test_dockerfile_runs_as_an_unprivileged_user(stage):
+    users = [args.split(":")[0] for word, args in stage if word == "USER"]
+    assert users, "no USER: the processes would run as root"
+    user = users[-1]
+    assert user not in ("root", "0")
+    if not user.isdigit():
+        runs = " ".join(args for word, args in stage if word == "RUN")
+        assert re.search(rf"\b(useradd|adduser)\b[^&;]*\s{re.escape(user)}(\s|$)", runs), \
+            f"user {user} is never created"
+
+
+def test_dockerfile_prepares_the_log_folder_for_its_user(stage, compose_args):
+    folder = str(PurePosixPath(compose_args[c.NODE_BRIDGE].out).parent)
+    user = [args.split(":")[0] for word, args in stage if word == "USER"][-1]
+    runs = " ".join(args for word, args in stage if word == "RUN")
+    assert re.search(rf"\bmkdir\b[^&;]*\s{re.escape(folder)}(\s|$)", runs), \
+        f"{folder} is not created"
+    assert re.search(rf"\bchown\s+(-\S+\s+)*{re.escape(user)}(:\S+)?\s[^&;]*"
+                     rf"{re.escape(folder)}(\s|$)", runs), f"{folder} is not given to {user}"
+
+
+def test_dockerfile_default_command_is_a_declared_console_script(stage, scripts):
+    entry = [exec_or_shell_words(a) for w, a in stage if w == "ENTRYPOINT"]
+    cmd = [exec_or_shell_words(a) for w, a in stage if w == "CMD"]
+    program = entry[-1] if entry else cmd[-1] if cmd else None
+    if program is not None:
+        assert program[0] in scripts, f"{program[0]} is not declared in [project.scripts]"
+
+
+def test_dockerfile_entrypoint_does_not_prefix_the_compose_commands(stage, services):
+    # compose's command replaces CMD only; an ENTRYPOINT would run in front of it.
+    if any(word == "ENTRYPOINT" for word, _ in stage):
+        for name in NODES:
+            assert "entrypoint" in services[name], f"{name} would run behind the ENTRYPOINT"
+
+
+def test_dockerfile_gives_numba_a_cache_its_user_can_write(stage):
+    # The plant's kernel is compiled with njit(cache=True): numba refuses to import it when it
+    # finds no writable cache, and site-packages belongs to root.
+    env = {}
+    for word, args in stage:
+        if word == "ENV":
+            env.update(w.split("=", 1) for w in shlex.split(args) if "=" in w)
+    assert "NUMBA_CACHE_DIR" in env, "NUMBA_CACHE_DIR is not set"
+    assert PurePosixPath(env["NUMBA_CACHE_DIR"]).parts[:2] == ("/", "tmp"), env["NUMBA_CACHE_DIR"]
