@@ -34,6 +34,7 @@ KEY_ROOT = "arc"
 KEY_ALL = "arc/**"
 KEY_IMU = "arc/plant/imu"  # ImuSample, plant -> flight software
 KEY_TRUTH = "arc/plant/truth"  # VehicleTruth, plant -> recorder (never read by flight software)
+KEY_FAULT = "arc/plant/fault"  # FaultEvent, when an injected fault starts or ends
 KEY_PLANT_REPORT = "arc/plant/report"  # NodeReport, sent once when the plant ends the flight
 KEY_FSW_MAVLINK = "arc/fsw/mavlink"  # raw MAVLink 2 frames, flight software -> plant, bridge
 KEY_FSW_CONTROL = "arc/fsw/control"  # ControlInfo, what the controller computed each step
@@ -190,12 +191,16 @@ def _from_wire(cls: type, obj: Any):
 
 
 class ImuSample(Message, frozen=True):
-    """One IMU sample as the flight computer's sensors would deliver it."""
+    """One IMU sample as the flight computer's sensors deliver it: in the sensors' own axes
+    and units (scenario ``[sensors.*]``), not the body frame. Turning it into a body roll rate
+    is the flight software's job (``flightsw.core``)."""
 
     seq: Annotated[int, _doc("sample counter, +1 per sample")]
     t_ns: Annotated[int, _doc("simulated time of the sample [ns]")]
-    gyro_rad_s: Annotated[Vec3, _doc("body rates p, q, r, FRD body frame [rad/s]")]
-    accel_m_s2: Annotated[Vec3, _doc("specific force, FRD body frame [m/s^2]")]
+    gyro: Annotated[Vec3, _doc("angular rate, sensor axes, in the gyro's unit "
+                               "(rad/s or deg/s, scenario [sensors.gyro])")]
+    accel: Annotated[Vec3, _doc("specific force, sensor axes, in the accelerometer's unit "
+                                "(m/s^2 or g)")]
     baro_alt_m: Annotated[float, _doc("barometric altitude above the launch site [m]")]
 
 
@@ -236,6 +241,19 @@ class ControlInfo(Message, frozen=True):
     saturated: Annotated[bool, _doc("true when the command was limited")]
 
 
+class FaultEvent(Message, frozen=True):
+    """An injected fault starting or ending (plant fault injection)."""
+
+    seq: int
+    t_ns: Annotated[int, _doc("simulated time the fault took effect [ns]")]
+    target: Annotated[str, _doc("gyro, imu or servo")]
+    kind: Annotated[str, _doc("off, stuck, noise, nan, delay, drop, jam, slow")]
+    phase: Annotated[str, _doc("start or end")]
+    start_s: float
+    duration_s: Annotated[float, _doc("0: to the end of the flight")]
+    value: float
+
+
 class NodeReport(Message, frozen=True):
     """A process's own account of its run, sent once at the end."""
 
@@ -260,6 +278,7 @@ class NodeReport(Message, frozen=True):
 JSON_TOPICS: dict[str, type[Message]] = {
     KEY_IMU: ImuSample,
     KEY_TRUTH: VehicleTruth,
+    KEY_FAULT: FaultEvent,
     KEY_PLANT_REPORT: NodeReport,
     KEY_FSW_CONTROL: ControlInfo,
     KEY_FSW_REPORT: NodeReport,

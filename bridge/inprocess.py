@@ -36,11 +36,14 @@ def fly(sc: Scenario, mcap_path: Path, controller: str | None = None,
     t_wall = time.perf_counter()
     try:
         while True:
+            for ev in plant.update_faults():
+                write(c.KEY_FAULT, ev.t_ns, ev.encode())
             sample = plant.imu_sample()
-            write(c.KEY_IMU, sample.t_ns, sample.encode())
+            if sample is not None:
+                write(c.KEY_IMU, sample.t_ns, sample.encode())
             truth = plant.truth()
             write(c.KEY_TRUTH, truth.t_ns, truth.encode())
-            if is_control_sample(cfg, sample):
+            if sample is not None and is_control_sample(cfg, sample):
                 state, fin, info = control_step(cfg, state, sample)
                 write(c.KEY_FSW_CONTROL, info.t_ns, info.encode())
             plant.advance(fin, steps)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -98,11 +98,103 @@ class Fins:
 
 
 @dataclass(frozen=True)
+class RollTransferFunction:
+    """The roll channel as an identified transfer function instead of physics: roll rate
+    [rad/s] = num(s)/den(s) * (fin + disturbance) / input_unit (coefficients in descending
+    powers of s). The thesis's KSP rocket: -2.4 / ((2.25 s + 1)(0.4 s + 1)) per 10 deg."""
+
+    num: list[float]
+    den: list[float]
+    input_unit_deg: float  # the fin deflection that the transfer function's unit input means
+    disturbance_deg: float = 0.0  # constant moment, as the fin deflection it equals
+    initial_roll_rate_rad_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Atmosphere:
+    model: str = "isa"  # "isa" (ISO 2533) or "exponential" (rho0 exp(-h / H), KSP's)
+    rho0_kg_m3: float = 1.225
+    scale_height_m: float = 7000.0
+    p0_pa: float = 101_325.0
+    speed_of_sound_m_s: float = 340.29  # exponential model only
+
+
+AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
+
+
+@dataclass(frozen=True)
+class InertialSensor:
+    """A gyroscope or accelerometer as mounted on the vehicle. Values in the sensor's unit."""
+
+    unit: str  # gyro: "rad/s" or "deg/s"; accelerometer: "m/s^2" or "g"
+    axes: list[str] = ("+x", "+y", "+z")  # body axis (and sign) each sensor axis measures
+    noise_std: float = 0.0  # white noise, one sigma per sample
+    bias: float = 0.0  # constant offset on every axis
+    scale_error: float = 0.0  # reading = (1 + scale_error) * true
+    resolution: float = 0.0  # quantisation step (LSB); 0: none
+    range: float = 0.0  # saturation, +-range; 0: none
+    delay_s: float = 0.0  # reading is this old (a whole number of IMU periods)
+
+
+@dataclass(frozen=True)
+class Barometer:
+    noise_std_m: float = 0.0
+    bias_m: float = 0.0
+    resolution_m: float = 0.0
+    delay_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Sensors:
+    seed: int = 1  # every noise source draws from generators seeded from this
+    gyro: InertialSensor = InertialSensor(unit="rad/s")
+    accel: InertialSensor = InertialSensor(unit="m/s^2")
+    baro: Barometer = Barometer()
+
+
+@dataclass(frozen=True)
+class Servo:
+    """A position servo per fin (the Vanguard flies Waveshare ST3215 serial-bus servos)."""
+
+    model: str = "ideal"  # "ideal": the fin is where it is commanded
+    steps_per_turn: int = 4096  # position resolution of the target
+    max_rate_deg_s: float = 0.0  # speed limit; 0: none
+    time_constant_s: float = 0.0  # first-order response lag; 0: none
+    deadband_steps: int = 0  # the servo does not move for an error below this
+
+
+FAULT_KINDS = {
+    "gyro": ("off", "stuck", "noise", "nan", "delay"),
+    "imu": ("drop",),
+    "servo": ("jam", "slow"),
+}
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A fault injected at ``start_s`` for ``duration_s`` (0: to the end of the flight).
+    ``value``: noise sigma [gyro unit] for gyro:noise, extra delay [s] for gyro:delay, rate
+    factor for servo:slow; unused otherwise."""
+
+    target: str
+    kind: str
+    start_s: float
+    duration_s: float = 0.0
+    value: float = 0.0
+
+    @property
+    def label(self) -> str:
+        return f"{self.target}:{self.kind}"
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     preset: str  # name of a preset in flightsw.presets
     reference_rad_s: float  # roll-rate set point
     sign: int  # sign correction applied to the controller output (-1 on the thesis vehicles)
     max_deflection_deg: float  # output saturation
+    gyro_unit: str = "rad/s"  # what the flight software believes its gyro reports
+    gyro_roll_axis: str = "+x"  # the sensor axis (and sign) that reads the body roll rate
 
 
 @dataclass(frozen=True)
@@ -114,9 +206,14 @@ class Scenario:
     vehicle: Vehicle
     motor: Motor
     aero: Aero
-    roll: Roll
     fins: Fins
     controller: ControllerConfig
+    roll: Roll | None = None  # exactly one of roll and roll_tf
+    roll_tf: RollTransferFunction | None = None
+    atmosphere: Atmosphere = Atmosphere()
+    sensors: Sensors = Sensors()
+    servo: Servo = Servo()
+    faults: tuple[Fault, ...] = ()
 
 
 _SECTIONS: dict[str, type] = {
@@ -124,9 +221,14 @@ _SECTIONS: dict[str, type] = {
     "vehicle": Vehicle,
     "motor": Motor,
     "aero": Aero,
-    "roll": Roll,
     "fins": Fins,
     "controller": ControllerConfig,
+}
+_OPTIONAL: dict[str, type] = {
+    "roll": Roll,
+    "roll_tf": RollTransferFunction,
+    "atmosphere": Atmosphere,
+    "servo": Servo,
 }
 
 
@@ -183,11 +285,20 @@ def _convert(path: Path, section: str, name: str, typ: Any, raw: Any) -> Any:
         if not p.is_file():
             raise ScenarioError(f"{where}: file not found: {raw}")
         return p
+    if typ in ("list[float]",):
+        if not isinstance(raw, list) or not raw:
+            raise ScenarioError(f"{where}: expected a list of numbers, got {raw!r}")
+        return [_convert(path, section, f"{name}[{i}]", float, x) for i, x in enumerate(raw)]
+    if typ in ("list[str]",):
+        if not isinstance(raw, list) or not all(isinstance(x, str) for x in raw):
+            raise ScenarioError(f"{where}: expected a list of strings, got {raw!r}")
+        return list(raw)
     raise AssertionError(f"unhandled field type {typ!r}")
 
 
-def _section(path: Path, data: dict[str, Any], section: str, cls: type) -> Any:
-    raw = data.get(section)
+def _section(path: Path, data: dict[str, Any], section: str, cls: type,
+             raw: Any = None) -> Any:
+    raw = data.get(section) if raw is None else raw
     if raw is None:
         raise ScenarioError(f"{path.name}: missing section [{section}]")
     if not isinstance(raw, dict):
@@ -199,9 +310,39 @@ def _section(path: Path, data: dict[str, Any], section: str, cls: type) -> Any:
     values = {}
     for f in fields(cls):
         if f.name not in raw:
-            raise ScenarioError(f"{path.name}: [{section}] missing field '{f.name}'")
+            if f.default is MISSING:
+                raise ScenarioError(f"{path.name}: [{section}] missing field '{f.name}'")
+            continue
         values[f.name] = _convert(path, section, f.name, f.type, raw[f.name])
     return cls(**values)
+
+
+def _sensors(path: Path, data: dict[str, Any]) -> Sensors:
+    raw = data.get("sensors", {})
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{path.name}: [sensors] must be a table")
+    unknown = sorted(set(raw) - {"seed", "gyro", "accel", "baro"})
+    if unknown:
+        raise ScenarioError(f"{path.name}: [sensors] unknown field '{unknown[0]}'")
+    out: dict[str, Any] = {}
+    if "seed" in raw:
+        out["seed"] = _convert(path, "sensors", "seed", int, raw["seed"])
+    for name, cls, default_unit in (("gyro", InertialSensor, "rad/s"),
+                                    ("accel", InertialSensor, "m/s^2"),
+                                    ("baro", Barometer, None)):
+        if name in raw:
+            sub = dict(raw[name]) if isinstance(raw[name], dict) else raw[name]
+            if default_unit and isinstance(sub, dict):
+                sub.setdefault("unit", default_unit)
+            out[name] = _section(path, {}, f"sensors.{name}", cls, raw=sub)
+    return Sensors(**out)
+
+
+def _faults(path: Path, data: dict[str, Any]) -> tuple[Fault, ...]:
+    raw = data.get("faults", [])
+    if not isinstance(raw, list):
+        raise ScenarioError(f"{path.name}: faults must be an array of tables ([[faults]])")
+    return tuple(_section(path, {}, f"faults.{i}", Fault, raw=f) for i, f in enumerate(raw))
 
 
 def _check(path: Path, cond: bool, field_name: str, why: str) -> None:
@@ -211,10 +352,15 @@ def _check(path: Path, cond: bool, field_name: str, why: str) -> None:
 
 def parse(data: dict[str, Any], path: Path) -> Scenario:
     sections = {s: _section(path, data, s, cls) for s, cls in _SECTIONS.items()}
+    for s, cls in _OPTIONAL.items():
+        if s in data:
+            sections[s] = _section(path, data, s, cls)
+    sections["sensors"] = _sensors(path, data)
+    sections["faults"] = _faults(path, data)
     for key in ("name", "description"):
         if not isinstance(data.get(key), str):
             raise ScenarioError(f"{path.name}: top-level field '{key}' must be a string")
-    known_top = {"name", "description", *_SECTIONS}
+    known_top = {"name", "description", "sensors", "faults", *_SECTIONS, *_OPTIONAL}
     unknown = sorted(set(data) - known_top)
     if unknown:
         raise ScenarioError(f"{path.name}: unknown top-level field '{unknown[0]}'")
@@ -244,18 +390,93 @@ def _validate(sc: Scenario) -> None:
     _check(p, v.reference_area_m2 > 0, "[vehicle] reference_area_m2", "must be positive")
     _check(p, 0 < v.launch_angle_deg <= 90, "[vehicle] launch_angle_deg", "must be in (0, 90]")
     _check(p, sc.motor.burn_time_s > 0, "[motor] burn_time_s", "must be positive")
-    _check(p, sc.roll.fin_moment_sign in (-1, 1), "[roll] fin_moment_sign", "must be +1 or -1")
+    _check(p, (sc.roll is None) != (sc.roll_tf is None), "[roll] / [roll_tf]",
+           "give exactly one: the physics roll model or a transfer function")
+    if sc.roll is not None:
+        _check(p, sc.roll.fin_moment_sign in (-1, 1), "[roll] fin_moment_sign",
+               "must be +1 or -1")
+    if sc.roll_tf is not None:
+        tf = sc.roll_tf
+        _check(p, len(tf.den) >= 2 and tf.den[0] != 0.0, "[roll_tf] den",
+               "must be of order 1 or more, leading coefficient non-zero")
+        _check(p, len(tf.den) <= 5, "[roll_tf] den", "order at most 4")
+        _check(p, len(tf.num) < len(tf.den), "[roll_tf] num",
+               "must be of lower order than den (strictly proper)")
+        _check(p, tf.input_unit_deg > 0, "[roll_tf] input_unit_deg", "must be positive")
+    a = sc.atmosphere
+    _check(p, a.model in ("isa", "exponential"), "[atmosphere] model",
+           f"must be 'isa' or 'exponential', got {a.model!r}")
+    _check(p, a.rho0_kg_m3 > 0 and a.scale_height_m > 0 and a.speed_of_sound_m_s > 0,
+           "[atmosphere]", "rho0_kg_m3, scale_height_m, speed_of_sound_m_s must be positive")
+    imu_period = 1.0 / t.imu_rate_hz
+    for name, unit_ok in (("gyro", ("rad/s", "deg/s")), ("accel", ("m/s^2", "g"))):
+        m = getattr(sc.sensors, name)
+        where = f"[sensors.{name}]"
+        _check(p, m.unit in unit_ok, f"{where} unit", f"must be one of {unit_ok}, got {m.unit!r}")
+        _check(p, len(m.axes) == 3 and all(x in AXES for x in m.axes)
+               and len({x[1] for x in m.axes}) == 3, f"{where} axes",
+               f"must name each of x, y, z once, with a sign, e.g. ['+x', '-z', '+y']; "
+               f"got {list(m.axes)}")
+        for f in ("noise_std", "resolution", "range", "delay_s"):
+            _check(p, getattr(m, f) >= 0, f"{where} {f}", "must not be negative")
+        _check(p, _whole(m.delay_s / imu_period), f"{where} delay_s",
+               f"must be a whole number of IMU periods ({imu_period:g} s)")
+    b = sc.sensors.baro
+    _check(p, _whole(b.delay_s / imu_period), "[sensors.baro] delay_s",
+           f"must be a whole number of IMU periods ({imu_period:g} s)")
+    sv = sc.servo
+    _check(p, sv.model in ("ideal", "ST3215"), "[servo] model",
+           f"must be 'ideal' or 'ST3215', got {sv.model!r}")
+    _check(p, sv.steps_per_turn > 0, "[servo] steps_per_turn", "must be positive")
+    for f in ("max_rate_deg_s", "time_constant_s", "deadband_steps"):
+        _check(p, getattr(sv, f) >= 0, f"[servo] {f}", "must not be negative")
+    for i, fault in enumerate(sc.faults):
+        kinds = FAULT_KINDS.get(fault.target)
+        _check(p, kinds is not None, f"[[faults]] #{i + 1} target",
+               f"must be one of {sorted(FAULT_KINDS)}, got {fault.target!r}")
+        _check(p, fault.kind in kinds, f"[[faults]] #{i + 1} kind",
+               f"{fault.target} faults are {kinds}, got {fault.kind!r}")
+        _check(p, fault.start_s >= 0 and fault.duration_s >= 0, f"[[faults]] #{i + 1}",
+               "start_s and duration_s must not be negative")
+    c = sc.controller
+    _check(p, c.gyro_unit in ("rad/s", "deg/s"), "[controller] gyro_unit",
+           f"must be 'rad/s' or 'deg/s', got {c.gyro_unit!r}")
+    _check(p, c.gyro_roll_axis in AXES, "[controller] gyro_roll_axis",
+           f"must be one of {AXES}, got {c.gyro_roll_axis!r}")
     _check(p, sc.controller.sign in (-1, 1), "[controller] sign", "must be +1 or -1")
     _check(p, sc.fins.max_deflection_deg > 0, "[fins] max_deflection_deg", "must be positive")
     _check(p, sc.controller.max_deflection_deg > 0, "[controller] max_deflection_deg",
            "must be positive")
 
 
-def with_overrides(sc: Scenario, **timing: Any) -> Scenario:
-    """A copy with some [timing] fields replaced (command-line overrides)."""
-    from dataclasses import replace
+def _whole(x: float) -> bool:
+    return abs(x - round(x)) < 1e-9
 
+
+def with_overrides(sc: Scenario, faults: tuple[Fault, ...] = (), **timing: Any) -> Scenario:
+    """A copy with some [timing] fields replaced and faults added (command-line overrides)."""
     new_timing = replace(sc.timing, **{k: v for k, v in timing.items() if v is not None})
-    out = replace(sc, timing=new_timing)
+    out = replace(sc, timing=new_timing, faults=sc.faults + tuple(faults))
     _validate(out)
     return out
+
+
+def parse_fault(spec: str) -> Fault:
+    """A fault from the command line: ``TARGET:KIND@START[+DURATION][=VALUE]``, times in
+    seconds, e.g. ``gyro:stuck@5.0``, ``gyro:noise@4+1=0.5``, ``servo:slow@8=0.2``."""
+    try:
+        what, _, when = spec.partition("@")
+        target, _, kind = what.partition(":")
+        when, _, value = when.partition("=")
+        start, _, duration = when.partition("+")
+        fault = Fault(target=target.strip(), kind=kind.strip(), start_s=float(start),
+                      duration_s=float(duration) if duration else 0.0,
+                      value=float(value) if value else 0.0)
+    except ValueError:
+        raise ScenarioError(f"--fault {spec!r}: expected TARGET:KIND@START[+DURATION][=VALUE],"
+                            " e.g. gyro:stuck@5.0") from None
+    kinds = FAULT_KINDS.get(fault.target)
+    if kinds is None or fault.kind not in kinds:
+        known = ", ".join(f"{t}:{k}" for t, ks in FAULT_KINDS.items() for k in ks)
+        raise ScenarioError(f"--fault {spec!r}: unknown fault (known: {known})")
+    return fault

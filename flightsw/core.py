@@ -1,8 +1,9 @@
 """One control cycle of the flight software: IMU sample in, fin command out.
 
 This is the code the node runs every period, in lockstep, in real time and in replay alike;
-time comes only from the sample. Sign correction and output scaling live here and nowhere
-else; saturation and anti-windup live in ``controller.pid_step``.
+time comes only from the sample. The gyro's unit conversion and axis mapping
+(``roll_rate_of``), the sign correction and the output scaling live here and nowhere else;
+saturation and anti-windup live in ``controller.pid_step``.
 """
 
 from __future__ import annotations
@@ -19,8 +20,13 @@ from .controller import PidGains, PidLimits, PidState, pid_step
 DT_BAND = (0.5, 2.0)  # dt from timestamps is clamped to this band around the nominal period
 
 
+GYRO_TO_RAD_S = {"rad/s": 1.0, "deg/s": math.pi / 180.0}
+
+
 class LoopConfig(NamedTuple):
     controller: str
+    gyro_axis: int  # index of the gyro axis that reads the body roll rate
+    gyro_scale: float  # its sign times the unit conversion to rad/s
     gains: PidGains
     limits: PidLimits
     sign: int  # sign correction: fin = sign * u * output_scale_rad
@@ -43,8 +49,11 @@ def make_config(sc: Scenario, controller: str | None = None,
     preset = presets.get(name)
     limit_rad = math.radians(min(sc.controller.max_deflection_deg, sc.fins.max_deflection_deg))
     period_ns = sc.timing.control_period_ns
+    axis = sc.controller.gyro_roll_axis
     return LoopConfig(
         controller=name,
+        gyro_axis="xyz".index(axis[1]),
+        gyro_scale=(-1.0 if axis[0] == "-" else 1.0) * GYRO_TO_RAD_S[sc.controller.gyro_unit],
         gains=preset.gains,
         limits=PidLimits(output_limit=limit_rad / preset.output_scale_rad,
                          anti_windup=anti_windup),
@@ -54,6 +63,11 @@ def make_config(sc: Scenario, controller: str | None = None,
         control_period_ns=period_ns,
         nominal_dt_s=period_ns * 1e-9,
     )
+
+
+def roll_rate_of(cfg: LoopConfig, sample: ImuSample) -> float:
+    """The body roll rate [rad/s] in a sample, from the gyro's own axes and unit."""
+    return sample.gyro[cfg.gyro_axis] * cfg.gyro_scale
 
 
 def is_control_sample(cfg: LoopConfig, sample: ImuSample) -> bool:
@@ -71,7 +85,7 @@ def control_step(cfg: LoopConfig, state: LoopState,
     else:
         dt = (sample.t_ns - state.last_t_ns) * 1e-9
         dt = min(max(dt, DT_BAND[0] * nominal), DT_BAND[1] * nominal)
-    measurement = sample.gyro_rad_s[0]
+    measurement = roll_rate_of(cfg, sample)
     pid, info = pid_step(cfg.gains, cfg.limits, state.pid, cfg.reference_rad_s, measurement, dt)
     if info.valid:
         fin = float32(cfg.sign * info.output * cfg.output_scale_rad)

@@ -25,23 +25,26 @@ import math
 
 import numpy as np
 
-from bridge.contract import ImuSample, VehicleTruth
+from bridge.contract import FaultEvent, ImuSample, VehicleTruth
 from bridge.scenario import Roll, Scenario
 
 from . import kernel as kn
 from .aero import read_drag_table
 from .atmosphere import _BASES
+from .faults import FaultSchedule
 from .motor import read_eng
+from .sensors import Sensors
 
 G = kn.G
 
 
 class Plant:
-    """The vehicle of a scenario. Not thread-safe; one owner steps it."""
+    """The vehicle of a scenario: physics, sensors, fin servos and fault injection.
+    Not thread-safe; one owner steps it."""
 
     def __init__(self, sc: Scenario):
         self.sc = sc
-        v, r, m = sc.vehicle, sc.roll, sc.motor
+        v, m = sc.vehicle, sc.motor
         self.curve = read_eng(m.thrust_curve)
         drag = read_drag_table(sc.aero.drag_table)
         self.step_ns = sc.timing.physics_step_ns
@@ -51,8 +54,21 @@ class Plant:
         k[kn.K_REF_AREA] = v.reference_area_m2
         k[kn.K_RAIL] = v.launch_rail_m
         k[kn.K_RADIUS] = v.outer_diameter_m / 2.0
-        k[kn.K_DAMPING], k[kn.K_CONTROL] = roll_coefficients(r)
-        k[kn.K_MISALIGN] = r.misalignment
+        atm = sc.atmosphere
+        k[kn.K_ATM_EXP] = 1.0 if atm.model == "exponential" else 0.0
+        k[kn.K_RHO0], k[kn.K_SCALE_H] = atm.rho0_kg_m3, atm.scale_height_m
+        k[kn.K_P0], k[kn.K_SOUND] = atm.p0_pa, atm.speed_of_sound_m_s
+        self.tfa = np.zeros((kn.TF_MAX_ORDER, kn.TF_MAX_ORDER))
+        self.tfb = np.zeros(kn.TF_MAX_ORDER)
+        self.tfc = np.zeros(kn.TF_MAX_ORDER)
+        self.y = np.zeros(kn.N_STATE)
+        if sc.roll is not None:
+            k[kn.K_DAMPING], k[kn.K_CONTROL] = roll_coefficients(sc.roll)
+            k[kn.K_MISALIGN] = sc.roll.misalignment
+            self.y[kn.Y_P] = sc.roll.initial_roll_rate_rad_s
+        else:
+            self._set_transfer_function(k, sc.roll_tf)
+        self._set_servo(k, sc)
         self.k = k
         self.curve_t = np.array(self.curve.times_s)
         self.curve_f = np.array(self.curve.thrusts_n)
@@ -61,28 +77,68 @@ class Plant:
         self.layers = np.array(_BASES, dtype=float)
         self.max_fin_rad = sc.fins.max_deflection_rad
         self.t_ns = 0
-        self.y = np.zeros(kn.N_STATE)
         self.y[kn.Y_GAMMA] = math.radians(v.launch_angle_deg)
-        self.y[kn.Y_P] = r.initial_roll_rate_rad_s
         self.out = np.zeros(kn.N_OUT)
         self._scratch = np.zeros((5, kn.N_STATE))
         self.fin_cmd_rad = 0.0
-        self.fin_pos_rad = 0.0
         self.imu_seq = 0
         self.truth_seq = 0
+        self.sensors = Sensors(sc)
+        self.faults = FaultSchedule(sc.faults)
+        self.events: list[FaultEvent] = []
+        self._last_gyro: tuple[float, float, float] | None = None
+        self._body_gyro = (0.0, 0.0, 0.0)
         self.advance(0.0, 0)
+
+    def _set_transfer_function(self, k, tf) -> None:
+        from scipy.signal import tf2ss
+
+        a, b, c, d = tf2ss(tf.num, tf.den)
+        n = a.shape[0]
+        self.tfa[:n, :n], self.tfb[:n], self.tfc[:n] = a, b[:, 0], c[0, :]
+        k[kn.K_ROLL_TF] = 1.0
+        k[kn.K_TF_D] = float(d[0, 0])
+        k[kn.K_TF_INPUT] = 1.0 / math.radians(tf.input_unit_deg)
+        k[kn.K_TF_DIST] = math.radians(tf.disturbance_deg)
+        p0 = tf.initial_roll_rate_rad_s
+        if p0:
+            cc = self.tfc[:n]
+            self.y[kn.Y_Z0:kn.Y_Z0 + n] = cc * (p0 / float(cc @ cc))  # least-norm start
+        self.y[kn.Y_P] = p0
+
+    def _set_servo(self, k, sc: Scenario) -> None:
+        sv = sc.servo
+        self.servo_step_rad = 0.0
+        if sv.model != "ideal":
+            self.servo_step_rad = 2.0 * math.pi / sv.steps_per_turn
+            k[kn.K_SERVO_TAU] = sv.time_constant_s
+            k[kn.K_SERVO_RATE] = math.radians(sv.max_rate_deg_s)
+            k[kn.K_SERVO_DEADBAND] = sv.deadband_steps * self.servo_step_rad
+        self.servo_rate_rad_s = k[kn.K_SERVO_RATE]
 
     @property
     def apogee_m(self) -> float:
         return float(self.out[kn.O_APOGEE])
 
+    @property
+    def fin_pos_rad(self) -> float:
+        return float(self.y[kn.Y_FIN])
+
+    def servo_target(self, fin_cmd_rad: float) -> float:
+        """What the servo is told: the command limited to the fins' travel and, for a real
+        servo, rounded to its position steps."""
+        target = min(max(fin_cmd_rad, -self.max_fin_rad), self.max_fin_rad)
+        if self.servo_step_rad:
+            target = round(target / self.servo_step_rad) * self.servo_step_rad
+            target = min(max(target, -self.max_fin_rad), self.max_fin_rad)
+        return target
+
     def advance(self, fin_cmd_rad: float, steps: int) -> None:
-        """Hold the fin command for ``steps`` fixed steps and integrate."""
+        """Command the fins and integrate ``steps`` fixed steps."""
         self.fin_cmd_rad = fin_cmd_rad
-        fin = min(max(fin_cmd_rad, -self.max_fin_rad), self.max_fin_rad)
-        self.fin_pos_rad = fin
-        kn.advance(self.y, self.t_ns, self.step_ns, steps, fin, self.k, self.curve_t,
-                   self.curve_f, self.mach_tab, self.cd_tab, self.layers, self.out, self._scratch)
+        kn.advance(self.y, self.t_ns, self.step_ns, steps, self.servo_target(fin_cmd_rad),
+                   self.k, self.curve_t, self.curve_f, self.mach_tab, self.cd_tab, self.layers,
+                   self.tfa, self.tfb, self.tfc, self.out, self._scratch)
         self.t_ns += steps * self.step_ns
 
     # --- what leaves the plant ---------------------------------------------------------------
@@ -99,16 +155,49 @@ class Plant:
             return "landing"
         return None
 
-    def imu_sample(self) -> ImuSample:
+    def update_faults(self) -> list[FaultEvent]:
+        """Start and end faults due by now; applies servo faults; returns the events."""
+        events = self.faults.update(self.t_ns)
+        if events:
+            jam = self.faults.get("servo:jam")
+            slow = self.faults.get("servo:slow")
+            self.k[kn.K_SERVO_JAM] = 1.0 if jam else 0.0
+            rate = self.servo_rate_rad_s or math.radians(1000.0)
+            self.k[kn.K_SERVO_RATE] = rate * slow.value if slow else self.servo_rate_rad_s
+        return events
+
+    def imu_sample(self) -> ImuSample | None:
+        """The IMU sample of now, as the sensors deliver it; None if the IMU message is lost
+        (imu:drop fault). The sequence number counts every sample, lost ones too, so the
+        receiver sees the gap."""
         y, o = self.y, self.out
-        sample = ImuSample(
-            seq=self.imu_seq,
-            t_ns=self.t_ns,
-            gyro_rad_s=(float(y[kn.Y_P]), float(o[kn.O_DGAMMA]), 0.0),
-            accel_m_s2=(float(o[kn.O_DV] + G * math.sin(y[kn.Y_GAMMA])), 0.0, 0.0),
-            baro_alt_m=float(y[kn.Y_H]),
-        )
+        seq = self.imu_seq
         self.imu_seq += 1
+        f = self.faults
+        body = (float(y[kn.Y_P]), float(o[kn.O_DGAMMA]), 0.0)
+        noise = f.get("gyro:noise")
+        delay = f.get("gyro:delay")
+        gyro = self.sensors.gyro.read(
+            body, noise.value if noise else 0.0,
+            round(delay.value * self.sc.timing.imu_rate_hz) if delay else 0)
+        if f.active:
+            if f.get("gyro:stuck"):
+                gyro = self._last_gyro if self._last_gyro is not None else gyro
+            if f.get("gyro:off"):
+                gyro = (0.0, 0.0, 0.0)
+            if f.get("gyro:nan"):
+                gyro = (math.nan, math.nan, math.nan)
+        self._last_gyro = gyro
+        accel_body = (float(o[kn.O_DV] + G * math.sin(y[kn.Y_GAMMA])), 0.0, 0.0)
+        sample = ImuSample(
+            seq=seq,
+            t_ns=self.t_ns,
+            gyro=gyro,
+            accel=self.sensors.accel.read(accel_body),
+            baro_alt_m=self.sensors.baro.read(float(y[kn.Y_H])),
+        )
+        if f.active and f.get("imu:drop"):
+            return None
         return sample
 
     def truth(self) -> VehicleTruth:
@@ -128,7 +217,7 @@ class Plant:
             roll_rate_rad_s=y[kn.Y_P],
             roll_angle_rad=y[kn.Y_PHI],
             fin_cmd_rad=self.fin_cmd_rad,
-            fin_pos_rad=self.fin_pos_rad,
+            fin_pos_rad=y[kn.Y_FIN],
         )
         self.truth_seq += 1
         return out

@@ -9,9 +9,20 @@ debugged with ``NUMBA_DISABLE_JIT=1``, like the rest of the code.
 
 Layouts (float64 arrays, indices below):
 
-- state ``y``: x, h, V, gamma, phi, p, rail
+- state ``y``: x, h, V, gamma, phi, p, rail, fin (servo position), z0..z3 (states of a
+  transfer-function roll channel)
 - parameters ``k``: see ``K_*``
 - ``out`` after a call: dv/dt, dgamma/dt, mass, thrust, drag, qbar, mach, apogee
+- ``tfa``, ``tfb``, ``tfc``: state-space form of a transfer-function roll channel (zero-padded
+  to order 4), unused with the physics roll model
+
+Two roll channels: the thesis's physics (``K_ROLL_TF`` = 0) or an identified transfer function
+from fin deflection to roll rate (``K_ROLL_TF`` = 1), ``z' = A z + B u``, ``p = C z + D u``,
+``u = (fin + disturbance) / input_unit``. Two atmospheres: the ISA (layers table) or an
+exponential one (``K_ATM_EXP`` = 1), as Kerbal Space Program's ``rho0 exp(-h / H)``.
+
+The fin servo is advanced once per step before the RK4 stages and held through them: first-order
+lag toward the target, rate limit, dead band, and a jam flag for fault injection.
 """
 
 from __future__ import annotations
@@ -22,12 +33,14 @@ from numba import njit
 
 from .atmosphere import EARTH_RADIUS_M, G0, GAMMA_AIR, P_SL, R_AIR
 
-Y_X, Y_H, Y_V, Y_GAMMA, Y_PHI, Y_P, Y_RAIL = range(7)
-N_STATE = 7
+Y_X, Y_H, Y_V, Y_GAMMA, Y_PHI, Y_P, Y_RAIL, Y_FIN, Y_Z0 = range(9)
+TF_MAX_ORDER = 4
+N_STATE = Y_Z0 + TF_MAX_ORDER
 
 (K_WET, K_DRY, K_BURN, K_EXIT_AREA, K_REF_AREA, K_RAIL, K_RADIUS, K_DAMPING, K_CONTROL,
- K_MISALIGN) = range(10)
-N_PARAM = 10
+ K_MISALIGN, K_ATM_EXP, K_RHO0, K_SCALE_H, K_P0, K_SOUND, K_ROLL_TF, K_TF_D, K_TF_INPUT,
+ K_TF_DIST, K_SERVO_TAU, K_SERVO_RATE, K_SERVO_DEADBAND, K_SERVO_JAM) = range(23)
+N_PARAM = 23
 
 O_DV, O_DGAMMA, O_MASS, O_THRUST, O_DRAG, O_QBAR, O_MACH, O_APOGEE = range(8)
 N_OUT = 8
@@ -84,12 +97,29 @@ def air(h_m, layers):
 
 
 @_jit
-def derivs(t, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, dy, out):
+def atmosphere(h_m, k, layers):
+    """Pressure, density, speed of sound of the scenario's atmosphere model."""
+    if k[K_ATM_EXP] != 0.0:
+        f = math.exp(-max(h_m, 0.0) / k[K_SCALE_H])
+        return k[K_P0] * f, k[K_RHO0] * f, k[K_SOUND]
+    return air(h_m, layers)
+
+
+@_jit
+def tf_output(y, u, tfc, d):
+    p = d * u
+    for j in range(TF_MAX_ORDER):
+        p += tfc[j] * y[Y_Z0 + j]
+    return p
+
+
+@_jit
+def derivs(t, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, tfa, tfb, tfc, dy, out):
     """Fill dy with dy/dt at time t; fill out with the forces behind it."""
     frac = min(max(t / k[K_BURN], 0.0), 1.0)
     m = k[K_WET] - (k[K_WET] - k[K_DRY]) * frac
     h, vel, gamma, p = y[Y_H], y[Y_V], y[Y_GAMMA], y[Y_P]
-    pres, rho, a = air(h, layers)
+    pres, rho, a = atmosphere(h, k, layers)
     t_sl = 0.0
     if curve_t[0] < t < curve_t[curve_t.shape[0] - 1]:
         t_sl = interp(curve_t, curve_f, t)
@@ -107,15 +137,28 @@ def derivs(t, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, dy, out):
         dgamma = -(G / vel) * cg
     else:
         dgamma = 0.0
-    inertia = 0.5 * m * k[K_RADIUS] * k[K_RADIUS]
-    moment = -rho * vel * k[K_DAMPING] * p + qbar * (k[K_CONTROL] * fin + k[K_MISALIGN])
     dy[Y_X] = vel * cg
     dy[Y_H] = vel * sg
     dy[Y_V] = dv
     dy[Y_GAMMA] = dgamma
-    dy[Y_PHI] = p
-    dy[Y_P] = moment / inertia
     dy[Y_RAIL] = vel if y[Y_RAIL] < k[K_RAIL] else 0.0
+    dy[Y_FIN] = 0.0  # the servo moves between steps, not within one
+    if k[K_ROLL_TF] != 0.0:
+        u = (fin + k[K_TF_DIST]) * k[K_TF_INPUT]
+        for i in range(TF_MAX_ORDER):
+            acc = tfb[i] * u
+            for j in range(TF_MAX_ORDER):
+                acc += tfa[i, j] * y[Y_Z0 + j]
+            dy[Y_Z0 + i] = acc
+        dy[Y_PHI] = tf_output(y, u, tfc, k[K_TF_D])
+        dy[Y_P] = 0.0  # p is an output of the transfer function, set after each step
+    else:
+        inertia = 0.5 * m * k[K_RADIUS] * k[K_RADIUS]
+        moment = -rho * vel * k[K_DAMPING] * p + qbar * (k[K_CONTROL] * fin + k[K_MISALIGN])
+        dy[Y_PHI] = p
+        dy[Y_P] = moment / inertia
+        for i in range(TF_MAX_ORDER):
+            dy[Y_Z0 + i] = 0.0
     out[O_DV] = dv
     out[O_DGAMMA] = dgamma
     out[O_MASS] = m
@@ -126,9 +169,27 @@ def derivs(t, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, dy, out):
 
 
 @_jit
-def advance(y, t0_ns, step_ns, steps, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, out,
-            scratch):
-    """Integrate ``steps`` classical RK4 steps of ``step_ns`` from ``t0_ns`` holding ``fin``.
+def servo_step(pos, target, dt, k):
+    """The fin servo's position after one step toward ``target`` [rad]."""
+    if k[K_SERVO_JAM] != 0.0:
+        return pos
+    err = target - pos
+    if abs(err) <= k[K_SERVO_DEADBAND]:
+        return pos
+    tau = k[K_SERVO_TAU]
+    move = err * (1.0 - math.exp(-dt / tau)) if tau > 0.0 else err
+    rate = k[K_SERVO_RATE]
+    if rate > 0.0:
+        lim = rate * dt
+        move = min(max(move, -lim), lim)
+    return pos + move
+
+
+@_jit
+def advance(y, t0_ns, step_ns, steps, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, tfa,
+            tfb, tfc, out, scratch):
+    """Integrate ``steps`` classical RK4 steps of ``step_ns`` from ``t0_ns``, the servo driving
+    the fin toward the target ``fin``.
     Time is kept in integer nanoseconds, so the result does not depend on how a flight is cut
     into calls (ten calls of one step give the same bits as one call of ten).
     Updates y and out in place (out[O_APOGEE] keeps the highest altitude seen). ``scratch`` is
@@ -141,24 +202,29 @@ def advance(y, t0_ns, step_ns, steps, fin, k, curve_t, curve_f, mach_tab, cd_tab
     tmp = scratch[4]
     dt = step_ns * 1e-9
     half = 0.5 * dt
+    tab = (curve_t, curve_f, mach_tab, cd_tab, layers, tfa, tfb, tfc)
     for i in range(steps):
         t = (t0_ns + i * step_ns) * 1e-9
-        derivs(t, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, k1, out)
+        y[Y_FIN] = servo_step(y[Y_FIN], fin, dt, k)
+        pos = y[Y_FIN]
+        derivs(t, y, pos, k, *tab, k1, out)
         for j in range(n):
             tmp[j] = y[j] + half * k1[j]
-        derivs(t + half, tmp, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, k2, out)
+        derivs(t + half, tmp, pos, k, *tab, k2, out)
         for j in range(n):
             tmp[j] = y[j] + half * k2[j]
-        derivs(t + half, tmp, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, k3, out)
+        derivs(t + half, tmp, pos, k, *tab, k3, out)
         for j in range(n):
             tmp[j] = y[j] + dt * k3[j]
-        derivs(t + dt, tmp, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, k4, out)
+        derivs(t + dt, tmp, pos, k, *tab, k4, out)
         for j in range(n):
             y[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        if k[K_ROLL_TF] != 0.0:
+            y[Y_P] = tf_output(y, (pos + k[K_TF_DIST]) * k[K_TF_INPUT], tfc, k[K_TF_D])
         if y[Y_RAIL] < k[K_RAIL] and y[Y_V] < 0.0:
             y[Y_V] = 0.0
         if y[Y_H] > out[O_APOGEE]:
             out[O_APOGEE] = y[Y_H]
     # forces at the end point, for sensors and the log
     t_end = (t0_ns + steps * step_ns) * 1e-9
-    derivs(t_end, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, k1, out)
+    derivs(t_end, y, y[Y_FIN], k, *tab, k1, out)

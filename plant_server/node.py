@@ -34,9 +34,10 @@ class Flight:
         self.pub_imu = node.publisher(c.KEY_IMU)
         self.pub_truth = node.publisher(c.KEY_TRUTH)
         self.pub_report = node.publisher(c.KEY_PLANT_REPORT)
+        self.pub_fault = node.publisher(c.KEY_FAULT)
         self.decoder = Decoder(track_seq=False)  # the bridge watches the link
         self.counters = {"answers": 0, "dropped_stale_answers": 0, "dropped_future_answers": 0,
-                         "dropped_missing_answers": 0}
+                         "dropped_missing_answers": 0, "imu_dropped_by_fault": 0}
         self.stop_reason: str | None = None
         node.on_peer_lost(self._peer_lost)
 
@@ -52,9 +53,16 @@ class Flight:
 
     # ------------------------------------------------------------------------------------------
 
-    def _publish(self) -> c.ImuSample:
-        sample = self.plant.imu_sample()
-        self.pub_imu.put(sample.encode(), attachment=c.stamp(sample.t_ns, sample.seq))
+    def _publish(self) -> c.ImuSample | None:
+        """Publish the sample of now (None if a fault drops it), the truth, fault events."""
+        plant = self.plant
+        for ev in plant.update_faults():
+            self.pub_fault.put(ev.encode(), attachment=c.stamp(ev.t_ns, ev.seq))
+        sample = plant.imu_sample()
+        if sample is not None:
+            self.pub_imu.put(sample.encode(), attachment=c.stamp(sample.t_ns, sample.seq))
+        else:
+            self.counters["imu_dropped_by_fault"] += 1
         self._publish_truth()
         return sample
 
@@ -89,7 +97,7 @@ class Flight:
         try:
             while True:
                 sample = self._publish()
-                if sample.t_ns % ctl == 0:
+                if sample is not None and sample.t_ns % ctl == 0:
                     expected_us = sample.t_ns // 1000
                     got = None
                     while got is None:

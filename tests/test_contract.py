@@ -65,7 +65,7 @@ TRICKY = [
 
 
 def imu(gyro=(0.1, -0.2, 0.3), accel=(1.0, 2.0, -9.80665), baro=12.5, seq=7, t_ns=10_000_000):
-    return ImuSample(seq=seq, t_ns=t_ns, gyro_rad_s=gyro, accel_m_s2=accel, baro_alt_m=baro)
+    return ImuSample(seq=seq, t_ns=t_ns, gyro=gyro, accel=accel, baro_alt_m=baro)
 
 
 def truth(**overrides: Any) -> VehicleTruth:
@@ -99,7 +99,7 @@ def node_report(**overrides: Any) -> NodeReport:
 def test_float_round_trips_bit_for_bit_in_every_float_slot(x):
     sample = imu(gyro=(x, x, x), accel=(x, -x, x), baro=x)
     back = ImuSample.decode(sample.encode())
-    for a, b in zip(back.gyro_rad_s + back.accel_m_s2, sample.gyro_rad_s + sample.accel_m_s2,
+    for a, b in zip(back.gyro + back.accel, sample.gyro + sample.accel,
                     strict=True):
         assert_same_float(a, b)
     assert_same_float(back.baro_alt_m, x)
@@ -117,14 +117,14 @@ def test_random_doubles_round_trip_bit_for_bit():
     for i in range(0, len(xs), 3):
         g = tuple(xs[i:i + 3])
         back = ImuSample.decode(imu(gyro=g, baro=g[0]).encode())
-        for a, b in zip(back.gyro_rad_s, g, strict=True):
+        for a, b in zip(back.gyro, g, strict=True):
             assert_same_float(a, b)
         assert_same_float(back.baro_alt_m, g[0])
 
 
 def test_floats_are_written_in_shortest_form():
     raw = imu(gyro=(0.1, 0.2, 0.3), baro=0.1 + 0.2).encode()
-    assert b'"gyro_rad_s":[0.1,0.2,0.3]' in raw
+    assert b'"gyro":[0.1,0.2,0.3]' in raw
     assert b'"baro_alt_m":0.30000000000000004' in raw
 
 
@@ -180,14 +180,14 @@ def test_nonfinite_float_travels_as_null_and_reads_back_as_nan(bad):
     raw = sample.encode()
     obj = json.loads(raw)
     assert obj["baro_alt_m"] is None
-    assert obj["gyro_rad_s"] == [None, 1.0, 2.0]
-    assert obj["accel_m_s2"] == [3.0, None, 4.0]
+    assert obj["gyro"] == [None, 1.0, 2.0]
+    assert obj["accel"] == [3.0, None, 4.0]
     back = ImuSample.decode(raw)
     assert math.isnan(back.baro_alt_m)
-    assert math.isnan(back.gyro_rad_s[0])
-    assert back.gyro_rad_s[1:] == (1.0, 2.0)
-    assert math.isnan(back.accel_m_s2[1])
-    assert (back.accel_m_s2[0], back.accel_m_s2[2]) == (3.0, 4.0)
+    assert math.isnan(back.gyro[0])
+    assert back.gyro[1:] == (1.0, 2.0)
+    assert math.isnan(back.accel[1])
+    assert (back.accel[0], back.accel[2]) == (3.0, 4.0)
 
 
 def test_nonfinite_scalar_fields_of_truth_and_control_read_back_as_nan():
@@ -249,10 +249,10 @@ def test_string_in_any_field_raises_contract_error_naming_it(field):
         ("t_ns", 2.0),
         ("baro_alt_m", True),
         ("baro_alt_m", [1.0]),
-        ("gyro_rad_s", [1.0, 2.0]),
-        ("gyro_rad_s", [1.0, 2.0, 3.0, 4.0]),
-        ("accel_m_s2", [1.0, "a", 3.0]),
-        ("accel_m_s2", 9.81),
+        ("gyro", [1.0, 2.0]),
+        ("gyro", [1.0, 2.0, 3.0, 4.0]),
+        ("accel", [1.0, "a", 3.0]),
+        ("accel", 9.81),
     ],
 )
 def test_wrong_type_raises_contract_error_naming_the_field(field, value):
@@ -409,9 +409,9 @@ def test_schema_float_fields_are_the_nullable_ones():
     schema = ImuSample.json_schema()["properties"]
     assert types_of(schema["baro_alt_m"]) == ["number", "null"]
     assert types_of(schema["seq"]) == ["integer"]
-    for item in schema["gyro_rad_s"]["prefixItems"]:
+    for item in schema["gyro"]["prefixItems"]:
         assert types_of(item) == ["number", "null"]
-    assert schema["gyro_rad_s"]["minItems"] == schema["gyro_rad_s"]["maxItems"] == 3
+    assert schema["gyro"]["minItems"] == schema["gyro"]["maxItems"] == 3
 
 
 def test_schema_does_not_alter_msgspec_schema_cache():

@@ -41,7 +41,7 @@ def run(gains, limits, errors, dt=DT, state=None):
 
 
 def sample(t_ns: int, p: float, seq: int = 0) -> ImuSample:
-    return ImuSample(seq=seq, t_ns=t_ns, gyro_rad_s=(p, 0.0, 0.0), accel_m_s2=(0.0, 0.0, 0.0),
+    return ImuSample(seq=seq, t_ns=t_ns, gyro=(p, 0.0, 0.0), accel=(0.0, 0.0, 0.0),
                      baro_alt_m=0.0)
 
 

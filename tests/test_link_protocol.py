@@ -27,8 +27,8 @@ def _start(module: str, *args: str) -> subprocess.Popen:
 
 
 def _sample(seq: int) -> c.ImuSample:
-    return c.ImuSample(seq=seq, t_ns=seq * 10_000_000, gyro_rad_s=(0.1, 0.0, 0.0),
-                       accel_m_s2=(0.0, 0.0, 0.0), baro_alt_m=0.0)
+    return c.ImuSample(seq=seq, t_ns=seq * 10_000_000, gyro=(0.1, 0.0, 0.0),
+                       accel=(0.0, 0.0, 0.0), baro_alt_m=0.0)
 
 
 def test_flight_software_counts_lost_duplicated_and_reordered_samples(port):

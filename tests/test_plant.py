@@ -76,7 +76,7 @@ def test_positive_fin_deflection_reads_as_negative_roll_rate(vanguard):
     pl = Plant(_without_misalignment(vanguard))
     pl.advance(0.0, 1000)
     pl.advance(math.radians(5), 200)
-    assert pl.imu_sample().gyro_rad_s[0] < -0.1
+    assert pl.imu_sample().gyro[0] < -0.1
 
 
 def test_roll_damping_opposes_the_roll_rate(vanguard):
@@ -109,7 +109,7 @@ def test_imu_gyro_is_the_true_roll_rate_and_time_is_exact(vanguard):
     pl = Plant(vanguard)
     pl.advance(0.0, 2500)
     s, t = pl.imu_sample(), pl.truth()
-    assert s.gyro_rad_s[0] == t.roll_rate_rad_s
+    assert s.gyro[0] == t.roll_rate_rad_s
     assert s.t_ns == t.t_ns == 2_500_000_000
     assert s.baro_alt_m == t.altitude_m
 
@@ -154,7 +154,7 @@ def test_kernel_integrates_the_same_roll_equation_as_the_first_order_model(vangu
     dy, out = np.zeros(kn.N_STATE), np.zeros(kn.N_OUT)
     delta = 0.05
     kn.derivs(10.0, y, delta, pl.k, pl.curve_t, pl.curve_f, pl.mach_tab, pl.cd_tab, pl.layers,
-              dy, out)
+              pl.tfa, pl.tfb, pl.tfc, dy, out)
     assert dy[kn.Y_P] == pytest.approx((gain * delta - 2.0) / tau, rel=1e-6)
 
 

@@ -229,12 +229,24 @@ def remove_section(text: str, section: str) -> str:
     return "\n".join(out) + "\n"
 
 
-@pytest.mark.parametrize("section", ["timing", "vehicle", "motor", "aero", "roll", "fins",
+@pytest.mark.parametrize("section", ["timing", "vehicle", "motor", "aero", "fins",
                                      "controller"])
 def test_missing_section_names_file_and_section(tmp_path, section):
     msg = load_error(tmp_path, remove_section(vanguard_text(), section))
     assert NAME in msg
     assert f"missing section [{section}]" in msg
+
+
+def test_a_roll_model_is_required(tmp_path):
+    msg = load_error(tmp_path, remove_section(vanguard_text(), "roll"))
+    assert NAME in msg and "[roll] / [roll_tf]" in msg and "exactly one" in msg
+
+
+def test_physics_and_transfer_function_roll_models_exclude_each_other(tmp_path):
+    text = vanguard_text() + "\n[roll_tf]\nnum = [-2.4]\nden = [0.9, 2.65, 1.0]\n" \
+        "input_unit_deg = 10.0\n"
+    msg = load_error(tmp_path, text)
+    assert "exactly one" in msg
 
 
 def test_section_that_is_not_a_table_is_rejected(tmp_path):
