@@ -39,6 +39,12 @@ def _run_parser(sub) -> None:
                    help="end of the flight (default: the scenario's, apogee)")
     p.add_argument("--imu-rate", type=int, default=None, metavar="HZ",
                    help="IMU sample rate, up to 1000 (default: the scenario's)")
+    p.add_argument("--fin-deg", type=float, default=None, metavar="DEG",
+                   help="with --controller open-loop: hold the fins at this deflection")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault: TARGET:KIND@START[+DURATION][=VALUE], e.g. "
+                        "gyro:stuck@5.0, servo:jam@8.0, imu:drop@6+0.5, gyro:noise@4+1=0.5 "
+                        "(repeatable)")
     p.add_argument("--max-time", type=float, default=None, metavar="S",
                    help="stop after this much simulated time (default: the scenario's)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
@@ -72,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         opts = RunOptions(scenario=args.scenario, controller=args.controller,
                           anti_windup=args.anti_windup, mode=args.mode,
                           in_process=args.in_process, until=args.until, imu_rate=args.imu_rate,
-                          max_time=args.max_time,
+                          max_time=args.max_time, fin_deg=args.fin_deg, faults=args.fault,
                           out=args.out, port=args.port, mavlink_out=args.mavlink_out,
                           plot=args.plot)
         try:

@@ -23,10 +23,11 @@ from .scenario import Scenario
 
 
 def fly(sc: Scenario, mcap_path: Path, controller: str | None = None,
-        metadata: dict[str, str] | None = None, anti_windup: str = "conditional") -> None:
+        metadata: dict[str, str] | None = None, anti_windup: str = "conditional",
+        fin_deg: float | None = None) -> None:
     t = sc.timing
     plant = Plant(sc)
-    cfg = make_config(sc, controller, anti_windup)
+    cfg = make_config(sc, controller, anti_windup, fin_deg)
     state = LoopState()
     steps = t.imu_period_ns // t.physics_step_ns
     rec = Recorder(mcap_path, metadata=metadata)

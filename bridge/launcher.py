@@ -39,6 +39,8 @@ class RunOptions:
     until: str | None = None
     imu_rate: int | None = None
     max_time: float | None = None
+    fin_deg: float | None = None
+    faults: list[str] = field(default_factory=list)
     out: Path | None = None
     port: int | None = None
     mavlink_out: str | None = None
@@ -95,11 +97,15 @@ def node_commands(sc_path: Path, opts: RunOptions, plant_port: int, fsw_port: in
         plant += ["--until", opts.until]
     if opts.max_time:
         plant += ["--max-time", repr(opts.max_time)]
+    for f in opts.faults:
+        plant += ["--fault", f]
     fsw = py + ["flightsw.node", *common, "--listen", fsw_ep, "--connect", plant_ep,
                 "--wait-for", c.NODE_BRIDGE]
     if opts.controller:
         fsw += ["--controller", opts.controller]
     fsw += ["--anti-windup", opts.anti_windup]
+    if opts.fin_deg is not None:
+        fsw += ["--fin-deg", repr(opts.fin_deg)]
     bridge = py + ["bridge.node", "--out", str(mcap), "--connect", plant_ep,
                    "--connect", fsw_ep]
     for k, v in meta.items():
@@ -200,14 +206,15 @@ def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
 
 def run(opts: RunOptions) -> tuple[dict, Path]:
     """Fly one run as the options say; returns the summary and the output folder."""
-    from flightsw import presets
+    from flightsw.core import make_config
 
     from . import inprocess, summary
 
-    sc = scn.with_overrides(scn.load(opts.scenario), until=opts.until,
+    faults = tuple(scn.parse_fault(f) for f in opts.faults)
+    sc = scn.with_overrides(scn.load(opts.scenario), faults=faults, until=opts.until,
                             imu_rate_hz=opts.imu_rate, max_time_s=opts.max_time)
     controller = opts.controller or sc.controller.preset
-    presets.get(controller)
+    make_config(sc, opts.controller, opts.anti_windup, opts.fin_deg)  # names a bad choice
     if opts.in_process and opts.mode != "lockstep":
         raise LaunchError("--in-process runs in lockstep only (there is no wall clock to pace)")
     out = Path(opts.out) if opts.out else default_out_dir(sc.name)
@@ -218,7 +225,8 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
             "scenario_file": sc.source.name}
     mcap = out / "flight.mcap"
     if opts.in_process:
-        inprocess.fly(sc, mcap, opts.controller, meta, anti_windup=opts.anti_windup)
+        inprocess.fly(sc, mcap, opts.controller, meta, anti_windup=opts.anti_windup,
+                      fin_deg=opts.fin_deg)
         processes = {"arc-sitl": {"pid": os.getpid(), "exit_code": 0}}
     else:
         processes = run_processes(sc, opts, out, meta)

@@ -47,6 +47,13 @@ def plot_flight(mcap_path: Path, png_path: Path, max_fin_deg: float | None = Non
     ax[4].plot(tt, col(truth, "qbar_pa", 1e-3))
     ax[4].set_ylabel("qbar [kPa]")
     ax[4].set_xlabel("simulated time [s]")
+    for f in topics.get(c.KEY_FAULT, []):
+        for a in ax:
+            a.axvline(f["t_ns"] * 1e-9, color="purple", ls="--" if f["phase"] == "start"
+                      else ":", lw=1)
+        ax[0].annotate(f"{f['target']}:{f['kind']} {f['phase']}", (f["t_ns"] * 1e-9, 1.0),
+                       xycoords=("data", "axes fraction"), rotation=90, va="top", fontsize=7,
+                       color="purple")
     for a in ax:
         a.grid(True, alpha=0.3)
     fig.suptitle(f"{meta.get('scenario', '')} / {meta.get('controller', '')} / "

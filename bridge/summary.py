@@ -60,7 +60,12 @@ def summarize(path: Path, processes: dict[str, dict] | None = None) -> dict[str,
     apogee = max(truth, key=lambda t: nz(t["altitude_m"]))
     fastest = max(truth, key=lambda t: nz(t["speed_m_s"]))
     qmax = max(truth, key=lambda t: nz(t["qbar_pa"]))
-    burning = [t for t in truth if nz(t["thrust_n"]) > 0.0]
+    burnout = next((t for i, t in enumerate(truth)
+                    if i and nz(t["thrust_n"]) == 0.0 and nz(truth[i - 1]["thrust_n"]) > 0.0),
+                   None)
+    faults = [{"t_s": f["t_ns"] * 1e-9, "fault": f"{f['target']}:{f['kind']}",
+               "phase": f["phase"]} for f in sorted(topics.get(c.KEY_FAULT, []),
+                                                    key=lambda f: f["seq"])]
     reports = [r for r in (plant, fsw, bridge) if r]
     drops: dict[str, int] = {}
     for r in reports:
@@ -88,10 +93,11 @@ def summarize(path: Path, processes: dict[str, dict] | None = None) -> dict[str,
         "max_speed_time_s": fastest["t_ns"] * 1e-9,
         "max_qbar_pa": qmax["qbar_pa"],
         "max_qbar_time_s": qmax["t_ns"] * 1e-9,
-        "burnout_s": burning[-1]["t_ns"] * 1e-9 if burning else 0.0,
+        "burnout_s": burnout["t_ns"] * 1e-9 if burnout else None,
         "messages": log["counts"],
         "dropped_messages": sum(drops.values()),
         "drops": drops,
+        "faults": faults,
     }
     if fsw and "period_error_median_s" in fsw.get("stats", {}):
         st = fsw["stats"]
@@ -109,6 +115,9 @@ def table(summary: dict[str, Any]) -> str:
     """The summary as aligned text for the terminal."""
     lines = []
     for k, v in summary.items():
+        if isinstance(v, list):
+            lines.append(f"{k:28s} {'; '.join(_fmt(x) for x in v) or '-'}")
+            continue
         if isinstance(v, dict):
             if not v:
                 lines.append(f"{k:28s} -")

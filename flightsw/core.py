@@ -34,6 +34,7 @@ class LoopConfig(NamedTuple):
     reference_rad_s: float
     control_period_ns: int
     nominal_dt_s: float
+    fixed_fin_rad: float | None = None  # open loop: this deflection, whatever the gyro says
 
 
 class LoopState(NamedTuple):
@@ -44,9 +45,14 @@ class LoopState(NamedTuple):
 
 
 def make_config(sc: Scenario, controller: str | None = None,
-                anti_windup: str = "conditional") -> LoopConfig:
+                anti_windup: str = "conditional", fin_deg: float | None = None) -> LoopConfig:
+    """The loop's configuration from a scenario. ``fin_deg`` (open-loop preset only) holds
+    the fins at a fixed deflection, for step responses."""
     name = controller or sc.controller.preset
     preset = presets.get(name)
+    if fin_deg is not None and name != presets.OPEN_LOOP:
+        raise ValueError(f"a fixed fin deflection goes with --controller {presets.OPEN_LOOP}, "
+                         f"not {name}")
     limit_rad = math.radians(min(sc.controller.max_deflection_deg, sc.fins.max_deflection_deg))
     period_ns = sc.timing.control_period_ns
     axis = sc.controller.gyro_roll_axis
@@ -62,6 +68,8 @@ def make_config(sc: Scenario, controller: str | None = None,
         reference_rad_s=sc.controller.reference_rad_s,
         control_period_ns=period_ns,
         nominal_dt_s=period_ns * 1e-9,
+        fixed_fin_rad=None if fin_deg is None else
+        max(-limit_rad, min(limit_rad, math.radians(fin_deg))),
     )
 
 
@@ -87,7 +95,10 @@ def control_step(cfg: LoopConfig, state: LoopState,
         dt = min(max(dt, DT_BAND[0] * nominal), DT_BAND[1] * nominal)
     measurement = roll_rate_of(cfg, sample)
     pid, info = pid_step(cfg.gains, cfg.limits, state.pid, cfg.reference_rad_s, measurement, dt)
-    if info.valid:
+    if cfg.fixed_fin_rad is not None:
+        fin = float32(cfg.fixed_fin_rad)
+        new_state = LoopState(pid, sample.t_ns, state.steps + 1, state.invalid_samples)
+    elif info.valid:
         fin = float32(cfg.sign * info.output * cfg.output_scale_rad)
         new_state = LoopState(pid, sample.t_ns, state.steps + 1, state.invalid_samples)
     else:

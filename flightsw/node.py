@@ -32,9 +32,10 @@ HEARTBEAT_PERIOD_NS = 1_000_000_000
 
 
 class FlightSoftware:
-    def __init__(self, node: Node, sc: scn.Scenario, controller: str | None, anti_windup: str):
+    def __init__(self, node: Node, sc: scn.Scenario, controller: str | None, anti_windup: str,
+                 fin_deg: float | None = None):
         self.node, self.sc = node, sc
-        self.cfg = make_config(sc, controller, anti_windup)
+        self.cfg = make_config(sc, controller, anti_windup, fin_deg)
         self.state = LoopState()
         self.max_rad = sc.fins.max_deflection_rad
         self.n_fins = sc.fins.count
@@ -184,6 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"controller preset (default: the scenario's); one of "
                         f"{', '.join(sorted(presets.PRESETS))}")
     p.add_argument("--anti-windup", choices=ANTI_WINDUP_MODES, default="conditional")
+    p.add_argument("--fin-deg", type=float, default=None, metavar="DEG",
+                   help="with --controller open-loop: hold the fins at this deflection")
     p.add_argument("--imu-rate", type=int, default=None, metavar="HZ")
     add_link_args(p)
     return p
@@ -194,13 +197,13 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         sc = scn.with_overrides(scn.load(args.scenario), imu_rate_hz=args.imu_rate)
-        presets.get(args.controller or sc.controller.preset)
-    except (scn.ScenarioError, presets.UnknownPreset) as exc:
+        make_config(sc, args.controller, args.anti_windup, args.fin_deg)
+    except (scn.ScenarioError, ValueError) as exc:
         print(f"flightsw: {exc}", file=sys.stderr)
         return 2
     try:
         with Node(c.NODE_FSW, args.listen, args.connect) as node:
-            fsw = FlightSoftware(node, sc, args.controller, args.anti_windup)
+            fsw = FlightSoftware(node, sc, args.controller, args.anti_windup, args.fin_deg)
             Signals(lambda sig: fsw.interrupt(f"error: stopped by signal {sig}"))
             node.wait_for(args.wait_for, args.startup_timeout)
             node.announce()

@@ -12,6 +12,7 @@ from typing import NamedTuple
 from .controller import PidGains
 
 KSP_UNIT_RAD = math.radians(10.0)
+OPEN_LOOP = "open-loop"
 
 
 class Preset(NamedTuple):
@@ -32,7 +33,8 @@ PRESETS: dict[str, Preset] = {
                                "Vanguard PI, Ts = 2 s, 5 % OS: underpowered"),
     "pi-vanguard-strong": Preset(PidGains(kp=1.576, ki=1.714), 1.0,
                                  "Vanguard PI, Ts = 2.2 s, 15 % OS: integral too strong"),
-    "open-loop": Preset(PidGains(kp=0.0), 1.0, "no control: fins held at neutral"),
+    OPEN_LOOP: Preset(PidGains(kp=0.0), 1.0,
+                      "no control: fins held at neutral, or at --fin-deg"),
 }
 
 

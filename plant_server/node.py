@@ -186,6 +186,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="IMU sample rate (default: the scenario's)")
     p.add_argument("--max-time", type=float, default=None, metavar="S",
                    help="stop the flight after this much simulated time")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault, TARGET:KIND@START[+DURATION][=VALUE], e.g. "
+                        "gyro:stuck@5.0 (repeatable; adds to the scenario's [[faults]])")
     add_link_args(p)
     return p
 
@@ -194,7 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     Signals.block()
     args = build_parser().parse_args(argv)
     try:
-        sc = scn.with_overrides(scn.load(args.scenario), until=args.until,
+        faults = tuple(scn.parse_fault(f) for f in args.fault)
+        sc = scn.with_overrides(scn.load(args.scenario), faults=faults, until=args.until,
                                 imu_rate_hz=args.imu_rate, max_time_s=args.max_time)
     except scn.ScenarioError as exc:
         print(f"plant-server: {exc}", file=sys.stderr)

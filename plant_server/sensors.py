@@ -38,7 +38,8 @@ class Inertial:
         self.scale = UNIT_SCALE[m.unit] * (1.0 + m.scale_error)
         self.rng = rng
         self.delay = round(m.delay_s / imu_period_s)
-        self.history: deque = deque(maxlen=self.delay + 1)
+        # a second of past readings on top of the sensor's own delay, for delay faults
+        self.history: deque = deque(maxlen=self.delay + round(1.0 / imu_period_s) + 1)
         self.ideal = (m.noise_std == 0.0 and m.bias == 0.0 and m.resolution == 0.0
                       and m.range == 0.0)
 
@@ -57,12 +58,10 @@ class Inertial:
             if m.resolution:
                 v = [round(x / m.resolution) * m.resolution for x in v]
         reading = (v[0], v[1], v[2])
-        if self.delay or extra_delay:
-            if self.history.maxlen < self.delay + extra_delay + 1:
-                self.history = deque(self.history, maxlen=self.delay + extra_delay + 1)
-            self.history.append(reading)
-            back = min(self.delay + extra_delay, len(self.history) - 1)
-            return self.history[-1 - back]
+        self.history.append(reading)
+        back = self.delay + extra_delay
+        if back:
+            return self.history[-1 - min(back, len(self.history) - 1)]
         return reading
 
 

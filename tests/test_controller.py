@@ -27,7 +27,11 @@ DT = 0.01
 
 @pytest.fixture(scope="module")
 def vanguard():
-    return scn.load("vanguard")
+    """The Vanguard scenario, its flight software told the gyro reports rad/s, so the samples
+    below can be written in rad/s."""
+    sc = scn.load("vanguard")
+    return dataclasses.replace(sc, controller=dataclasses.replace(sc.controller,
+                                                                  gyro_unit="rad/s"))
 
 
 def run(gains, limits, errors, dt=DT, state=None):

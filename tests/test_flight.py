@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -138,3 +139,34 @@ def test_run_writes_the_plot(tmp_path):
     png = (tmp_path / "flight.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
     assert "realtime_factor" in proc.stdout
+
+
+def test_vanguard_flight_meets_the_thesis_figures(flights):
+    """SPEC section 1: the summary of `arc-sitl run` against the thesis's flight."""
+    s = flights["a"][1]
+    assert s["max_speed_m_s"] == pytest.approx(198.4, rel=0.03)
+    assert s["max_qbar_pa"] == pytest.approx(23372, rel=0.05)
+    assert s["burnout_s"] == pytest.approx(3.39, abs=0.02)
+    assert s["max_qbar_time_s"] == pytest.approx(s["burnout_s"], abs=0.05)  # at burnout
+    assert s["apogee_m"] == pytest.approx(1850, rel=0.05)
+    assert s["apogee_time_s"] == pytest.approx(20, abs=2)
+
+
+def test_ksp_open_loop_step_follows_the_identified_transfer_function(tmp_path):
+    """`arc-sitl run --scenario ksp --controller open-loop --fin-deg 10` against scipy's own
+    simulation of -2.4 / ((2.25 s + 1)(0.4 s + 1)) per 10 deg, disturbance included."""
+    from scipy import signal
+
+    from bridge.scenario import load
+
+    s = _fly(tmp_path, "--scenario", "ksp", "--controller", "open-loop", "--fin-deg", "10")
+    rows = sorted((json.loads(d) for _, d in read_messages(tmp_path / "flight.mcap")
+                   [c.KEY_TRUTH]), key=lambda r: r["seq"])
+    t = np.array([r["t_ns"] * 1e-9 for r in rows])
+    p = np.array([r["roll_rate_rad_s"] for r in rows])
+    tf = load("ksp").roll_tf
+    u = (10.0 + tf.disturbance_deg) / tf.input_unit_deg
+    _, expected, _ = signal.lsim((tf.num, tf.den), np.full_like(t, u), t)
+    assert s["sim_time_s"] > 15  # long enough to see it settle
+    assert np.max(np.abs(p - expected)) < 1e-6
+    assert p[-1] == pytest.approx(-2.4 * u, rel=1e-3)  # negative: the KSP sign

@@ -17,6 +17,14 @@ def vanguard():
     return scenario.load("vanguard")
 
 
+@pytest.fixture(scope="module")
+def ideal(vanguard):
+    """The Vanguard with perfect sensors and fins that are where they are told."""
+    from bridge.scenario import Sensors, Servo
+
+    return dataclasses.replace(vanguard, sensors=Sensors(), servo=Servo())
+
+
 def _without_misalignment(sc):
     return dataclasses.replace(sc, roll=dataclasses.replace(sc.roll, misalignment=0.0))
 
@@ -89,8 +97,8 @@ def test_roll_damping_opposes_the_roll_rate(vanguard):
         assert 0 < abs(p) < abs(p0) and math.copysign(1, p) == math.copysign(1, p0)
 
 
-def test_fin_command_is_limited_to_the_fins_travel(vanguard):
-    pl = Plant(vanguard)
+def test_fin_command_is_limited_to_the_fins_travel(ideal, vanguard):
+    pl = Plant(ideal)
     pl.advance(1.0, 1)
     assert pl.fin_cmd_rad == 1.0
     assert pl.fin_pos_rad == pytest.approx(vanguard.fins.max_deflection_rad)
@@ -105,8 +113,8 @@ def test_same_inputs_give_the_same_trajectory_bit_for_bit(vanguard):
     assert a.truth() == b.truth()
 
 
-def test_imu_gyro_is_the_true_roll_rate_and_time_is_exact(vanguard):
-    pl = Plant(vanguard)
+def test_imu_gyro_is_the_true_roll_rate_and_time_is_exact(ideal):
+    pl = Plant(ideal)
     pl.advance(0.0, 2500)
     s, t = pl.imu_sample(), pl.truth()
     assert s.gyro[0] == t.roll_rate_rad_s
