@@ -18,7 +18,7 @@ from flightsw.core import LoopState, control_step, is_control_sample, make_confi
 from plant_server.dynamics import Plant
 
 from . import contract as c
-from .recorder import Recorder
+from .recorder import BULK_CHUNK_SIZE, Recorder
 from .scenario import Scenario
 
 
@@ -30,7 +30,7 @@ def fly(sc: Scenario, mcap_path: Path, controller: str | None = None,
     cfg = make_config(sc, controller, anti_windup, fin_deg)
     state = LoopState()
     steps = t.imu_period_ns // t.physics_step_ns
-    rec = Recorder(mcap_path, metadata=metadata)
+    rec = Recorder(mcap_path, metadata=metadata, chunk_size=BULK_CHUNK_SIZE)
     write = rec.write_contract
     fin = 0.0
     reason = None
@@ -57,6 +57,7 @@ def fly(sc: Scenario, mcap_path: Path, controller: str | None = None,
         reason = f"error: {exc!r}"
         raise
     finally:
+        rec.flush()  # the recording's cost belongs in the flight's wall time
         wall = time.perf_counter() - t_wall
         sim = plant.t_ns * 1e-9
         for node, steps_done in ((c.NODE_PLANT, plant.imu_seq), (c.NODE_FSW, state.steps)):

@@ -23,7 +23,8 @@ import msgspec
 
 from . import contract as c
 
-CHUNK_SIZE = 256 * 1024
+CHUNK_SIZE = 256 * 1024  # the recorder node's; what a crash can lose is the open chunk
+BULK_CHUNK_SIZE = 1024 * 1024  # in-process runs: fewer, larger chunks are cheaper
 MAVLINK_ENCODING = "mavlink2"
 
 
@@ -70,11 +71,16 @@ class Recorder:
                  chunk_size: int = CHUNK_SIZE):
         self.path = Path(path)
         self._ctx = foxglove.Context()
+        # LZ4: measured here, zstd's compression of each chunk cost a flight loop running in
+        # the same process about 1.5 times what LZ4's did, for a third smaller files.
         options = foxglove.mcap.MCAPWriteOptions(
-            compression=foxglove.mcap.MCAPCompression.Zstd, chunk_size=chunk_size)
+            compression=foxglove.mcap.MCAPCompression.Lz4, chunk_size=chunk_size)
         self._writer = foxglove.open_mcap(str(self.path), allow_overwrite=True,
                                           context=self._ctx, writer_options=options)
         self._channels: dict[str, foxglove.Channel] = {}
+        # bytes go straight to the native channel: the Python wrapper's log() only dispatches
+        # on the message's type, and costs more than the write itself
+        self._log: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
         self.closed = False
         if metadata:
@@ -92,19 +98,24 @@ class Recorder:
             ch = foxglove.Channel(topic, message_encoding=encoding, schema=sdk_schema,
                                   context=self._ctx)
             self._channels[topic] = ch
+            self._log[topic] = ch.base.log
         return ch
 
     def write(self, topic: str, t_ns: int, data: bytes, encoding: str = "json",
               schema: dict | None = None) -> None:
-        ch = self._channels.get(topic) or self._channel(topic, encoding, schema)
-        ch.log(data, log_time=t_ns)
+        log = self._log.get(topic)
+        if log is None:
+            self._channel(topic, encoding, schema)
+            log = self._log[topic]
+        log(data, t_ns, None)
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
     def write_contract(self, topic: str, t_ns: int, data: bytes) -> None:
-        ch = self._channels.get(topic)
-        if ch is None:
-            ch = self._channel(topic, "json", c.JSON_TOPICS[topic].json_schema())
-        ch.log(data, log_time=t_ns)
+        log = self._log.get(topic)
+        if log is None:
+            self._channel(topic, "json", c.JSON_TOPICS[topic].json_schema())
+            log = self._log[topic]
+        log(data, t_ns, None)
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
     def write_mavlink_decoded(self, t_ns: int, decoded: list) -> None:
@@ -112,6 +123,10 @@ class Recorder:
             topic = f"{c.MAVLINK_DECODED_PREFIX}/{msg.get_type()}"
             schema = mavlink_schema(msg) if topic not in self._channels else None
             self.write(topic, t_ns, mavlink_json(msg), "json", schema)
+
+    def flush(self) -> None:
+        """Write out the open chunk (and everything before it) now."""
+        self._writer.flush()
 
     def close(self) -> None:
         if not self.closed:

@@ -69,6 +69,7 @@ class Plant:
         else:
             self._set_transfer_function(k, sc.roll_tf)
         self._set_servo(k, sc)
+        k[kn.K_N_ACTIVE] = kn.Y_Z0 + (len(sc.roll_tf.den) - 1 if sc.roll_tf else 0)
         self.k = k
         self.curve_t = np.array(self.curve.times_s)
         self.curve_f = np.array(self.curve.thrusts_n)
@@ -109,9 +110,11 @@ class Plant:
     def _set_servo(self, k, sc: Scenario) -> None:
         sv = sc.servo
         self.servo_step_rad = 0.0
+        k[kn.K_SERVO_ALPHA] = 1.0
         if sv.model != "ideal":
             self.servo_step_rad = 2.0 * math.pi / sv.steps_per_turn
-            k[kn.K_SERVO_TAU] = sv.time_constant_s
+            tau, dt = sv.time_constant_s, self.step_ns * 1e-9
+            k[kn.K_SERVO_ALPHA] = 1.0 - math.exp(-dt / tau) if tau > 0 else 1.0
             k[kn.K_SERVO_RATE] = math.radians(sv.max_rate_deg_s)
             k[kn.K_SERVO_DEADBAND] = sv.deadband_steps * self.servo_step_rad
         self.servo_rate_rad_s = k[kn.K_SERVO_RATE]

@@ -39,8 +39,8 @@ N_STATE = Y_Z0 + TF_MAX_ORDER
 
 (K_WET, K_DRY, K_BURN, K_EXIT_AREA, K_REF_AREA, K_RAIL, K_RADIUS, K_DAMPING, K_CONTROL,
  K_MISALIGN, K_ATM_EXP, K_RHO0, K_SCALE_H, K_P0, K_SOUND, K_ROLL_TF, K_TF_D, K_TF_INPUT,
- K_TF_DIST, K_SERVO_TAU, K_SERVO_RATE, K_SERVO_DEADBAND, K_SERVO_JAM) = range(23)
-N_PARAM = 23
+ K_TF_DIST, K_SERVO_ALPHA, K_SERVO_RATE, K_SERVO_DEADBAND, K_SERVO_JAM, K_N_ACTIVE) = range(24)
+N_PARAM = 24
 
 O_DV, O_DGAMMA, O_MASS, O_THRUST, O_DRAG, O_QBAR, O_MACH, O_APOGEE = range(8)
 N_OUT = 8
@@ -157,8 +157,7 @@ def derivs(t, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, tfa, tfb, t
         moment = -rho * vel * k[K_DAMPING] * p + qbar * (k[K_CONTROL] * fin + k[K_MISALIGN])
         dy[Y_PHI] = p
         dy[Y_P] = moment / inertia
-        for i in range(TF_MAX_ORDER):
-            dy[Y_Z0 + i] = 0.0
+
     out[O_DV] = dv
     out[O_DGAMMA] = dgamma
     out[O_MASS] = m
@@ -176,8 +175,7 @@ def servo_step(pos, target, dt, k):
     err = target - pos
     if abs(err) <= k[K_SERVO_DEADBAND]:
         return pos
-    tau = k[K_SERVO_TAU]
-    move = err * (1.0 - math.exp(-dt / tau)) if tau > 0.0 else err
+    move = err * k[K_SERVO_ALPHA]  # 1 - exp(-dt / tau): the first-order lag over one step
     rate = k[K_SERVO_RATE]
     if rate > 0.0:
         lim = rate * dt
@@ -189,12 +187,13 @@ def servo_step(pos, target, dt, k):
 def advance(y, t0_ns, step_ns, steps, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, tfa,
             tfb, tfc, out, scratch):
     """Integrate ``steps`` classical RK4 steps of ``step_ns`` from ``t0_ns``, the servo driving
-    the fin toward the target ``fin``.
+    the fin toward the target ``fin``. Only the first ``k[K_N_ACTIVE]`` states are integrated
+    (the transfer-function states exist only when the roll channel is one).
     Time is kept in integer nanoseconds, so the result does not depend on how a flight is cut
     into calls (ten calls of one step give the same bits as one call of ten).
     Updates y and out in place (out[O_APOGEE] keeps the highest altitude seen). ``scratch`` is
     a (5, N_STATE) work array, passed in so the hot loop allocates nothing."""
-    n = y.shape[0]
+    n = int(k[K_N_ACTIVE])
     k1 = scratch[0]
     k2 = scratch[1]
     k3 = scratch[2]
@@ -202,21 +201,25 @@ def advance(y, t0_ns, step_ns, steps, fin, k, curve_t, curve_f, mach_tab, cd_tab
     tmp = scratch[4]
     dt = step_ns * 1e-9
     half = 0.5 * dt
-    tab = (curve_t, curve_f, mach_tab, cd_tab, layers, tfa, tfb, tfc)
     for i in range(steps):
         t = (t0_ns + i * step_ns) * 1e-9
         y[Y_FIN] = servo_step(y[Y_FIN], fin, dt, k)
         pos = y[Y_FIN]
-        derivs(t, y, pos, k, *tab, k1, out)
+        # (tables passed one by one: a *tuple here costs numba a third of the step)
+        derivs(t, y, pos, k, curve_t, curve_f, mach_tab, cd_tab, layers, tfa, tfb, tfc, k1,
+               out)
         for j in range(n):
             tmp[j] = y[j] + half * k1[j]
-        derivs(t + half, tmp, pos, k, *tab, k2, out)
+        derivs(t + half, tmp, pos, k, curve_t, curve_f, mach_tab, cd_tab, layers, tfa, tfb,
+               tfc, k2, out)
         for j in range(n):
             tmp[j] = y[j] + half * k2[j]
-        derivs(t + half, tmp, pos, k, *tab, k3, out)
+        derivs(t + half, tmp, pos, k, curve_t, curve_f, mach_tab, cd_tab, layers, tfa, tfb,
+               tfc, k3, out)
         for j in range(n):
             tmp[j] = y[j] + dt * k3[j]
-        derivs(t + dt, tmp, pos, k, *tab, k4, out)
+        derivs(t + dt, tmp, pos, k, curve_t, curve_f, mach_tab, cd_tab, layers, tfa, tfb,
+               tfc, k4, out)
         for j in range(n):
             y[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
         if k[K_ROLL_TF] != 0.0:
@@ -227,4 +230,5 @@ def advance(y, t0_ns, step_ns, steps, fin, k, curve_t, curve_f, mach_tab, cd_tab
             out[O_APOGEE] = y[Y_H]
     # forces at the end point, for sensors and the log
     t_end = (t0_ns + steps * step_ns) * 1e-9
-    derivs(t_end, y, y[Y_FIN], k, *tab, k1, out)
+    derivs(t_end, y, y[Y_FIN], k, curve_t, curve_f, mach_tab, cd_tab, layers, tfa, tfb, tfc,
+           k1, out)

@@ -29,14 +29,35 @@ def mounting(axes: list[str] | tuple[str, ...]) -> tuple[tuple[int, float], ...]
     return tuple(("xyz".index(a[1]), -1.0 if a[0] == "-" else 1.0) for a in axes)
 
 
+class Noise:
+    """Standard normal draws from one seeded generator, fetched a block at a time (one numpy
+    call per 3,072 numbers instead of one per sample)."""
+
+    BLOCK = 3072
+
+    def __init__(self, rng: np.random.Generator):
+        self.rng = rng
+        self.buf: list[float] = []
+        self.i = 0
+
+    def take(self) -> float:
+        if self.i >= len(self.buf):
+            self.buf = self.rng.standard_normal(self.BLOCK).tolist()
+            self.i = 0
+        self.i += 1
+        return self.buf[self.i - 1]
+
+
 class Inertial:
     """A three-axis gyroscope or accelerometer."""
 
     def __init__(self, m: InertialSensor, rng: np.random.Generator, imu_period_s: float):
         self.m = m
         self.map = mounting(m.axes)
+        (self.i0, s0), (self.i1, s1), (self.i2, s2) = self.map
         self.scale = UNIT_SCALE[m.unit] * (1.0 + m.scale_error)
-        self.rng = rng
+        self.k0, self.k1, self.k2 = s0 * self.scale, s1 * self.scale, s2 * self.scale
+        self.noise = Noise(rng)
         self.delay = round(m.delay_s / imu_period_s)
         # a second of past readings on top of the sensor's own delay, for delay faults
         self.history: deque = deque(maxlen=self.delay + round(1.0 / imu_period_s) + 1)
@@ -47,17 +68,24 @@ class Inertial:
              extra_delay: int = 0) -> tuple[float, float, float]:
         """The sensor's reading for a true body-axis vector; ``noise_std`` adds a noise burst
         (sensor units) and ``extra_delay`` older samples (fault injection)."""
-        m, s = self.m, self.scale
-        v = [body[i] * sign * s for i, sign in self.map]
+        m = self.m
+        v0, v1, v2 = body[self.i0] * self.k0, body[self.i1] * self.k1, body[self.i2] * self.k2
         if not self.ideal or noise_std:
-            sigma = math.hypot(m.noise_std, noise_std)
-            noise = self.rng.standard_normal(3) * sigma if sigma else (0.0, 0.0, 0.0)
-            v = [x + m.bias + float(n) for x, n in zip(v, noise, strict=True)]
+            sigma = math.hypot(m.noise_std, noise_std) if noise_std else m.noise_std
+            b = m.bias
+            if sigma:
+                take = self.noise.take
+                v0, v1, v2 = (v0 + b + sigma * take(), v1 + b + sigma * take(),
+                              v2 + b + sigma * take())
+            else:
+                v0, v1, v2 = v0 + b, v1 + b, v2 + b
             if m.range:
-                v = [min(max(x, -m.range), m.range) for x in v]
+                r = m.range
+                v0, v1, v2 = min(max(v0, -r), r), min(max(v1, -r), r), min(max(v2, -r), r)
             if m.resolution:
-                v = [round(x / m.resolution) * m.resolution for x in v]
-        reading = (v[0], v[1], v[2])
+                q = m.resolution
+                v0, v1, v2 = round(v0 / q) * q, round(v1 / q) * q, round(v2 / q) * q
+        reading = (v0, v1, v2)
         self.history.append(reading)
         back = self.delay + extra_delay
         if back:
@@ -68,14 +96,14 @@ class Inertial:
 class Baro:
     def __init__(self, b: Barometer, rng: np.random.Generator, imu_period_s: float):
         self.b = b
-        self.rng = rng
+        self.noise = Noise(rng)
         self.history: deque = deque(maxlen=round(b.delay_s / imu_period_s) + 1)
 
     def read(self, alt_m: float) -> float:
         b = self.b
         v = alt_m + b.bias_m
         if b.noise_std_m:
-            v += float(self.rng.standard_normal()) * b.noise_std_m
+            v += self.noise.take() * b.noise_std_m
         if b.resolution_m:
             v = round(v / b.resolution_m) * b.resolution_m
         self.history.append(v)
