@@ -10,7 +10,8 @@ Conventions
 - Every stream carries a ``seq`` that counts up by one per message, so a receiver can tell a
   lost, duplicated or reordered message from a good one.
 - Body axes are FRD (x forward along the rocket's axis, y right, z down); the roll rate is
-  the x component of the gyro.
+  about x. IMU samples are in the sensors' own axes and units, as a flight computer reads them
+  (scenario ``[sensors.*]``); the flight software maps them to the body roll rate.
 - Contract messages are msgspec Structs and travel as compact UTF-8 JSON. Floats are written
   in their shortest exact form and so survive the trip bit for bit. A non-finite float travels
   as ``null`` (JSON has no NaN) and is read back as NaN: a consumer that needs finite values

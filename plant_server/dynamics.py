@@ -14,6 +14,11 @@ Equations (thesis ch. 2 and 4; flat earth, velocity frame, zero angle of attack)
 roll equation makes the damping moment oppose p. ``qbar / (2V)`` is written ``rho V / 4`` so the
 term stays finite on the pad.
 
+The roll channel can instead be an identified transfer function (scenario ``[roll_tf]``), and
+the atmosphere KSP's exponential one. ``delta`` is the servo's position, not the command
+(``[servo]``); what the flight software reads comes from the sensor models (``sensors.py``);
+faults are scheduled by ``faults.py``.
+
 The plant owns simulated time, as ArduPilot's vehicles do: ``advance(fin, steps)`` integrates a
 whole number of fixed steps (classical RK4, in ``kernel.py``) and nothing here reads a clock.
 Pacing against the wall clock, and waiting for the flight software, are the node's business.

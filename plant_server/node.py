@@ -4,6 +4,8 @@ Lockstep (default): publish the IMU sample of time t; if it falls on a control p
 until the flight software's ACTUATOR_OUTPUT_STATUS for exactly that sample arrives
 (``time_usec`` == the sample's time); then integrate to the next sample. Answers for older
 samples are counted and dropped; a missing answer ends the run after ``answer_timeout_s``.
+A sample lost to an ``imu:drop`` fault is not waited for; its sequence number is skipped, so
+the flight software sees the gap.
 
 Realtime: the plant integrates one IMU period ahead, sleeps until the wall clock reaches it,
 publishes, and applies the newest fin command that has arrived by then.

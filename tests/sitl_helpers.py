@@ -48,3 +48,19 @@ def fin_commands(path: Path) -> list[tuple[int, float]]:
     """(t_ns, fin command) of every control step in a log, from arc/fsw/control."""
     rows = [json.loads(d) for _, d in read_messages(path)["arc/fsw/control"]]
     return [(r["t_ns"], r["output_rad"]) for r in sorted(rows, key=lambda r: r["seq"])]
+
+
+def scenario_copy(tmp_path: Path, edit=lambda text: text, builtin: str = "vanguard",
+                  name: str = "edited.toml") -> Path:
+    """A built-in scenario written to tmp_path after ``edit``, its data files still found
+    (their names made absolute)."""
+    import re
+
+    from bridge.scenario import BUILTIN_DIR
+
+    text = (BUILTIN_DIR / f"{builtin}.toml").read_text()
+    text = re.sub(r'"([\w.-]+\.(?:eng|csv))"',
+                  lambda m: f'"{(BUILTIN_DIR / m.group(1)).as_posix()}"', text)
+    path = tmp_path / name
+    path.write_text(edit(text))
+    return path

@@ -14,22 +14,16 @@ from pathlib import Path
 import pytest
 
 from bridge import contract as c
-from bridge.scenario import BUILTIN_DIR
 from bridge.summary import summarize
 from bridge.zenoh_link import Node
 
-from sitl_helpers import ROOT, arc_sitl, read_messages
+from sitl_helpers import ROOT, arc_sitl, read_messages, scenario_copy
 
 pytestmark = pytest.mark.integration
 
 
 def _scenario_copy(tmp_path: Path, edit) -> Path:
-    text = (BUILTIN_DIR / "vanguard.toml").read_text()
-    for name in ("kerberos.eng", "vanguard_cd.csv"):
-        text = text.replace(f'"{name}"', f'"{(BUILTIN_DIR / name).as_posix()}"')
-    p = tmp_path / "broken.toml"
-    p.write_text(edit(text))
-    return p
+    return scenario_copy(tmp_path, edit, name="broken.toml")
 
 
 def _one_line_error(proc: subprocess.CompletedProcess) -> str:

@@ -14,7 +14,7 @@ from bridge import contract as c
 from bridge.launcher import RunOptions, run
 from bridge.scenario import ScenarioError, parse_fault
 
-from sitl_helpers import arc_sitl, free_port_pair
+from sitl_helpers import arc_sitl, free_port_pair, scenario_copy
 
 T0, T1 = 5.0, 6.0  # every fault here runs from 5 s to 6 s
 
@@ -124,14 +124,8 @@ def test_slow_servo_moves_at_a_fraction_of_its_speed(tmp_path):
 
 
 def test_faults_can_come_from_the_scenario_file(tmp_path):
-    from bridge.scenario import BUILTIN_DIR
-
-    text = (BUILTIN_DIR / "vanguard.toml").read_text()
-    for name in ("kerberos.eng", "vanguard_cd.csv"):
-        text = text.replace(f'"{name}"', f'"{(BUILTIN_DIR / name).as_posix()}"')
-    text += '\n[[faults]]\ntarget = "gyro"\nkind = "off"\nstart_s = 5.0\nduration_s = 1.0\n'
-    sc = tmp_path / "faulty.toml"
-    sc.write_text(text)
+    sc = scenario_copy(tmp_path, lambda t: t + '\n[[faults]]\ntarget = "gyro"\nkind = "off"\n'
+                       'start_s = 5.0\nduration_s = 1.0\n', name="faulty.toml")
     log = _fly(tmp_path / "out", scenario=str(sc))
     _check_logged(log, "gyro:off")
 

@@ -16,7 +16,7 @@ from bridge import contract as c
 from bridge.mavlink_codec import Decoder, Encoder, fin_command_of
 from bridge.zenoh_link import Node, tcp
 
-from sitl_helpers import ROOT, arc_sitl
+from sitl_helpers import ROOT, arc_sitl, scenario_copy
 
 pytestmark = pytest.mark.integration
 
@@ -93,14 +93,8 @@ def test_plant_drops_stale_answers_and_waits_for_the_right_one(port):
 
 
 def test_plant_gives_up_when_no_answer_comes(port, tmp_path):
-    sc = tmp_path / "impatient.toml"
-    from bridge.scenario import BUILTIN_DIR
-
-    text = (BUILTIN_DIR / "vanguard.toml").read_text().replace(
-        "answer_timeout_s = 5.0", "answer_timeout_s = 0.5")
-    for name in ("kerberos.eng", "vanguard_cd.csv"):
-        text = text.replace(f'"{name}"', f'"{(BUILTIN_DIR / name).as_posix()}"')
-    sc.write_text(text)
+    sc = scenario_copy(tmp_path, lambda t: t.replace("answer_timeout_s = 5.0",
+                                                     "answer_timeout_s = 0.5"))
     plant = _start("plant_server.node", "--scenario", str(sc), "--listen", tcp(port),
                    "--wait-for", c.NODE_FSW)
     with Node(c.NODE_FSW, connect=[tcp(port)]) as node:
