@@ -33,7 +33,9 @@ import msgspec
 
 KEY_ROOT = "arc"
 KEY_ALL = "arc/**"
-KEY_IMU = "arc/plant/imu"  # ImuSample, plant -> flight software
+KEY_SENSORS = "arc/plant/sensors/*"  # what the flight software subscribes to
+KEY_IMU = "arc/plant/sensors/imu"  # ImuSample, plant -> flight software
+KEY_TICK = "arc/plant/sensors/tick"  # ClockTick, lockstep, in place of a lost sample
 KEY_TRUTH = "arc/plant/truth"  # VehicleTruth, plant -> recorder (never read by flight software)
 KEY_FAULT = "arc/plant/fault"  # FaultEvent, when an injected fault starts or ends
 KEY_PLANT_REPORT = "arc/plant/report"  # NodeReport, sent once when the plant ends the flight
@@ -240,6 +242,16 @@ class ControlInfo(Message, frozen=True):
     output_raw_rad: Annotated[float, _doc("fin command before saturation [rad]")]
     output_rad: Annotated[float, _doc("fin command sent [rad]")]
     saturated: Annotated[bool, _doc("true when the command was limited")]
+    failsafe: Annotated[str, _doc("why the fins are held neutral; empty in normal control")]
+
+
+class ClockTick(Message, frozen=True):
+    """Lockstep time for the flight software when a control-period IMU sample was lost (an
+    imu:drop fault): the flight computer's timer still fires although no data came, so its
+    failsafe can act. Sent in place of the lost sample, answered like one."""
+
+    seq: Annotated[int, _doc("seq the lost sample had")]
+    t_ns: Annotated[int, _doc("simulated time of the control period [ns]")]
 
 
 class FaultEvent(Message, frozen=True):
@@ -278,6 +290,7 @@ class NodeReport(Message, frozen=True):
 # Which message each JSON key carries; the recorder and the log reader use this.
 JSON_TOPICS: dict[str, type[Message]] = {
     KEY_IMU: ImuSample,
+    KEY_TICK: ClockTick,
     KEY_TRUTH: VehicleTruth,
     KEY_FAULT: FaultEvent,
     KEY_PLANT_REPORT: NodeReport,

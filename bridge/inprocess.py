@@ -14,7 +14,7 @@ import os
 import time
 from pathlib import Path
 
-from flightsw.core import LoopState, control_step, is_control_sample, make_config
+from flightsw.core import LoopState, control_step, make_config
 from plant_server.dynamics import Plant
 
 from . import contract as c
@@ -44,8 +44,8 @@ def fly(sc: Scenario, mcap_path: Path, controller: str | None = None,
                 write(c.KEY_IMU, sample.t_ns, sample.encode())
             truth = plant.truth()
             write(c.KEY_TRUTH, truth.t_ns, truth.encode())
-            if sample is not None and is_control_sample(cfg, sample):
-                state, fin, info = control_step(cfg, state, sample)
+            if plant.t_ns % cfg.control_period_ns == 0:  # sample or not, the loop runs
+                state, fin, info, _status = control_step(cfg, state, sample, plant.t_ns)
                 write(c.KEY_FSW_CONTROL, info.t_ns, info.encode())
             plant.advance(fin, steps)
             reason = plant.ended(t.until)

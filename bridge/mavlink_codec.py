@@ -55,6 +55,10 @@ class Encoder:
         mav.seq = (mav.seq + 1) % 256
         return frame
 
+    def statustext(self, text: str, severity: int = mavlink2.MAV_SEVERITY_CRITICAL) -> bytes:
+        """STATUSTEXT, the text cut to the field's 50 characters."""
+        return self._pack(self.mav.statustext_encode(severity, text.encode()[:50]))
+
     def heartbeat(self, armed: bool = True) -> bytes:
         mode = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
         return self._pack(self.mav.heartbeat_encode(

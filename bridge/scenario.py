@@ -195,6 +195,13 @@ class ControllerConfig:
     max_deflection_deg: float  # output saturation
     gyro_unit: str = "rad/s"  # what the flight software believes its gyro reports
     gyro_roll_axis: str = "+x"  # the sensor axis (and sign) that reads the body roll rate
+    stale_periods: int = 3  # failsafe after this many control periods without a gyro sample
+    max_valid_rate_rad_s: float = 30.0  # failsafe on a reading beyond this
+    output_rate_limit_deg_s: float = 0.0  # fin command slew limit; 0: none
+    kp: float | None = None  # gains: the preset's unless given here
+    ki: float | None = None
+    kd: float | None = None
+    tf: float | None = None
 
 
 @dataclass(frozen=True)
@@ -264,6 +271,8 @@ def load(name_or_path: str) -> Scenario:
 
 def _convert(path: Path, section: str, name: str, typ: Any, raw: Any) -> Any:
     where = f"{path.name}: [{section}] {name}"
+    if typ in ("float | None",):
+        return _convert(path, section, name, float, raw)
     if typ in ("float", float):
         if isinstance(raw, bool) or not isinstance(raw, int | float):
             raise ScenarioError(f"{where}: expected a number, got {raw!r}")
@@ -443,6 +452,14 @@ def _validate(sc: Scenario) -> None:
            f"must be 'rad/s' or 'deg/s', got {c.gyro_unit!r}")
     _check(p, c.gyro_roll_axis in AXES, "[controller] gyro_roll_axis",
            f"must be one of {AXES}, got {c.gyro_roll_axis!r}")
+    _check(p, c.stale_periods >= 1, "[controller] stale_periods", "must be at least 1")
+    _check(p, c.max_valid_rate_rad_s > 0, "[controller] max_valid_rate_rad_s",
+           "must be positive")
+    _check(p, c.output_rate_limit_deg_s >= 0, "[controller] output_rate_limit_deg_s",
+           "must not be negative")
+    for g in ("kp", "ki", "kd", "tf"):
+        v = getattr(c, g)
+        _check(p, v is None or v >= 0, f"[controller] {g}", "must not be negative")
     _check(p, sc.controller.sign in (-1, 1), "[controller] sign", "must be +1 or -1")
     _check(p, sc.fins.max_deflection_deg > 0, "[fins] max_deflection_deg", "must be positive")
     _check(p, sc.controller.max_deflection_deg > 0, "[controller] max_deflection_deg",

@@ -34,14 +34,20 @@ class LoopConfig(NamedTuple):
     reference_rad_s: float
     control_period_ns: int
     nominal_dt_s: float
+    stale_periods: int  # failsafe after this many periods without a new gyro sample
+    max_valid_rate_rad_s: float  # failsafe on a reading beyond this (a saturated gyro)
+    output_rate_rad_s: float  # fin command slew limit, rad/s; 0: none
     fixed_fin_rad: float | None = None  # open loop: this deflection, whatever the gyro says
 
 
 class LoopState(NamedTuple):
     pid: PidState = PidState()
-    last_t_ns: int = -1  # time of the last sample used, -1 before the first
+    last_t_ns: int = -1  # time of the last sample used, -1 before the first (or after a failsafe)
     steps: int = 0
     invalid_samples: int = 0
+    stale_periods: int = 0  # control periods in a row without a new sample
+    failsafe: str = ""  # why the fins are held neutral; "" in normal control
+    fin_rad: float = 0.0  # last command sent
 
 
 def make_config(sc: Scenario, controller: str | None = None,
@@ -60,7 +66,7 @@ def make_config(sc: Scenario, controller: str | None = None,
         controller=name,
         gyro_axis="xyz".index(axis[1]),
         gyro_scale=(-1.0 if axis[0] == "-" else 1.0) * GYRO_TO_RAD_S[sc.controller.gyro_unit],
-        gains=preset.gains,
+        gains=_gains(sc, preset.gains),
         limits=PidLimits(output_limit=limit_rad / preset.output_scale_rad,
                          anti_windup=anti_windup),
         sign=sc.controller.sign,
@@ -68,9 +74,19 @@ def make_config(sc: Scenario, controller: str | None = None,
         reference_rad_s=sc.controller.reference_rad_s,
         control_period_ns=period_ns,
         nominal_dt_s=period_ns * 1e-9,
+        stale_periods=sc.controller.stale_periods,
+        max_valid_rate_rad_s=sc.controller.max_valid_rate_rad_s,
+        output_rate_rad_s=math.radians(sc.controller.output_rate_limit_deg_s),
         fixed_fin_rad=None if fin_deg is None else
         max(-limit_rad, min(limit_rad, math.radians(fin_deg))),
     )
+
+
+def _gains(sc: Scenario, preset: PidGains) -> PidGains:
+    """The preset's gains, with any the scenario's [controller] section sets instead."""
+    c = sc.controller
+    return preset._replace(**{k: v for k, v in (("kp", c.kp), ("ki", c.ki), ("kd", c.kd),
+                                                ("tf", c.tf)) if v is not None})
 
 
 def roll_rate_of(cfg: LoopConfig, sample: ImuSample) -> float:
@@ -83,41 +99,82 @@ def is_control_sample(cfg: LoopConfig, sample: ImuSample) -> bool:
     return sample.t_ns % cfg.control_period_ns == 0
 
 
-def control_step(cfg: LoopConfig, state: LoopState,
-                 sample: ImuSample) -> tuple[LoopState, float, ControlInfo]:
-    """Run the controller on one sample. Returns the new state, the fin command [rad, float32
-    as on the wire] and what the controller computed."""
+def control_step(cfg: LoopConfig, state: LoopState, sample: ImuSample | None,
+                 t_ns: int | None = None) -> tuple[LoopState, float, ControlInfo, str]:
+    """Run one control period. ``sample`` is the newest gyro sample, or None when none came
+    this period (then ``t_ns`` says when the period is). Returns the new state, the fin command
+    [rad, float32 as on the wire], what the controller computed, and a status text when the
+    failsafe state changed ("" otherwise).
+
+    Failsafe: a non-finite reading, a reading beyond ``max_valid_rate_rad_s``, or
+    ``stale_periods`` periods without a sample put the fins to neutral in that same period and
+    freeze the controller. The first good sample after it resumes control without a kick: the
+    integrator keeps its value, dt restarts from the nominal period, the derivative from zero.
+    """
+    t = sample.t_ns if sample is not None else t_ns
+    measurement = roll_rate_of(cfg, sample) if sample is not None else math.nan
+    why = ""
+    if sample is None:
+        stale = state.stale_periods + 1
+        if stale >= cfg.stale_periods:
+            why = f"no gyro sample for {stale} periods"
+    else:
+        stale = 0
+        if not math.isfinite(measurement):
+            why = "non-finite gyro reading"
+        elif abs(measurement) > cfg.max_valid_rate_rad_s:
+            why = f"gyro reading {measurement:.1f} rad/s out of range"
+
+    if sample is None and not why:
+        # no new data, not yet a failsafe: hold the last command, leave the controller alone
+        new_state = state._replace(steps=state.steps + 1, stale_periods=stale)
+        return new_state, state.fin_rad, _info(cfg, state, t, -1, measurement, None,
+                                               state.fin_rad), ""
+    if why:
+        status = "" if state.failsafe else f"FAILSAFE: {why}, fins neutral"
+        new_state = state._replace(steps=state.steps + 1, stale_periods=stale, failsafe=why,
+                                   invalid_samples=state.invalid_samples + (sample is not None),
+                                   fin_rad=0.0)
+        return new_state, 0.0, _info(cfg, state, t, sample.seq if sample else -1, measurement,
+                                     None, 0.0, why), status
+
+    status = ""
+    if state.failsafe:  # good data again: resume without a kick
+        status = "FAILSAFE cleared: gyro good, control resumed"
+        state = state._replace(pid=state.pid._replace(started=False), last_t_ns=-1,
+                               failsafe="")
     nominal = cfg.nominal_dt_s
     if state.last_t_ns < 0:
         dt = nominal
     else:
         dt = (sample.t_ns - state.last_t_ns) * 1e-9
         dt = min(max(dt, DT_BAND[0] * nominal), DT_BAND[1] * nominal)
-    measurement = roll_rate_of(cfg, sample)
     pid, info = pid_step(cfg.gains, cfg.limits, state.pid, cfg.reference_rad_s, measurement, dt)
     if cfg.fixed_fin_rad is not None:
-        fin = float32(cfg.fixed_fin_rad)
-        new_state = LoopState(pid, sample.t_ns, state.steps + 1, state.invalid_samples)
-    elif info.valid:
-        fin = float32(cfg.sign * info.output * cfg.output_scale_rad)
-        new_state = LoopState(pid, sample.t_ns, state.steps + 1, state.invalid_samples)
+        fin = cfg.fixed_fin_rad
     else:
-        fin = 0.0  # a bad sample never reaches the fins: neutral
-        new_state = LoopState(state.pid, state.last_t_ns, state.steps + 1,
-                              state.invalid_samples + 1)
+        fin = cfg.sign * info.output * cfg.output_scale_rad
+        if cfg.output_rate_rad_s:
+            step = cfg.output_rate_rad_s * dt
+            fin = min(max(fin, state.fin_rad - step), state.fin_rad + step)
+    fin = float32(fin)
+    new_state = LoopState(pid, sample.t_ns, state.steps + 1, state.invalid_samples, 0, "", fin)
+    return new_state, fin, _info(cfg, state, t, sample.seq, measurement, info, fin), status
+
+
+def _info(cfg: LoopConfig, state: LoopState, t_ns: int, sample_seq: int, measurement: float,
+          info, fin: float, failsafe: str = "") -> ControlInfo:
     scale = cfg.sign * cfg.output_scale_rad
-    control = ControlInfo(
-        seq=state.steps,
-        sample_seq=sample.seq,
-        t_ns=sample.t_ns,
-        reference_rad_s=cfg.reference_rad_s,
-        measurement_rad_s=measurement,
-        error_rad_s=info.error,
-        p=info.p,
-        i=info.i,
-        d=info.d,
-        output_raw_rad=info.output_raw * scale,
-        output_rad=fin,
-        saturated=info.saturated,
+    if info is None:  # the controller did not run this period
+        p = i = d = 0.0
+        error, raw, saturated = math.nan, fin, False
+        i = state.pid.integrator
+    else:
+        p, i, d, error = info.p, info.i, info.d, info.error
+        raw, saturated = info.output_raw * scale, info.saturated
+    return ControlInfo(
+        seq=state.steps, sample_seq=sample_seq, t_ns=t_ns,
+        reference_rad_s=cfg.reference_rad_s, measurement_rad_s=measurement, error_rad_s=error,
+        p=p, i=i, d=d, output_raw_rad=raw, output_rad=fin, saturated=saturated,
+        failsafe=(failsafe or state.failsafe) if info is None else "",
     )
-    return new_state, fin, control

@@ -21,7 +21,7 @@ import time
 
 from bridge import contract as c
 from bridge import scenario as scn
-from bridge.mavlink_codec import Encoder
+from bridge.mavlink_codec import Encoder, mavlink2
 from bridge.zenoh_link import LinkError, Node, Signals, add_link_args, pid
 from flightsw import presets
 from flightsw.controller import ANTI_WINDUP_MODES
@@ -39,7 +39,7 @@ class FlightSoftware:
         self.state = LoopState()
         self.max_rad = sc.fins.max_deflection_rad
         self.n_fins = sc.fins.count
-        self.inbox = node.inbox(c.KEY_IMU)
+        self.inbox = node.inbox(c.KEY_SENSORS)  # samples, and lockstep ticks for lost ones
         node.session.declare_subscriber(c.KEY_PLANT_REPORT, self._on_plant_report)
         self.pub_mav = node.publisher(c.KEY_FSW_MAVLINK)
         self.pub_control = node.publisher(c.KEY_FSW_CONTROL)
@@ -49,7 +49,8 @@ class FlightSoftware:
         self.next_heartbeat_ns = 0
         self.counters = {"samples": 0, "dropped_lost_samples": 0, "dropped_duplicate_samples": 0,
                          "dropped_out_of_order_samples": 0, "dropped_bad_samples": 0,
-                         "invalid_samples": 0, "heartbeats": 0}
+                         "invalid_samples": 0, "heartbeats": 0, "ticks": 0,
+                         "failsafes": 0, "failsafes_cleared": 0, "failsafe_periods": 0}
         self.stats: dict[str, float] = {}
         self.stop_reason: str | None = None
         node.on_peer_lost(lambda peer: self.interrupt(f"error: {peer} went away")
@@ -58,7 +59,7 @@ class FlightSoftware:
     def interrupt(self, reason: str) -> None:
         if self.stop_reason is None:
             self.stop_reason = reason
-        self.node.wake(c.KEY_IMU)
+        self.node.wake(c.KEY_IMU)  # the inbox's key expression covers it
 
     def _on_plant_report(self, _sample) -> None:
         self.interrupt("plant_report")
@@ -84,13 +85,23 @@ class FlightSoftware:
         self.last_seq = sample.seq
         return sample
 
-    def cycle(self, sample: c.ImuSample, heartbeat_due: bool) -> None:
-        self.state, fin, info = control_step(self.cfg, self.state, sample)
-        frames = self.encoder.fin_command(sample.t_ns // 1000, [fin] * self.n_fins, self.max_rad)
+    def cycle(self, sample: c.ImuSample | None, t_ns: int, heartbeat_due: bool) -> None:
+        """One control period: ``sample`` is the newest sample, None when none came."""
+        self.state, fin, info, status = control_step(self.cfg, self.state, sample, t_ns)
+        frames = self.encoder.fin_command(t_ns // 1000, [fin] * self.n_fins, self.max_rad)
+        if status:
+            severity = (mavlink2.MAV_SEVERITY_CRITICAL if status.startswith("FAILSAFE:")
+                        else mavlink2.MAV_SEVERITY_INFO)
+            frames += self.encoder.statustext(status, severity)
+            self.counters["failsafes" if severity == mavlink2.MAV_SEVERITY_CRITICAL
+                          else "failsafes_cleared"] += 1
+            print(f"flightsw: {status} at {t_ns * 1e-9:.2f} s", file=sys.stderr)
+        if info.failsafe:
+            self.counters["failsafe_periods"] += 1
         if heartbeat_due:
             frames += self.encoder.heartbeat()
             self.counters["heartbeats"] += 1
-        stamp = c.stamp(sample.t_ns, info.seq)
+        stamp = c.stamp(t_ns, info.seq)
         self.pub_mav.put(frames, attachment=stamp)
         self.pub_control.put(info.encode(), attachment=stamp)
 
@@ -100,23 +111,36 @@ class FlightSoftware:
         recv = self.inbox.recv
         cfg = self.cfg
         while True:
-            payload = recv().payload.to_bytes()
+            msg = recv()
+            payload = msg.payload.to_bytes()
             if payload == b"":
                 if self.stop_reason:
                     return self.stop_reason
                 continue
-            sample = self.accept(payload)
-            if sample is None or not is_control_sample(cfg, sample):
-                continue
-            due = sample.t_ns >= self.next_heartbeat_ns
+            if str(msg.key_expr) == c.KEY_TICK:  # the period's sample was lost
+                try:
+                    tick = c.ClockTick.decode(payload)
+                except c.ContractError:
+                    self.counters["dropped_bad_samples"] += 1
+                    continue
+                self.counters["ticks"] += 1
+                self.counters["dropped_lost_samples"] += 1  # the tick stands for a lost sample
+                self.last_seq = max(self.last_seq, tick.seq)
+                sample, t_ns = None, tick.t_ns
+            else:
+                sample = self.accept(payload)
+                if sample is None or not is_control_sample(cfg, sample):
+                    continue
+                t_ns = sample.t_ns
+            due = t_ns >= self.next_heartbeat_ns
             if due:
                 self.next_heartbeat_ns += HEARTBEAT_PERIOD_NS
-            self.cycle(sample, due)
+            self.cycle(sample, t_ns, due)
 
     def run_realtime(self) -> str:
         period = self.cfg.control_period_ns * 1e-9
         periods: list[float] = []
-        missed = stale = 0
+        missed = stale = missing = 0
         newest: c.ImuSample | None = None
         used_seq = -1
         t0 = time.perf_counter()
@@ -140,18 +164,22 @@ class FlightSoftware:
                 k += skipped
             while (msg := self.inbox.try_recv()) is not None:
                 payload = msg.payload.to_bytes()
-                if payload:
+                if payload and str(msg.key_expr) == c.KEY_IMU:
                     sample = self.accept(payload)
                     if sample is not None:
                         newest = sample
-            if newest is None or newest.seq == used_seq:
-                stale += 1
-                continue
+            if newest is None:
+                continue  # the flight has not started
+            fresh = newest.seq != used_seq
+            missing = 0 if fresh else missing + 1
+            stale += not fresh
             used_seq = newest.seq
             due = wake >= next_hb
             if due:
                 next_hb += 1.0
-            self.cycle(newest, due)
+            # the period's time, by the plant's clock: the newest sample's plus the periods since
+            t_ns = newest.t_ns + missing * self.cfg.control_period_ns
+            self.cycle(newest if fresh else None, t_ns, due)
         errors = sorted(abs(p - period) for p in periods)
         self.counters.update(missed_deadlines=missed, cycles_without_new_sample=stale)
         if errors:

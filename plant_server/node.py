@@ -37,6 +37,7 @@ class Flight:
         self.pub_truth = node.publisher(c.KEY_TRUTH)
         self.pub_report = node.publisher(c.KEY_PLANT_REPORT)
         self.pub_fault = node.publisher(c.KEY_FAULT)
+        self.pub_tick = node.publisher(c.KEY_TICK)
         self.decoder = Decoder(track_seq=False)  # the bridge watches the link
         self.counters = {"answers": 0, "dropped_stale_answers": 0, "dropped_future_answers": 0,
                          "dropped_missing_answers": 0, "imu_dropped_by_fault": 0}
@@ -99,8 +100,11 @@ class Flight:
         try:
             while True:
                 sample = self._publish()
-                if sample is not None and sample.t_ns % ctl == 0:
-                    expected_us = sample.t_ns // 1000
+                if plant.t_ns % ctl == 0:
+                    if sample is None:  # lost to a fault: the flight software's timer still fires
+                        tick = c.ClockTick(seq=plant.imu_seq - 1, t_ns=plant.t_ns)
+                        self.pub_tick.put(tick.encode(), attachment=c.stamp(tick.t_ns, tick.seq))
+                    expected_us = plant.t_ns // 1000
                     got = None
                     while got is None:
                         payload = self.answers.recv().payload.to_bytes()

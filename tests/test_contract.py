@@ -77,7 +77,7 @@ def truth(**overrides: Any) -> VehicleTruth:
 
 def control_info(**overrides: Any) -> ControlInfo:
     values: dict[str, Any] = {f: -0.25 for f in ControlInfo.__struct_fields__}
-    values.update(seq=1, sample_seq=2, t_ns=30_000_000, saturated=True)
+    values.update(seq=1, sample_seq=2, t_ns=30_000_000, saturated=True, failsafe="")
     values.update(overrides)
     return ControlInfo(**values)
 
@@ -397,7 +397,6 @@ def test_schema_properties_are_exactly_the_struct_fields(cls):
 def test_schema_number_types_allow_null(cls):
     schema = cls.json_schema()
     numbers = [n for n in walk(schema) if "number" in types_of(n)]
-    assert numbers, "every message has at least one float"
     for node in numbers:
         assert "null" in types_of(node), node
     for node in walk(schema):

@@ -334,8 +334,8 @@ def test_sign_correction_flips_fin_command(vanguard):
     flipped = core.make_config(dataclasses.replace(
         vanguard, controller=dataclasses.replace(vanguard.controller, sign=1)))
     s = sample(0, 0.05)  # rolling at +0.05 rad/s: error -0.05, controller output negative
-    _, fin, info = core.control_step(cfg, core.LoopState(), s)
-    _, fin_flipped, info_flipped = core.control_step(flipped, core.LoopState(), s)
+    _, fin, info, _ = core.control_step(cfg, core.LoopState(), s)
+    _, fin_flipped, info_flipped, _ = core.control_step(flipped, core.LoopState(), s)
     assert fin_flipped < 0.0
     assert fin > 0.0  # sign -1 turns it into a positive deflection
     assert fin == -fin_flipped
@@ -350,7 +350,7 @@ def test_fin_command_is_limited_to_the_scenario_deflection(vanguard):
     state = core.LoopState()
     limit = float32(math.radians(10.0))
     for k, p in enumerate([10.0, 10.0, -10.0, -10.0]):
-        state, fin, info = core.control_step(cfg, state, sample(k * 10_000_000, p, seq=k))
+        state, fin, info, _ = core.control_step(cfg, state, sample(k * 10_000_000, p, seq=k))
         assert abs(fin) == limit
         assert info.saturated
         assert fin == math.copysign(limit, p)  # error = -p, and sign -1 flips the output
@@ -365,7 +365,7 @@ def test_dt_from_timestamps_is_clamped_to_band(vanguard):
     state = core.LoopState()
     prev_i = 0.0
     for k, (t, dt) in enumerate(zip(times, expected_dt, strict=True)):
-        state, _, info = core.control_step(cfg, state, sample(t, -e, seq=k))
+        state, _, info, _ = core.control_step(cfg, state, sample(t, -e, seq=k))
         assert info.i - prev_i == pytest.approx(ki * e * dt, rel=1e-9)
         prev_i = info.i
         assert state.last_t_ns == t
@@ -378,7 +378,7 @@ def test_fin_command_is_float32(vanguard):
     rounded = 0
     for k in range(50):
         p = 0.01 * math.sin(0.3 * k) + 0.0002 * k
-        state, fin, info = core.control_step(cfg, state, sample(k * 10_000_000, p, seq=k))
+        state, fin, info, _ = core.control_step(cfg, state, sample(k * 10_000_000, p, seq=k))
         assert type(fin) is float
         assert fin == float(np.float32(fin))
         assert info.output_rad == fin
@@ -390,8 +390,8 @@ def test_fin_command_is_float32(vanguard):
 
 def test_control_info_describes_the_step(vanguard):
     cfg = core.make_config(vanguard)
-    state, _, _ = core.control_step(cfg, core.LoopState(), sample(0, 0.01, seq=4))
-    state, fin, info = core.control_step(cfg, state, sample(10_000_000, 0.02, seq=5))
+    state, _, _, _ = core.control_step(cfg, core.LoopState(), sample(0, 0.01, seq=4))
+    state, fin, info, _ = core.control_step(cfg, state, sample(10_000_000, 0.02, seq=5))
     assert isinstance(info, ControlInfo)
     assert info.seq == 1
     assert info.sample_seq == 5
@@ -403,22 +403,26 @@ def test_control_info_describes_the_step(vanguard):
     assert ControlInfo.decode(info.encode()) == info
 
 
-def test_invalid_sample_gives_neutral_fin_and_counts(vanguard):
+def test_invalid_sample_puts_fins_neutral_then_resumes_without_a_kick(vanguard):
     cfg = core.make_config(vanguard)
-    state, _, _ = core.control_step(cfg, core.LoopState(), sample(0, 0.05))
-    bad, fin, info = core.control_step(cfg, state, sample(10_000_000, math.nan, seq=1))
+    state, _, _, _ = core.control_step(cfg, core.LoopState(), sample(0, 0.05))
+    bad, fin, info, status = core.control_step(cfg, state, sample(10_000_000, math.nan, seq=1))
     assert fin == 0.0
     assert info.output_rad == 0.0
     assert not info.saturated
-    assert bad.pid == state.pid
-    assert bad.last_t_ns == state.last_t_ns == 0
+    assert info.failsafe == "non-finite gyro reading"
+    assert status.startswith("FAILSAFE: non-finite gyro")
+    assert bad.pid == state.pid  # frozen
     assert bad.invalid_samples == 1
     assert bad.steps == 2
-    # the next good sample sees dt from the last good one (20 ms, inside the band)
-    good, _, info = core.control_step(cfg._replace(gains=cfg.gains._replace(kp=0.0)), bad,
-                                      sample(20_000_000, 0.05, seq=2))
-    assert info.i - state.pid.integrator == pytest.approx(cfg.gains.ki * -0.05 * 0.02,
+    # the next good sample resumes: dt restarts from the nominal period, not from the gap
+    good, _, info, status = core.control_step(cfg._replace(gains=cfg.gains._replace(kp=0.0)),
+                                              bad, sample(20_000_000, 0.05, seq=2))
+    assert status.startswith("FAILSAFE cleared")
+    assert info.failsafe == "" and good.failsafe == ""
+    assert info.i - state.pid.integrator == pytest.approx(cfg.gains.ki * -0.05 * 0.01,
                                                           rel=1e-9)
+    assert info.d == 0.0  # no derivative kick either
     assert good.invalid_samples == 1
 
 
@@ -435,7 +439,7 @@ def test_open_loop_preset_holds_fins_neutral(vanguard):
     cfg = core.make_config(vanguard, controller="open-loop")
     state = core.LoopState()
     for k in range(20):
-        state, fin, _ = core.control_step(cfg, state, sample(k * 10_000_000, 1.0, seq=k))
+        state, fin, _, _ = core.control_step(cfg, state, sample(k * 10_000_000, 1.0, seq=k))
         assert fin == 0.0
 
 
