@@ -104,7 +104,7 @@ def control_step(cfg: LoopConfig, state: LoopState, sample: ImuSample | None,
     """Run one control period. ``sample`` is the newest gyro sample, or None when none came
     this period (then ``t_ns`` says when the period is). Returns the new state, the fin command
     [rad, float32 as on the wire], what the controller computed, and a status text when the
-    failsafe state changed ("" otherwise).
+    failsafe state changed ("" otherwise; at most 50 characters, STATUSTEXT's limit).
 
     Failsafe: a non-finite reading, a reading beyond ``max_valid_rate_rad_s``, or
     ``stale_periods`` periods without a sample put the fins to neutral in that same period and
@@ -117,13 +117,13 @@ def control_step(cfg: LoopConfig, state: LoopState, sample: ImuSample | None,
     if sample is None:
         stale = state.stale_periods + 1
         if stale >= cfg.stale_periods:
-            why = f"no gyro sample for {stale} periods"
+            why = f"no gyro for {cfg.stale_periods} periods"
     else:
         stale = 0
         if not math.isfinite(measurement):
-            why = "non-finite gyro reading"
+            why = "gyro not finite"
         elif abs(measurement) > cfg.max_valid_rate_rad_s:
-            why = f"gyro reading {measurement:.1f} rad/s out of range"
+            why = f"gyro {measurement:+.0f} rad/s over range"
 
     if sample is None and not why:
         # no new data, not yet a failsafe: hold the last command, leave the controller alone
@@ -131,7 +131,7 @@ def control_step(cfg: LoopConfig, state: LoopState, sample: ImuSample | None,
         return new_state, state.fin_rad, _info(cfg, state, t, -1, measurement, None,
                                                state.fin_rad), ""
     if why:
-        status = "" if state.failsafe else f"FAILSAFE: {why}, fins neutral"
+        status = "" if state.failsafe else f"FAILSAFE {why}: fins neutral"
         new_state = state._replace(steps=state.steps + 1, stale_periods=stale, failsafe=why,
                                    invalid_samples=state.invalid_samples + (sample is not None),
                                    fin_rad=0.0)
@@ -140,7 +140,7 @@ def control_step(cfg: LoopConfig, state: LoopState, sample: ImuSample | None,
 
     status = ""
     if state.failsafe:  # good data again: resume without a kick
-        status = "FAILSAFE cleared: gyro good, control resumed"
+        status = "FAILSAFE cleared: control resumed"
         state = state._replace(pid=state.pid._replace(started=False), last_t_ns=-1,
                                failsafe="")
     nominal = cfg.nominal_dt_s

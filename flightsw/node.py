@@ -90,8 +90,8 @@ class FlightSoftware:
         self.state, fin, info, status = control_step(self.cfg, self.state, sample, t_ns)
         frames = self.encoder.fin_command(t_ns // 1000, [fin] * self.n_fins, self.max_rad)
         if status:
-            severity = (mavlink2.MAV_SEVERITY_CRITICAL if status.startswith("FAILSAFE:")
-                        else mavlink2.MAV_SEVERITY_INFO)
+            severity = (mavlink2.MAV_SEVERITY_INFO if "cleared" in status
+                        else mavlink2.MAV_SEVERITY_CRITICAL)
             frames += self.encoder.statustext(status, severity)
             self.counters["failsafes" if severity == mavlink2.MAV_SEVERITY_CRITICAL
                           else "failsafes_cleared"] += 1

@@ -410,8 +410,8 @@ def test_invalid_sample_puts_fins_neutral_then_resumes_without_a_kick(vanguard):
     assert fin == 0.0
     assert info.output_rad == 0.0
     assert not info.saturated
-    assert info.failsafe == "non-finite gyro reading"
-    assert status.startswith("FAILSAFE: non-finite gyro")
+    assert info.failsafe == "gyro not finite"
+    assert status == "FAILSAFE gyro not finite: fins neutral"
     assert bad.pid == state.pid  # frozen
     assert bad.invalid_samples == 1
     assert bad.steps == 2
