@@ -62,10 +62,32 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="arc-sitl", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
     _run_parser(sub)
+    cp = sub.add_parser("compare", help="the thesis's controller study: one flight per preset")
+    cp.add_argument("--scenario", default="ksp", help="ksp (P, PD, PI, PID) or vanguard "
+                                                      "(the three PI designs)")
+    cp.add_argument("--controllers", default=None,
+                    help="comma-separated presets instead of the scenario's study")
+    cp.add_argument("--out", type=Path, default=Path("runs") / "compare",
+                    help="where compare.json and compare.png go")
+    cp.add_argument("--json", action="store_true", help="print the results as JSON")
     b = sub.add_parser("bench", help="measure the speed figures quoted in the README")
     b.add_argument("--runs", type=int, default=5, help="flights per configuration")
     b.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    if args.command == "compare":
+        import json
+
+        from .compare import compare
+        from .compare import table as compare_table
+
+        try:
+            names = tuple(args.controllers.split(",")) if args.controllers else None
+            results = compare(args.scenario, args.out, names)
+        except (LaunchError, ValueError, OSError) as exc:
+            print(f"arc-sitl: {exc}", file=sys.stderr)
+            return 1
+        print(json.dumps(results, indent=2) if args.json else compare_table(results))
+        return 0
     if args.command == "bench":
         import json
 

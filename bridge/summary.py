@@ -106,6 +106,8 @@ def summarize(path: Path, processes: dict[str, dict] | None = None) -> dict[str,
         out["loop_period_error_p99_s"] = st["period_error_p99_s"]
         out["loop_period_error_max_s"] = st["period_error_max_s"]
         out["missed_deadlines"] = fsw["counters"].get("missed_deadlines", 0)
+        out["loop_overruns"] = fsw["counters"].get("overruns", 0)
+        out["loop_cycle_time_max_s"] = st.get("cycle_time_max_s")
     if processes is not None:
         out["processes"] = processes
     return out

@@ -126,10 +126,12 @@ class Node:
     def inbox(self, key: str, capacity: int = 4096):
         return self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
 
-    def publisher(self, key: str):
-        return self.session.declare_publisher(
-            key, express=True, congestion_control=zenoh.CongestionControl.BLOCK
-        )
+    def publisher(self, key: str, never_block: bool = False):
+        """An express publisher. By default a full transmit queue blocks the put, so lockstep
+        loses nothing; ``never_block`` drops instead, for a real-time loop that must not wait
+        on I/O (a drop there shows as a sequence gap at the receiver)."""
+        cc = zenoh.CongestionControl.DROP if never_block else zenoh.CongestionControl.BLOCK
+        return self.session.declare_publisher(key, express=True, congestion_control=cc)
 
     def wake(self, key: str) -> None:
         """Unblock this process's own ``recv()`` on ``key``."""

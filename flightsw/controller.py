@@ -15,7 +15,8 @@ Discretisation: backward Euler, ``s = (1 - z^-1) / dt``, for both dynamic terms:
     D_k = (Tf D_{k-1} + Kd (e_k - e_{k-1})) / (Tf + dt)
 
 With ``Tf = 0`` the derivative is the plain backward difference. The thesis's code computed
-``(Kd / Tf) de/dt``, which is not this filter; see SPEC section 4.
+``(Kd / Tf) de/dt``, which is not this filter (SPEC section 4); ``form="thesis"`` reproduces
+that defect on purpose, to show what it did to the thesis's PID.
 
 Output saturation is applied here, in controller units, so the anti-windup rule sees exactly
 the limit that was applied:
@@ -42,6 +43,7 @@ class PidGains(NamedTuple):
     ki: float = 0.0
     kd: float = 0.0
     tf: float = 0.0  # derivative filter time constant [s]
+    form: str = "parallel"  # "parallel": Kd s/(Tf s + 1); "thesis": (Kd/Tf) de/dt, the defect
 
 
 class PidLimits(NamedTuple):
@@ -85,10 +87,12 @@ def pid_step(
         return state, PidInfo(error, 0.0, 0.0, 0.0, 0.0, 0.0, False, False)
 
     p = gains.kp * error
-    if state.started:
-        d = (gains.tf * state.derivative + gains.kd * (error - state.prev_error)) / (gains.tf + dt)
-    else:
+    if not state.started:
         d = 0.0
+    elif gains.form == "thesis":
+        d = gains.kd / gains.tf * (error - state.prev_error) / dt
+    else:
+        d = (gains.tf * state.derivative + gains.kd * (error - state.prev_error)) / (gains.tf + dt)
     lim = limits.output_limit
     i_new = state.integrator + gains.ki * error * dt
     mode = limits.anti_windup

@@ -33,7 +33,7 @@ HEARTBEAT_PERIOD_NS = 1_000_000_000
 
 class FlightSoftware:
     def __init__(self, node: Node, sc: scn.Scenario, controller: str | None, anti_windup: str,
-                 fin_deg: float | None = None):
+                 fin_deg: float | None = None, mode: str = "lockstep"):
         self.node, self.sc = node, sc
         self.cfg = make_config(sc, controller, anti_windup, fin_deg)
         self.state = LoopState()
@@ -41,8 +41,9 @@ class FlightSoftware:
         self.n_fins = sc.fins.count
         self.inbox = node.inbox(c.KEY_SENSORS)  # samples, and lockstep ticks for lost ones
         node.session.declare_subscriber(c.KEY_PLANT_REPORT, self._on_plant_report)
-        self.pub_mav = node.publisher(c.KEY_FSW_MAVLINK)
-        self.pub_control = node.publisher(c.KEY_FSW_CONTROL)
+        realtime = mode == "realtime"  # the fixed-rate loop never blocks on I/O
+        self.pub_mav = node.publisher(c.KEY_FSW_MAVLINK, never_block=realtime)
+        self.pub_control = node.publisher(c.KEY_FSW_CONTROL, never_block=realtime)
         self.pub_report = node.publisher(c.KEY_FSW_REPORT)
         self.encoder = Encoder()
         self.last_seq = -1
@@ -140,7 +141,8 @@ class FlightSoftware:
     def run_realtime(self) -> str:
         period = self.cfg.control_period_ns * 1e-9
         periods: list[float] = []
-        missed = stale = missing = 0
+        missed = stale = missing = overruns = 0
+        cycle_times: list[float] = []
         newest: c.ImuSample | None = None
         used_seq = -1
         t0 = time.perf_counter()
@@ -180,8 +182,13 @@ class FlightSoftware:
             # the period's time, by the plant's clock: the newest sample's plus the periods since
             t_ns = newest.t_ns + missing * self.cfg.control_period_ns
             self.cycle(newest if fresh else None, t_ns, due)
+            work = time.perf_counter() - wake
+            cycle_times.append(work)
+            if work > period:
+                overruns += 1
         errors = sorted(abs(p - period) for p in periods)
-        self.counters.update(missed_deadlines=missed, cycles_without_new_sample=stale)
+        self.counters.update(missed_deadlines=missed, cycles_without_new_sample=stale,
+                             overruns=overruns)
         if errors:
             self.stats = {
                 "period_error_median_s": statistics.median(errors),
@@ -189,6 +196,10 @@ class FlightSoftware:
                 "period_error_max_s": errors[-1],
                 "period_s": period,
             }
+        if cycle_times:
+            cycle_times.sort()
+            self.stats["cycle_time_p99_s"] = cycle_times[int(0.99 * (len(cycle_times) - 1))]
+            self.stats["cycle_time_max_s"] = cycle_times[-1]
         return self.stop_reason
 
     def run(self, mode: str) -> int:
@@ -231,7 +242,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         with Node(c.NODE_FSW, args.listen, args.connect) as node:
-            fsw = FlightSoftware(node, sc, args.controller, args.anti_windup, args.fin_deg)
+            fsw = FlightSoftware(node, sc, args.controller, args.anti_windup, args.fin_deg,
+                                 args.mode)
             Signals(lambda sig: fsw.interrupt(f"error: stopped by signal {sig}"))
             node.wait_for(args.wait_for, args.startup_timeout)
             node.announce()

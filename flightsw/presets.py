@@ -26,7 +26,10 @@ PRESETS: dict[str, Preset] = {
     "pd-ksp": Preset(PidGains(kp=0.635, kd=0.325), KSP_UNIT_RAD, "KSP PD: fins chatter"),
     "pi-ksp": Preset(PidGains(kp=1.11, ki=0.666), KSP_UNIT_RAD, "KSP PI: chosen"),
     "pid-ksp": Preset(PidGains(kp=0.499, ki=0.6707, kd=0.338, tf=0.778), KSP_UNIT_RAD,
-                      "KSP PID: like PI, fins beyond +-10 deg"),
+                      "KSP PID, derivative filtered as its transfer function says"),
+    "pid-ksp-thesis": Preset(PidGains(kp=0.499, ki=0.6707, kd=0.338, tf=0.778, form="thesis"),
+                             KSP_UNIT_RAD, "KSP PID as the thesis coded it, (Kd/Tf) de/dt: "
+                             "like PI, fins beyond +-10 deg"),
     "pi-vanguard": Preset(PidGains(kp=2.89, ki=1.877), 1.0,
                           "Vanguard PI, Ts = 1.2 s, 7 % OS: chosen for the flight computer"),
     "pi-vanguard-slow": Preset(PidGains(kp=1.733, ki=0.4667), 1.0,

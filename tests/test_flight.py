@@ -121,9 +121,11 @@ def test_realtime_flight_keeps_pace_and_reports_its_loop_timing(tmp_path):
     assert 0.8 < s["realtime_factor"] < 1.2
     assert s["loop_period_s"] == pytest.approx(0.01)
     for key in ("loop_period_error_median_s", "loop_period_error_p99_s",
-                "loop_period_error_max_s", "missed_deadlines"):
+                "loop_period_error_max_s", "missed_deadlines", "loop_overruns",
+                "loop_cycle_time_max_s"):
         assert key in s
     assert s["loop_period_error_median_s"] < 0.002
+    assert s["loop_cycle_time_max_s"] < s["loop_period_s"] * 5  # one cycle's work, not a hang
     assert s["control_steps"] > 150
 
 

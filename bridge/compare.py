@@ -1,0 +1,108 @@
+"""``arc-sitl compare``: the thesis's controller study, flown again.
+
+Flies one scenario once per controller preset of its study (in one process, lockstep, the same
+disturbance and the same seeded sensor noise for each), and reports per controller:
+
+- ``final_abs_roll_rate_rad_s``: |true roll rate| at the end of the flight;
+- ``steady_state_error_rad_s``: |mean of reference - true roll rate| over the last quarter of
+  the flight;
+- ``peak_abs_fin_deg`` and ``rms_fin_deg``: of the fin command;
+- ``saturated_fraction``: of control steps whose command was limited;
+- ``chatter``: the fin command's total variation per second of flight,
+  ``sum |fin_k - fin_k-1| / T`` [deg/s]. A smooth loop moves its fins a few deg/s; one that
+  amplifies sensor noise, hundreds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+from pathlib import Path
+
+from . import contract as c
+from .launcher import RunOptions, run
+from .summary import read_log
+
+STUDIES: dict[str, tuple[str, ...]] = {
+    "ksp": ("p-ksp", "pd-ksp", "pi-ksp", "pid-ksp", "pid-ksp-thesis"),
+    "vanguard": ("pi-vanguard", "pi-vanguard-slow", "pi-vanguard-strong"),
+}
+METRICS = ("final_abs_roll_rate_rad_s", "steady_state_error_rad_s", "peak_abs_fin_deg",
+           "rms_fin_deg", "saturated_fraction", "chatter")
+
+
+def metrics(mcap: Path) -> tuple[dict[str, float], dict[str, list[float]]]:
+    """The study's figures of one flight, and the series behind them for the plot."""
+    topics = read_log(mcap)["topics"]
+    truth = sorted(topics[c.KEY_TRUTH], key=lambda r: r["seq"])
+    control = sorted(topics[c.KEY_FSW_CONTROL], key=lambda r: r["seq"])
+    t_end = truth[-1]["t_ns"]
+    tail = [r for r in truth if r["t_ns"] >= 0.75 * t_end]
+    ref = control[-1]["reference_rad_s"]
+    fins = [math.degrees(r["output_rad"]) for r in control]
+    duration = (control[-1]["t_ns"] - control[0]["t_ns"]) * 1e-9 or 1.0
+    figures = {
+        "final_abs_roll_rate_rad_s": abs(truth[-1]["roll_rate_rad_s"]),
+        "steady_state_error_rad_s": abs(sum(ref - r["roll_rate_rad_s"] for r in tail)
+                                        / len(tail)),
+        "peak_abs_fin_deg": max(abs(f) for f in fins),
+        "rms_fin_deg": math.sqrt(sum(f * f for f in fins) / len(fins)),
+        "saturated_fraction": sum(r["saturated"] for r in control) / len(control),
+        "chatter": sum(abs(b - a) for a, b in zip(fins, fins[1:], strict=False)) / duration,
+    }
+    series = {"t_s": [r["t_ns"] * 1e-9 for r in truth],
+              "roll_rate_rad_s": [r["roll_rate_rad_s"] for r in truth],
+              "tc_s": [r["t_ns"] * 1e-9 for r in control], "fin_deg": fins}
+    return figures, series
+
+
+def compare(scenario: str, out: Path | None = None,
+            presets: tuple[str, ...] | None = None) -> dict[str, dict[str, float]]:
+    """Fly each preset; returns preset -> figures. Writes compare.json and compare.png."""
+    names = presets or STUDIES.get(scenario)
+    if not names:
+        raise ValueError(f"no controller study for scenario '{scenario}' "
+                         f"(studies: {', '.join(STUDIES)}; or name the presets)")
+    results: dict[str, dict[str, float]] = {}
+    series: dict[str, dict[str, list[float]]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in names:
+            _, run_dir = run(RunOptions(scenario=scenario, controller=name, in_process=True,
+                                        plot=False, out=Path(tmp) / name))
+            results[name], series[name] = metrics(run_dir / "flight.mcap")
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "compare.json").write_text(json.dumps(results, indent=2) + "\n")
+        plot(series, out / "compare.png", scenario)
+    return results
+
+
+def plot(series: dict[str, dict[str, list[float]]], png: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(2, 1, figsize=(10, 7), sharex=True)
+    for name, s in series.items():
+        ax[0].plot(s["t_s"], s["roll_rate_rad_s"], label=name, lw=1)
+        ax[1].plot(s["tc_s"], s["fin_deg"], label=name, lw=0.8)
+    ax[0].set_ylabel("roll rate [rad/s]")
+    ax[1].set_ylabel("fin command [deg]")
+    ax[1].set_xlabel("simulated time [s]")
+    for a in ax:
+        a.grid(True, alpha=0.3)
+        a.legend(loc="upper right", fontsize=8)
+    fig.suptitle(f"controller study: {title}")
+    fig.tight_layout()
+    fig.savefig(png, dpi=90)
+    plt.close(fig)
+
+
+def table(results: dict[str, dict[str, float]]) -> str:
+    head = f"{'controller':20s}" + "".join(f"{m:>27s}" for m in METRICS)
+    rows = [head]
+    for name, r in results.items():
+        rows.append(f"{name:20s}" + "".join(f"{r[m]:27.4g}" for m in METRICS))
+    return "\n".join(rows)
