@@ -60,3 +60,76 @@ def format_bench(r: dict) -> str:
             f"{x['wall_per_control_step_us_median']:.0f} us per control step, "
             f"dropped {x['dropped_messages_total']}")
     return "\n".join(lines)
+
+
+# --- what a crash of the recorder loses -------------------------------------------------------
+
+
+def pids_with(*needles: str) -> list[int]:
+    """Processes whose command line contains every needle."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            except OSError:
+                continue
+            if all(n in cmd for n in needles):
+                found.append(int(d.name))
+    return found
+
+
+def wait_for_flight_time(port: int, seconds: float, timeout_s: float = 60.0) -> None:
+    """Listen to the plant (on its port) until the flight has lasted ``seconds``."""
+    import time
+
+    from . import contract as c
+    from .zenoh_link import Node, tcp
+
+    with Node("observer", connect=[tcp(port)]) as node:
+        imu = node.inbox(c.KEY_IMU)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            msg = imu.try_recv()
+            if msg is None:
+                time.sleep(0.001)
+            elif c.ImuSample.decode(msg.payload.to_bytes()).t_ns >= seconds * 1e9:
+                return
+    raise TimeoutError("the flight never got going")
+
+
+def crash_loss(mode: str, at_s: float) -> float:
+    """Fly, SIGKILL the recorder ``at_s`` into the flight, and return how much simulated time
+    the plant had produced beyond the last message the log still holds [s]."""
+    import signal
+    import subprocess
+    import sys
+
+    from .info import info
+    from .launcher import free_ports
+    from .zenoh_link import tcp
+
+    port = free_ports(1)[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        launcher = subprocess.Popen(
+            [sys.executable, "-m", "bridge.cli", "run", "--mode", mode, "--max-time", "60",
+             "--port", str(port), "--out", tmp, "--no-plot"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            wait_for_flight_time(port, at_s)
+            for pid in pids_with("bridge.node", tcp(port + 1)):
+                os.kill(pid, signal.SIGKILL)
+            launcher.wait(timeout=60)
+        finally:
+            if launcher.poll() is None:
+                launcher.kill()
+        log_end = info(Path(tmp) / "flight.mcap")["end_s"]
+        last = (Path(tmp) / "plant-server.log").read_text().split(" at ")[-1]
+        return float(last.split(" s")[0]) - log_end
+
+
+def bench_crash(kills: int = 4) -> dict:
+    losses = {}
+    for mode in ("lockstep", "realtime"):
+        losses[mode] = [crash_loss(mode, 2.0 + 1.37 * k) for k in range(kills)]
+    return {"machine": machine(), "crash_loss_s": losses}

@@ -70,9 +70,39 @@ def main(argv: list[str] | None = None) -> int:
     cp.add_argument("--out", type=Path, default=Path("runs") / "compare",
                     help="where compare.json and compare.png go")
     cp.add_argument("--json", action="store_true", help="print the results as JSON")
+    rp = sub.add_parser("replay", help="re-fly the flight software against a recorded flight")
+    rp.add_argument("log", type=Path, help="an MCAP log of arc-sitl run")
+    rp.add_argument("--verify", action="store_true",
+                    help="compare every re-flown fin command with the recorded one; exit 1 "
+                         "on the first difference")
+    rp.add_argument("--controller", default=None, help="fly this preset instead")
+    rp.add_argument("--gain", action="append", default=[], metavar="K=V",
+                    help="override a gain, e.g. kp=3.5 (repeatable)")
+    rp.add_argument("--out", type=Path, default=None, metavar="FILE.mcap",
+                    help="write the recorded sensors and the re-flown commands to a new log")
+    rp.add_argument("--publish", action="store_true",
+                    help="republish the log on its Zenoh keys instead of re-flying it here")
+    rp.add_argument("--speed", type=float, default=1.0,
+                    help="with --publish: 1 the recorded pace, 10 ten times faster, 0 as fast "
+                         "as subscribers accept")
+    rp.add_argument("--only", action="append", default=None, metavar="KEY",
+                    help="with --publish: only keys under this prefix, e.g. arc/plant "
+                         "(repeatable)")
+    from .zenoh_link import add_link_args
+
+    add_link_args(rp)
+    ip = sub.add_parser("info", help="channels, counts, time span and gaps of a log")
+    ip.add_argument("log", type=Path)
+    ip.add_argument("--json", action="store_true")
+    ep = sub.add_parser("export", help="a log as MATLAB .mat or CSV")
+    ep.add_argument("log", type=Path)
+    ep.add_argument("--mat", type=Path, default=None, metavar="OUT.mat")
+    ep.add_argument("--csv", type=Path, default=None, metavar="DIR")
     b = sub.add_parser("bench", help="measure the speed figures quoted in the README")
     b.add_argument("--runs", type=int, default=5, help="flights per configuration")
     b.add_argument("--json", action="store_true")
+    b.add_argument("--crash", action="store_true",
+                   help="instead: kill the recorder mid-flight and report what the log lost")
     args = ap.parse_args(argv)
     if args.command == "compare":
         import json
@@ -88,11 +118,78 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         print(json.dumps(results, indent=2) if args.json else compare_table(results))
         return 0
+    if args.command == "info":
+        import json
+
+        from .info import format_info, info
+
+        try:
+            r = info(args.log)
+        except LogError as exc:
+            print(f"arc-sitl: {exc}", file=sys.stderr)
+            return 2
+        print(json.dumps(r, indent=2) if args.json else format_info(r))
+        return 0
+    if args.command == "export":
+        from .export import export_csv, export_mat
+
+        if not args.mat and not args.csv:
+            print("arc-sitl: export needs --mat OUT.mat and/or --csv DIR", file=sys.stderr)
+            return 2
+        try:
+            if args.mat:
+                names = export_mat(args.log, args.mat)
+                print(f"wrote {args.mat}: {', '.join(names)}")
+            if args.csv:
+                files = export_csv(args.log, args.csv)
+                print(f"wrote {len(files)} CSV files to {args.csv}")
+        except (LogError, OSError) as exc:
+            print(f"arc-sitl: {exc}", file=sys.stderr)
+            return 2
+        return 0
+    if args.command == "replay" and args.publish:
+        from .republish import publish
+        from .zenoh_link import LinkError
+
+        try:
+            n = publish(args.log, args.listen, args.connect, args.speed, args.only,
+                        args.wait_for, args.startup_timeout)
+        except (LogError, LinkError, OSError) as exc:
+            print(f"arc-sitl: {exc}", file=sys.stderr)
+            return 2
+        print(f"published {n} messages")
+        return 0
+    if args.command == "replay":
+        from . import replay
+
+        try:
+            gains = replay.parse_gains(args.gain)
+            flight = replay.read_flight(args.log)
+            reflown = replay.refly(flight, args.controller, gains)
+        except (LogError, ValueError, OSError) as exc:
+            print(f"arc-sitl: {exc}", file=sys.stderr)
+            return 2
+        if args.out:
+            replay.write_reflown(flight, reflown, args.out, args.controller, gains)
+            print(f"wrote {args.out}")
+        if args.verify or not args.out:
+            result = replay.verify(flight, reflown)
+            print(replay.report(result))
+            return 0 if result.identical else 1
+        return 0
     if args.command == "bench":
         import json
 
-        from .bench import bench, format_bench
+        from .bench import bench, bench_crash, format_bench
 
+        if args.crash:
+            r = bench_crash(args.runs)
+            print(json.dumps(r, indent=2) if args.json else
+                  f"machine: {r['machine']}\n" + "\n".join(
+                      f"{mode:9s} data lost when the recorder is killed: "
+                      + ", ".join(f"{x:.3f}" for x in v) + " s (simulated)"
+                      for mode, v in r["crash_loss_s"].items()))
+            return 0
         result = bench(args.runs)
         print(json.dumps(result, indent=2) if args.json else format_bench(result))
         return 0

@@ -31,6 +31,7 @@ def fly(sc: Scenario, mcap_path: Path, controller: str | None = None,
     state = LoopState()
     steps = t.imu_period_ns // t.physics_step_ns
     rec = Recorder(mcap_path, metadata=metadata, chunk_size=BULK_CHUNK_SIZE)
+    rec.attach_scenario(sc.source)
     write = rec.write_contract
     fin = 0.0
     reason = None

@@ -107,7 +107,7 @@ def node_commands(sc_path: Path, opts: RunOptions, plant_port: int, fsw_port: in
     if opts.fin_deg is not None:
         fsw += ["--fin-deg", repr(opts.fin_deg)]
     bridge = py + ["bridge.node", "--out", str(mcap), "--connect", plant_ep,
-                   "--connect", fsw_ep]
+                   "--connect", fsw_ep, "--scenario", str(sc_path)]
     for k, v in meta.items():
         bridge += ["--meta", f"{k}={v}"]
     if opts.mavlink_out:
@@ -221,8 +221,9 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
     out.mkdir(parents=True, exist_ok=True)
     mode = opts.mode + (" in-process" if opts.in_process else "")
     meta = {"scenario": sc.name, "controller": controller, "mode": mode,
-            "anti_windup": opts.anti_windup,
-            "scenario_file": sc.source.name}
+            "anti_windup": opts.anti_windup, "scenario_file": sc.source.name,
+            "imu_rate_hz": str(sc.timing.imu_rate_hz),
+            "fin_deg": "" if opts.fin_deg is None else repr(opts.fin_deg)}
     mcap = out / "flight.mcap"
     if opts.in_process:
         inprocess.fly(sc, mcap, opts.controller, meta, anti_windup=opts.anti_windup,

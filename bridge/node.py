@@ -16,6 +16,8 @@ import time
 from bridge import contract as c
 from bridge.mavlink_codec import Decoder
 from bridge.recorder import MAVLINK_ENCODING, Recorder
+from bridge.scenario import ScenarioError
+from bridge.scenario import resolve as resolve_scenario
 from bridge.zenoh_link import LinkError, Node, Signals, add_link_args, pid
 
 REPORT_OF = {c.KEY_PLANT_REPORT: c.NODE_PLANT, c.KEY_FSW_REPORT: c.NODE_FSW}
@@ -25,8 +27,10 @@ SEQ_CHECKED = (c.KEY_IMU, c.KEY_TRUTH, c.KEY_FSW_CONTROL, c.KEY_FSW_MAVLINK)
 
 class Bridge:
     def __init__(self, node: Node, recorder: Recorder, expect: list[str],
-                 mavlink_out: str | None):
+                 mavlink_out: str | None, flush_every_s: float = 0.25):
         self.node, self.rec = node, recorder
+        self.flush_every_ns = int(flush_every_s * 1e9)
+        self.next_flush_ns = self.flush_every_ns
         self.waiting = set(expect)
         self.inbox = node.inbox(c.KEY_ALL, capacity=1 << 16)
         self.decoder = Decoder()
@@ -65,6 +69,10 @@ class Bridge:
         t_ns, seq = st
         if t_ns > self.last_t_ns:
             self.last_t_ns = t_ns
+            if self.flush_every_ns and t_ns >= self.next_flush_ns:
+                # bound what a crash of this process can lose: the open chunk goes to disk
+                self.rec.flush()
+                self.next_flush_ns = t_ns + self.flush_every_ns
         if topic in SEQ_CHECKED:
             last = self.last_seq.get(topic)
             if last is not None and seq != last + 1:
@@ -134,6 +142,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--expect", action="append", default=None, metavar="NODE",
                    help=f"node whose report ends the recording (repeatable; default: "
                         f"{c.NODE_PLANT} and {c.NODE_FSW})")
+    p.add_argument("--scenario", default=None, metavar="NAME|FILE",
+                   help="scenario of the flight, stored in the log so it can be replayed")
+    p.add_argument("--flush-every", type=float, default=0.25, metavar="S",
+                   help="write the log out every S seconds of simulated time, so a crash "
+                        "loses at most that much (default 0.25; 0: only when chunks fill)")
     p.add_argument("--nice", type=int, default=10,
                    help="lower this process's CPU priority by this much (default 10): the "
                         "recorder must keep up, not compete with the control loop")
@@ -158,11 +171,13 @@ def main(argv: list[str] | None = None) -> int:
     with node:
         try:
             recorder = Recorder(args.out, metadata=meta)
-        except OSError as exc:
-            print(f"arc-bridge: cannot write {args.out}: {exc}", file=sys.stderr)
+            if args.scenario:
+                recorder.attach_scenario(resolve_scenario(args.scenario))
+        except (OSError, ScenarioError) as exc:
+            print(f"arc-bridge: cannot record to {args.out}: {exc}", file=sys.stderr)
             return 2
         try:
-            bridge = Bridge(node, recorder, expect, args.mavlink_out)
+            bridge = Bridge(node, recorder, expect, args.mavlink_out, args.flush_every)
         except Exception as exc:  # a bad connection string, mostly
             recorder.close()
             print(f"arc-bridge: {exc}", file=sys.stderr)

@@ -26,6 +26,7 @@ from . import contract as c
 CHUNK_SIZE = 256 * 1024  # the recorder node's; what a crash can lose is the open chunk
 BULK_CHUNK_SIZE = 1024 * 1024  # in-process runs: fewer, larger chunks are cheaper
 MAVLINK_ENCODING = "mavlink2"
+SCENARIO_ATTACHMENT = "scenario"  # attachments scenario/<file>: the flight's scenario files
 
 
 def _json_type(value: Any) -> dict[str, Any]:
@@ -123,6 +124,25 @@ class Recorder:
             topic = f"{c.MAVLINK_DECODED_PREFIX}/{msg.get_type()}"
             schema = mavlink_schema(msg) if topic not in self._channels else None
             self.write(topic, t_ns, mavlink_json(msg), "json", schema)
+
+    def attach_scenario(self, sc_path: Path) -> None:
+        """Store the scenario file and the data files it names, so the log alone can be
+        replayed (``bridge.replay``) wherever it is read."""
+        import tomllib
+
+        sc_path = Path(sc_path)
+        files = [sc_path]
+        data = tomllib.loads(sc_path.read_text())
+        for section, key in (("motor", "thrust_curve"), ("aero", "drag_table")):
+            name = data.get(section, {}).get(key)
+            if isinstance(name, str):
+                files.append((sc_path.parent / name).resolve())
+        for f in files:
+            self.attach(f"{SCENARIO_ATTACHMENT}/{f.name}", f.read_bytes())
+
+    def attach(self, name: str, data: bytes) -> None:
+        media = "application/toml" if name.endswith(".toml") else "text/plain"
+        self._writer.attach(log_time=0, create_time=0, name=name, media_type=media, data=data)
 
     def flush(self) -> None:
         """Write out the open chunk (and everything before it) now."""

@@ -11,30 +11,21 @@ import json
 from pathlib import Path
 from typing import Any
 
-from mcap.reader import make_reader
-
 from . import contract as c
-
-
-class LogError(ValueError):
-    pass
+from . import logs
+from .logs import LogError
 
 
 def read_log(path: Path) -> dict[str, Any]:
-    """Decoded contract messages by topic, message counts by topic, and run metadata."""
+    """Decoded contract messages by topic, message counts by topic, and run metadata. Reads
+    a truncated log up to its last complete chunk (``truncated`` says so)."""
+    log = logs.read(path)
     topics: dict[str, list[dict]] = {}
-    with open(path, "rb") as fh:
-        reader = make_reader(fh)
-        meta: dict[str, str] = {}
-        for rec in reader.iter_metadata():
-            if rec.name == "run":
-                meta.update(rec.metadata)
-        counts: dict[str, int] = {}
-        for _schema, channel, message in reader.iter_messages(log_time_order=False):
-            counts[channel.topic] = counts.get(channel.topic, 0) + 1
-            if channel.topic in c.JSON_TOPICS:
-                topics.setdefault(channel.topic, []).append(json.loads(message.data))
-    return {"topics": topics, "counts": dict(sorted(counts.items())), "meta": meta}
+    for topic, _t, data in log.messages:
+        if topic in c.JSON_TOPICS:
+            topics.setdefault(topic, []).append(json.loads(data))
+    return {"topics": topics, "counts": log.topic_counts(), "meta": log.metadata.get("run", {}),
+            "truncated": not log.complete, "problem": log.problem}
 
 
 def _report(topics: dict, key: str) -> dict | None:
@@ -76,6 +67,7 @@ def summarize(path: Path, processes: dict[str, dict] | None = None) -> dict[str,
     wall = plant["wall_time_s"] if plant else None
     out: dict[str, Any] = {
         "scenario": meta.get("scenario", ""),
+        "log_truncated": log["truncated"],
         "controller": meta.get("controller", ""),
         "mode": meta.get("mode", ""),
         "end_reason": plant["reason"] if plant else "no plant report (log truncated?)",

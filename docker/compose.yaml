@@ -68,6 +68,8 @@ services:
       - tcp/plant-server:7447
       - --connect
       - tcp/flightsw:7448
+      - --scenario
+      - vanguard
       - --meta
       - scenario=vanguard
       - --meta
@@ -78,6 +80,10 @@ services:
       - anti_windup=conditional
       - --meta
       - scenario_file=vanguard.toml
+      - --meta
+      - imu_rate_hz=100
+      - --meta
+      - fin_deg=
 
 networks:
   sitl:

@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 
 from bridge import contract as c
+from bridge.bench import pids_with, wait_for_flight_time
 from bridge.summary import summarize
-from bridge.zenoh_link import Node
 
 from sitl_helpers import ROOT, arc_sitl, read_messages, scenario_copy
 
@@ -72,34 +72,6 @@ def test_node_alone_reports_a_port_in_use(port):
     assert "Address already in use" in _one_line_error(proc)
 
 
-def _pids_with(*needles: str) -> list[int]:
-    pids = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-        except OSError:
-            continue
-        if all(n in cmd for n in needles):
-            pids.append(int(d.name))
-    return pids
-
-
-def _wait_for_flight_time(port: int, seconds: float) -> None:
-    """Listen to the plant's IMU stream until the flight has lasted ``seconds``."""
-    with Node("observer", connect=[f"tcp/127.0.0.1:{port}"]) as node:
-        imu = node.inbox(c.KEY_IMU)
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            msg = imu.try_recv()
-            if msg is None:
-                time.sleep(0.01)
-            elif c.ImuSample.decode(msg.payload.to_bytes()).t_ns >= seconds * 1e9:
-                return
-    raise AssertionError("the flight never got going")
-
-
 def test_a_child_that_dies_ends_the_run_and_the_log_stays_readable(tmp_path, port):
     out = tmp_path / "run"
     launcher = subprocess.Popen(
@@ -110,10 +82,10 @@ def test_a_child_that_dies_ends_the_run_and_the_log_stays_readable(tmp_path, por
         deadline = time.monotonic() + 30
         victim = []
         while not victim and time.monotonic() < deadline:
-            victim = _pids_with("flightsw.node", f"127.0.0.1:{port + 1}")
+            victim = pids_with("flightsw.node", f"127.0.0.1:{port + 1}")
             time.sleep(0.1)
         assert victim, "flightsw never started"
-        _wait_for_flight_time(port, seconds=1.0)
+        wait_for_flight_time(port, seconds=1.0)
         os.kill(victim[0], signal.SIGKILL)
         _, err = launcher.communicate(timeout=60)
     finally:
@@ -123,8 +95,8 @@ def test_a_child_that_dies_ends_the_run_and_the_log_stays_readable(tmp_path, por
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and "flightsw exited with code -9" in lines[0], err
     # The others were stopped, not left running.
-    assert not _pids_with("plant_server.node", f"127.0.0.1:{port}")
-    assert not _pids_with("bridge.node", f"127.0.0.1:{port + 1}")
+    assert not pids_with("plant_server.node", f"127.0.0.1:{port}")
+    assert not pids_with("bridge.node", f"127.0.0.1:{port + 1}")
     # What was recorded up to the failure reads back, and says how it ended.
     msgs = read_messages(out / "flight.mcap")
     assert len(msgs[c.KEY_IMU]) > 50

@@ -1,0 +1,75 @@
+"""Reading MCAP logs, whole or cut short.
+
+Every reader in the project goes through ``read``: it streams the file record by record, so a
+log whose recorder was killed mid-flight (no summary, no footer, a last chunk half written)
+still yields everything up to its last complete chunk, and says that it was truncated.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mcap.exceptions import McapError
+from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+
+
+class LogError(ValueError):
+    """A log that cannot be used, with the reason in one line."""
+
+
+@dataclass
+class Log:
+    path: Path
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    messages: list[tuple[str, int, bytes]] = field(default_factory=list)  # topic, time, data
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    attachments: list[Attachment] = field(default_factory=list)
+    complete: bool = False  # the file ended with its footer
+    problem: str = ""  # why reading stopped early, when it did
+
+    def topic_counts(self) -> dict[str, int]:
+        counts: dict[str, int] = {}
+        for topic, _, _ in self.messages:
+            counts[topic] = counts.get(topic, 0) + 1
+        return dict(sorted(counts.items()))
+
+    def by_topic(self, *topics: str) -> list[tuple[str, int, bytes]]:
+        want = set(topics)
+        return [m for m in self.messages if m[0] in want]
+
+
+def read(path: Path | str) -> Log:
+    path = Path(path)
+    try:
+        fh = open(path, "rb")
+    except OSError as exc:
+        raise LogError(f"{path}: {exc.strerror}") from None
+    log = Log(path)
+    with fh:
+        try:
+            for rec in StreamReader(fh, validate_crcs=True).records:
+                if isinstance(rec, Message):
+                    ch = log.channels.get(rec.channel_id)
+                    topic = ch.topic if ch else f"<channel {rec.channel_id}>"
+                    log.messages.append((topic, rec.log_time, rec.data))
+                elif isinstance(rec, Channel):
+                    log.channels[rec.id] = rec
+                elif isinstance(rec, Schema):
+                    log.schemas[rec.id] = rec
+                elif isinstance(rec, Metadata):
+                    log.metadata.setdefault(rec.name, {}).update(rec.metadata)
+                elif isinstance(rec, Attachment):
+                    log.attachments.append(rec)
+                elif isinstance(rec, DataEnd | Footer):
+                    log.complete = True
+        except (McapError, EOFError, ValueError) as exc:  # cut short, or garbage at the end
+            log.problem = f"{type(exc).__name__}: {exc}".rstrip(": ")
+    if not log.messages and not log.channels:
+        raise LogError(f"{path}: not an MCAP log, or nothing in it could be read"
+                       + (f" ({log.problem})" if log.problem else ""))
+    if log.complete:
+        log.problem = ""
+    return log

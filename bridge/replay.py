@@ -1,0 +1,203 @@
+"""``arc-sitl replay LOG.mcap --verify``: re-fly the current flight software against a
+recorded flight and compare every fin command with the one in the log.
+
+The recorded sensor stream (IMU samples, and the clock ticks that stand in for lost ones) is
+fed to ``flightsw.core.control_step`` in recorded order with the recorded timestamps, on the
+recorded control schedule: no wall clock, no Zenoh, the same code as the flight. Unchanged code
+reproduces every command bit for bit, on lockstep and real-time logs alike. A change (another
+preset, a gain, a code change) is reported as the first divergent step and the largest
+difference.
+
+The log carries what it takes: the scenario files as attachments (``scenario/<file>``) and the
+run's options in the ``run`` metadata record, both written when it was recorded.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from flightsw.core import LoopState, control_step, is_control_sample, make_config
+
+from . import contract as c
+from . import logs
+from . import scenario as scn
+from .logs import LogError
+from .recorder import SCENARIO_ATTACHMENT, Recorder
+
+
+@dataclass(frozen=True)
+class Divergence:
+    step: int  # control step counter
+    t_ns: int
+    sample_seq: int
+    recorded_rad: float
+    replayed_rad: float
+
+
+@dataclass(frozen=True)
+class VerifyResult:
+    steps: int  # control steps re-flown
+    compared: int  # of them, with a recorded command to compare against
+    first: Divergence | None
+    max_abs_diff_rad: float
+    max_at_t_ns: int
+
+    @property
+    def identical(self) -> bool:
+        return self.first is None and self.compared == self.steps
+
+
+@dataclass
+class RecordedFlight:
+    scenario: scn.Scenario
+    meta: dict[str, str]
+    sensors: list[tuple[int, object]]  # (t_ns, ImuSample or ClockTick) in recorded order
+    control: list[c.ControlInfo]  # what the flight software computed, by step
+    attachments: list[tuple[str, bytes]]  # the scenario files, as stored
+    truncated: bool = False  # the log was cut short; what is here is up to its last chunk
+
+
+def read_flight(path: Path) -> RecordedFlight:
+    """The recorded flight software's inputs and outputs, and the scenario they ran with. A
+    truncated log is read up to its last complete chunk."""
+    log = logs.read(path)
+    meta = log.metadata.get("run", {})
+    attachments = [(a.name, a.data) for a in log.attachments
+                   if a.name.startswith(f"{SCENARIO_ATTACHMENT}/")]
+    with tempfile.TemporaryDirectory() as tmp:
+        toml = None
+        for name, data in attachments:
+            f = Path(tmp) / Path(name).name
+            f.write_bytes(data)
+            if f.suffix == ".toml":
+                toml = f
+        if toml is None:
+            raise LogError(f"{path}: no scenario attachment ({SCENARIO_ATTACHMENT}/*.toml): "
+                           "recorded by an older version or another tool, cannot re-fly it")
+        sc = scn.load(str(toml))
+    if meta.get("imu_rate_hz"):
+        sc = scn.with_overrides(sc, imu_rate_hz=int(meta["imu_rate_hz"]))
+    sensors: list[tuple[int, int, object]] = []
+    control: list[c.ControlInfo] = []
+    seen = set()
+    for topic, _t, data in log.by_topic(c.KEY_IMU, c.KEY_TICK, c.KEY_FSW_CONTROL):
+        seen.add(topic)
+        if topic == c.KEY_FSW_CONTROL:
+            control.append(_decode(path, c.ControlInfo, data))
+        else:
+            m = _decode(path, c.ImuSample if topic == c.KEY_IMU else c.ClockTick, data)
+            sensors.append((m.t_ns, m.seq, m))
+    for need in (c.KEY_IMU, c.KEY_FSW_CONTROL):
+        if need not in seen:
+            raise LogError(f"{path}: no {need} channel: not a flight log of this project, "
+                           "or one recorded without its flight software")
+    sensors.sort(key=lambda x: (x[0], x[1]))
+    control.sort(key=lambda x: x.seq)
+    return RecordedFlight(sc, meta, [(t, m) for t, _, m in sensors], control, attachments,
+                          truncated=not log.complete)
+
+
+def _decode(path: Path, cls, data: bytes):
+    try:
+        return cls.decode(data)
+    except c.ContractError as exc:
+        raise LogError(f"{path}: a message does not match this version's contract: "
+                       f"{exc}") from None
+
+
+def parse_gains(items: list[str]) -> dict[str, float]:
+    """``kp=3.5`` style overrides."""
+    out = {}
+    for item in items:
+        k, sep, v = item.partition("=")
+        if not sep or k not in ("kp", "ki", "kd", "tf"):
+            raise ValueError(f"--gain {item!r}: expected kp=, ki=, kd= or tf= and a number")
+        try:
+            out[k] = float(v)
+        except ValueError:
+            raise ValueError(f"--gain {item!r}: {v!r} is not a number") from None
+    return out
+
+
+def refly(flight: RecordedFlight, controller: str | None = None,
+          gains: dict[str, float] | None = None) -> list[c.ControlInfo]:
+    """Run the flight software over the recorded sensor stream; its ControlInfo per step.
+
+    The steps follow the recorded schedule: each recorded control step names the sample it
+    used (``sample_seq``; -1 for a period without one), so a real-time log, whose loop took
+    the newest sample at its own deadlines, replays as exactly as a lockstep one. Without a
+    recorded schedule, every control-period sample and clock tick is a step, as in lockstep.
+    """
+    meta = flight.meta
+    fin_deg = float(meta["fin_deg"]) if meta.get("fin_deg") else None
+    cfg = make_config(flight.scenario, controller or meta.get("controller") or None,
+                      meta.get("anti_windup", "conditional"),
+                      fin_deg if controller in (None, meta.get("controller")) else None)
+    if gains:
+        cfg = cfg._replace(gains=cfg.gains._replace(**gains))
+    if flight.control:
+        by_seq = {m.seq: m for _, m in flight.sensors if isinstance(m, c.ImuSample)}
+        schedule = [(step.t_ns, by_seq.get(step.sample_seq)) for step in flight.control
+                    if step.sample_seq < 0 or step.sample_seq in by_seq]
+    else:
+        schedule = [(t, None if isinstance(m, c.ClockTick) else m) for t, m in flight.sensors
+                    if isinstance(m, c.ClockTick) or is_control_sample(cfg, m)]
+    state = LoopState()
+    out = []
+    for t_ns, sample in schedule:
+        state, _fin, info, _ = control_step(cfg, state, sample, t_ns)
+        out.append(info)
+    return out
+
+
+def verify(flight: RecordedFlight, replayed: list[c.ControlInfo]) -> VerifyResult:
+    first = None
+    worst, worst_t = 0.0, 0
+    recorded = flight.control
+    if flight.truncated:  # a cut-short log: its last commands may not have been recorded
+        replayed = replayed[:len(recorded)]
+    n = min(len(recorded), len(replayed))
+    for k in range(n):
+        a, b = recorded[k].output_rad, replayed[k].output_rad
+        if a != b:
+            if first is None:
+                first = Divergence(k, replayed[k].t_ns, replayed[k].sample_seq, a, b)
+            if abs(a - b) > worst:
+                worst, worst_t = abs(a - b), replayed[k].t_ns
+    return VerifyResult(len(replayed), n, first, worst, worst_t)
+
+
+def write_reflown(flight: RecordedFlight, replayed: list[c.ControlInfo], path: Path,
+                  controller: str | None, gains: dict[str, float]) -> None:
+    """A new log with the recorded sensor stream and the re-flown commands."""
+    meta = dict(flight.meta, replay_of=flight.meta.get("scenario", ""),
+                controller=controller or flight.meta.get("controller", ""),
+                gains=",".join(f"{k}={v!r}" for k, v in gains.items()))
+    rec = Recorder(path, metadata=meta)
+    for name, data in flight.attachments:
+        rec.attach(name, data)
+    for t_ns, m in flight.sensors:
+        rec.write_contract(c.KEY_IMU if isinstance(m, c.ImuSample) else c.KEY_TICK, t_ns,
+                           m.encode())
+    for info in replayed:
+        rec.write_contract(c.KEY_FSW_CONTROL, info.t_ns, info.encode())
+    rec.close()
+
+
+def report(result: VerifyResult) -> str:
+    if result.identical:
+        return f"identical: {result.steps} control steps, every fin command bit for bit"
+    lines = []
+    if result.compared != result.steps:
+        lines.append(f"the log has {result.compared} recorded commands, the re-flight "
+                     f"{result.steps}")
+    d = result.first
+    if d is not None:
+        lines.append(f"first divergence at step {d.step} (t = {d.t_ns * 1e-9:.3f} s, sample "
+                     f"{d.sample_seq}): recorded {d.recorded_rad!r} rad, now {d.replayed_rad!r} "
+                     f"rad")
+        lines.append(f"largest difference {result.max_abs_diff_rad:.6g} rad at t = "
+                     f"{result.max_at_t_ns * 1e-9:.3f} s")
+    return "\n".join(lines)

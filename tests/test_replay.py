@@ -1,0 +1,162 @@
+"""Replay of recorded flights: re-flying the flight software bit for bit, catching a change,
+republishing over Zenoh, surviving a killed recorder, and exporting for MATLAB."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bridge import contract as c
+from bridge import logs
+from bridge.bench import pids_with, wait_for_flight_time
+from bridge.recorder import Recorder
+from bridge.zenoh_link import Node, tcp
+
+from sitl_helpers import ROOT, arc_sitl, fin_commands, free_port_pair
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("recorded")
+    proc = arc_sitl("run", "--out", str(out), "--no-plot", "--port", str(free_port_pair()),
+                    "--fault", "imu:drop@6+0.1")
+    assert proc.returncode == 0, proc.stderr
+    return out / "flight.mcap"
+
+
+def test_unchanged_code_reproduces_every_command_exactly(flight):
+    proc = arc_sitl("replay", str(flight), "--verify")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "identical: 2025 control steps" in proc.stdout
+
+
+def test_a_changed_gain_is_caught_at_the_first_step_it_matters(flight):
+    proc = arc_sitl("replay", str(flight), "--verify", "--gain", "kp=3.0")
+    assert proc.returncode == 1
+    # step 0 has zero error, so both give 0; the first sample with a roll rate differs
+    assert "first divergence at step 1 (t = 0.010 s, sample 1)" in proc.stdout
+    assert "largest difference" in proc.stdout
+
+
+def test_another_controller_writes_a_new_log_of_the_reflown_commands(flight, tmp_path):
+    out = tmp_path / "slow.mcap"
+    proc = arc_sitl("replay", str(flight), "--controller", "pi-vanguard-slow", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    new = fin_commands(out)
+    old = fin_commands(flight)
+    assert len(new) == len(old) and new != old
+    log = logs.read(out)
+    assert log.complete and log.metadata["run"]["controller"] == "pi-vanguard-slow"
+    # and the new log itself replays exactly with the controller it names
+    assert arc_sitl("replay", str(out), "--verify").returncode == 0
+
+
+def test_publish_drives_a_separate_flight_software_process_to_the_same_commands(flight):
+    port = free_port_pair()
+    fsw = subprocess.Popen([sys.executable, "-m", "flightsw.node", "--listen", tcp(port)],
+                           cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        with Node("listener", connect=[tcp(port)]) as node:
+            control = node.inbox(c.KEY_FSW_CONTROL, capacity=1 << 14)
+            node.announce()
+            node.wait_for([c.NODE_FSW], 30)
+            proc = arc_sitl("replay", str(flight), "--publish", "--speed", "0", "--connect",
+                            tcp(port), "--only", "arc/plant", "--wait-for", c.NODE_FSW)
+            assert proc.returncode == 0, proc.stderr
+            fsw.wait(timeout=30)
+            got = []
+            while (m := control.try_recv()) is not None:
+                d = json.loads(m.payload.to_bytes())
+                got.append((d["t_ns"], d["output_rad"]))
+    finally:
+        if fsw.poll() is None:
+            fsw.kill()
+    assert fsw.returncode == 0
+    assert got == fin_commands(flight)
+
+
+def test_publish_keeps_the_recorded_pace(flight, tmp_path):
+    short = tmp_path / "short.mcap"
+    rec = Recorder(short)
+    for k in range(50):  # half a second of IMU samples
+        s = c.ImuSample(seq=k, t_ns=k * 10_000_000, gyro=(0.0, 0.0, 0.0),
+                        accel=(0.0, 0.0, 0.0), baro_alt_m=0.0)
+        rec.write_contract(c.KEY_IMU, s.t_ns, s.encode())
+    rec.close()
+    t0 = time.perf_counter()
+    proc = arc_sitl("replay", str(short), "--publish", "--speed", "1", "--listen",
+                    tcp(free_port_pair()))
+    took = time.perf_counter() - t0
+    assert proc.returncode == 0, proc.stderr
+    assert "published 50 messages" in proc.stdout
+    assert took > 0.49  # the recorded half second, at least
+
+
+def test_a_killed_recorder_leaves_a_log_that_reads_and_replays(tmp_path):
+    port = free_port_pair()
+    out = tmp_path / "crash"
+    launcher = subprocess.Popen(
+        [sys.executable, "-m", "bridge.cli", "run", "--mode", "realtime", "--max-time", "30",
+         "--port", str(port), "--out", str(out), "--no-plot"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for_flight_time(port, 2.0)
+        (pid,) = pids_with("bridge.node", tcp(port + 1))
+        os.kill(pid, signal.SIGKILL)
+        _, err = launcher.communicate(timeout=60)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    assert "arc-bridge exited with code -9" in err
+    mcap = out / "flight.mcap"
+    info = json.loads(arc_sitl("info", str(mcap), "--json").stdout)
+    assert info["truncated"] and info["messages"] > 100
+    text = arc_sitl("info", str(mcap)).stdout
+    assert "TRUNCATED" in text and "recovered" in text
+    # what was lost: the plant's last sample against the last one in the log
+    plant_end = float((out / "plant-server.log").read_text().split(" at ")[-1].split(" s")[0])
+    loss_s = plant_end - info["end_s"]
+    assert 0 <= loss_s < 0.5, loss_s
+    replay = arc_sitl("replay", str(mcap), "--verify")
+    assert replay.returncode == 0 and "identical" in replay.stdout
+
+
+def test_mat_export_loads_back_with_the_same_samples(flight, tmp_path):
+    from scipy.io import loadmat
+
+    mat = tmp_path / "flight.mat"
+    proc = arc_sitl("export", str(flight), "--mat", str(mat), "--csv", str(tmp_path / "csv"))
+    assert proc.returncode == 0, proc.stderr
+    m = loadmat(mat, simplify_cells=True)
+    imu = m["imu"]
+    names = list(imu["Names"])
+    rows = [json.loads(d) for _, _, d in logs.read(flight).by_topic(c.KEY_IMU)]
+    assert imu["Data"].shape == (len(rows), len(names))
+    assert np.array_equal(imu["Time"].ravel(), [r["t_ns"] * 1e-9 for r in rows])
+    gx = imu["Data"][:, names.index("gyro_x")]
+    assert np.array_equal(gx, [r["gyro"][0] for r in rows])
+    assert (tmp_path / "csv" / "truth.csv").read_text().startswith("t_s,seq,t_ns,altitude_m")
+
+
+def test_logs_from_elsewhere_get_a_clear_error(tmp_path):
+    other = tmp_path / "other.mcap"
+    rec = Recorder(other)
+    rec.write("some/other/topic", 0, b"{}")
+    rec.close()
+    proc = arc_sitl("replay", str(other), "--verify")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "no scenario attachment" in proc.stderr
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all" * 10)
+    proc = arc_sitl("info", str(junk))
+    assert proc.returncode == 2 and "not an MCAP log" in proc.stderr
