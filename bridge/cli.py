@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wrote {args.out}")
         if args.verify or not args.out:
             result = replay.verify(flight, reflown)
-            print(replay.report(result))
+            print(replay.report(result, flight.truncated))
             return 0 if result.identical else 1
         return 0
     if args.command == "bench":

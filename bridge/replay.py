@@ -186,10 +186,12 @@ def write_reflown(flight: RecordedFlight, replayed: list[c.ControlInfo], path: P
     rec.close()
 
 
-def report(result: VerifyResult) -> str:
+def report(result: VerifyResult, truncated: bool = False) -> str:
+    note = (" (the log was cut short: these are the steps it kept, up to its last complete "
+            "chunk)") if truncated else ""
     if result.identical:
-        return f"identical: {result.steps} control steps, every fin command bit for bit"
-    lines = []
+        return f"identical: {result.steps} control steps, every fin command bit for bit{note}"
+    lines = [note.strip(" ()")] if note else []
     if result.compared != result.steps:
         lines.append(f"the log has {result.compared} recorded commands, the re-flight "
                      f"{result.steps}")
