@@ -98,6 +98,14 @@ def main(argv: list[str] | None = None) -> int:
     ep.add_argument("log", type=Path)
     ep.add_argument("--mat", type=Path, default=None, metavar="OUT.mat")
     ep.add_argument("--csv", type=Path, default=None, metavar="DIR")
+    dp = sub.add_parser("design", help="controller design for an identified plant")
+    dsub = dp.add_subparsers(dest="design_kind", required=True)
+    dpi = dsub.add_parser("pi", help="the thesis's analytical PI design for A / (tau s + 1)")
+    dpi.add_argument("--gain", type=float, required=True, help="A")
+    dpi.add_argument("--tau", type=float, required=True, help="tau [s]")
+    dpi.add_argument("--overshoot", type=float, required=True, help="OS [%%]")
+    dpi.add_argument("--settling", type=float, required=True, help="Ts, 2 %% band [s]")
+    dpi.add_argument("--json", action="store_true")
     b = sub.add_parser("bench", help="measure the speed figures quoted in the README")
     b.add_argument("--runs", type=int, default=5, help="flights per configuration")
     b.add_argument("--json", action="store_true")
@@ -117,6 +125,28 @@ def main(argv: list[str] | None = None) -> int:
             print(f"arc-sitl: {exc}", file=sys.stderr)
             return 1
         print(json.dumps(results, indent=2) if args.json else compare_table(results))
+        return 0
+    if args.command == "design":
+        import json
+
+        from .design import evaluate, format_design, meeting
+
+        try:
+            d = evaluate(args.gain, args.tau, args.overshoot, args.settling)
+            alt = None if d.meets() else meeting(args.gain, args.tau, args.overshoot,
+                                                 args.settling)
+        except ValueError as exc:
+            print(f"arc-sitl: {exc}", file=sys.stderr)
+            return 2
+        if args.json:
+            out = d.to_json()
+            out["meets_request"] = d.meets()
+            out["meeting_gains"] = None if alt is None else {
+                "kp": alt.kp, "ki": alt.ki, "achieved_overshoot_pct": alt.achieved_overshoot_pct,
+                "achieved_settling_s": alt.achieved_settling_s}
+            print(json.dumps(out, indent=2))
+        else:
+            print(format_design(d, alt))
         return 0
     if args.command == "info":
         import json
