@@ -98,6 +98,18 @@ def main(argv: list[str] | None = None) -> int:
     ep.add_argument("log", type=Path)
     ep.add_argument("--mat", type=Path, default=None, metavar="OUT.mat")
     ep.add_argument("--csv", type=Path, default=None, metavar="DIR")
+    idp = sub.add_parser("identify", help="fit the roll response to fin deflection in a log")
+    idp.add_argument("log", type=Path)
+    form = idp.add_mutually_exclusive_group()
+    form.add_argument("--lag", action="store_true", help="A / ((tau s + 1)(lag s + 1))")
+    form.add_argument("--delay", action="store_true", help="A exp(-delay s) / (tau s + 1)")
+    idp.add_argument("--unit-deg", type=float, default=1.0,
+                     help="express the gain per this many degrees of fin (thesis: 5 or 10)")
+    idp.add_argument("--no-offset", dest="offset", action="store_false",
+                     help="take the disturbance as zero (needed when the fin was held at one "
+                          "deflection from the start)")
+    idp.add_argument("--png", type=Path, default=None, help="plot of data against model")
+    idp.add_argument("--json", action="store_true")
     dp = sub.add_parser("design", help="controller design for an identified plant")
     dsub = dp.add_subparsers(dest="design_kind", required=True)
     dpi = dsub.add_parser("pi", help="the thesis's analytical PI design for A / (tau s + 1)")
@@ -125,6 +137,23 @@ def main(argv: list[str] | None = None) -> int:
             print(f"arc-sitl: {exc}", file=sys.stderr)
             return 1
         print(json.dumps(results, indent=2) if args.json else compare_table(results))
+        return 0
+    if args.command == "identify":
+        import json
+
+        from .identify import fit, plot_fit, series
+
+        kind = "lag" if args.lag else "delay" if args.delay else "first"
+        try:
+            t, u, y = series(args.log)
+            model = fit(t, u, y, kind, args.unit_deg, args.offset)
+        except (LogError, ValueError) as exc:
+            print(f"arc-sitl: {exc}", file=sys.stderr)
+            return 2
+        png = args.png or args.log.with_name(args.log.stem + "-identified.png")
+        plot_fit(t, u, y, model, kind, png)
+        print(json.dumps(model.to_json(), indent=2) if args.json else
+              f"{model.describe()}\nwrote {png}")
         return 0
     if args.command == "design":
         import json
