@@ -59,6 +59,17 @@ def _run_parser(sub) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print("arc-sitl: interrupted", file=sys.stderr)
+        return 130
+    except LaunchError as exc:  # from a command that runs flights (bench, compare)
+        print(f"arc-sitl: {exc}", file=sys.stderr)
+        return 1
+
+
+def _main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="arc-sitl", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
     _run_parser(sub)
@@ -210,6 +221,10 @@ def main(argv: list[str] | None = None) -> int:
         from .republish import publish
         from .zenoh_link import LinkError
 
+        if not args.listen and not args.connect:
+            print("arc-sitl: --publish needs --connect or --listen ENDPOINT (with scouting off "
+                  "there is no one to publish to otherwise)", file=sys.stderr)
+            return 2
         try:
             n = publish(args.log, args.listen, args.connect, args.speed, args.only,
                         args.wait_for, args.startup_timeout)
@@ -224,13 +239,13 @@ def main(argv: list[str] | None = None) -> int:
         try:
             gains = replay.parse_gains(args.gain)
             flight = replay.read_flight(args.log)
-            reflown = replay.refly(flight, args.controller, gains)
+            reflown = replay.refly(flight, args.controller, gains or None)
+            if args.out:
+                replay.write_reflown(flight, reflown, args.out, args.controller, gains)
+                print(f"wrote {args.out}")
         except (LogError, ValueError, OSError) as exc:
             print(f"arc-sitl: {exc}", file=sys.stderr)
             return 2
-        if args.out:
-            replay.write_reflown(flight, reflown, args.out, args.controller, gains)
-            print(f"wrote {args.out}")
         if args.verify or not args.out:
             result = replay.verify(flight, reflown)
             print(replay.report(result, flight.truncated))
@@ -241,6 +256,9 @@ def main(argv: list[str] | None = None) -> int:
 
         from .bench import bench, bench_crash, format_bench
 
+        if args.runs < 1:
+            print("arc-sitl: --runs must be at least 1", file=sys.stderr)
+            return 2
         if args.crash:
             r = bench_crash(args.runs)
             print(json.dumps(r, indent=2) if args.json else

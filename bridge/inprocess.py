@@ -31,12 +31,12 @@ def fly(sc: Scenario, mcap_path: Path, controller: str | None = None,
     state = LoopState()
     steps = t.imu_period_ns // t.physics_step_ns
     rec = Recorder(mcap_path, metadata=metadata, chunk_size=BULK_CHUNK_SIZE)
-    rec.attach_scenario(sc.source)
     write = rec.write_contract
     fin = 0.0
     reason = None
     t_wall = time.perf_counter()
     try:
+        rec.attach_scenario(sc.source)
         while True:
             for ev in plant.update_faults():
                 write(c.KEY_FAULT, ev.t_ns, ev.encode())

@@ -165,15 +165,15 @@ def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
-    for name, cmd in cmds.items():
-        logs[name] = out / f"{name}.log"
-        with open(logs[name], "wb") as fh:
-            procs[name] = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env,
-                                           stdin=subprocess.DEVNULL)
     limit = 60.0 + (sc.timing.max_time_s * (1.5 if opts.mode == "realtime" else 5.0))
     deadline = time.monotonic() + limit
     failure = None
     try:
+        for name, cmd in cmds.items():
+            logs[name] = out / f"{name}.log"
+            with open(logs[name], "wb") as fh:
+                procs[name] = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT,
+                                               env=env, stdin=subprocess.DEVNULL)
         while any(p.poll() is None for p in procs.values()):
             for name, p in procs.items():
                 code = p.poll()

@@ -171,10 +171,16 @@ def main(argv: list[str] | None = None) -> int:
     with node:
         try:
             recorder = Recorder(args.out, metadata=meta)
+        except OSError as exc:
+            print(f"arc-bridge: cannot record to {args.out}: {exc}", file=sys.stderr)
+            return 2
+        try:
             if args.scenario:
                 recorder.attach_scenario(resolve_scenario(args.scenario))
-        except (OSError, ScenarioError) as exc:
-            print(f"arc-bridge: cannot record to {args.out}: {exc}", file=sys.stderr)
+        except (OSError, ScenarioError, ValueError) as exc:  # TOMLDecodeError is a ValueError
+            recorder.close()
+            print(f"arc-bridge: cannot store the scenario {args.scenario}: {exc}",
+                  file=sys.stderr)
             return 2
         try:
             bridge = Bridge(node, recorder, expect, args.mavlink_out, args.flush_every)
@@ -186,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             node.wait_for(args.wait_for, args.startup_timeout)
         except LinkError as exc:
-            recorder.close()
+            bridge.finish(f"error: {exc}", 0.0)
             print(f"arc-bridge: {exc}", file=sys.stderr)
             return 3
         node.announce()

@@ -131,10 +131,12 @@ def refly(flight: RecordedFlight, controller: str | None = None,
     recorded schedule, every control-period sample and clock tick is a step, as in lockstep.
     """
     meta = flight.meta
-    fin_deg = float(meta["fin_deg"]) if meta.get("fin_deg") else None
+    same = controller in (None, meta.get("controller"))
+    fin_deg = float(meta["fin_deg"]) if meta.get("fin_deg") and same else None
     cfg = make_config(flight.scenario, controller or meta.get("controller") or None,
-                      meta.get("anti_windup", "conditional"),
-                      fin_deg if controller in (None, meta.get("controller")) else None)
+                      meta.get("anti_windup", "conditional"), fin_deg)
+    if gains is None and same and meta.get("gains"):  # a re-flown log names its gains
+        gains = parse_gains(meta["gains"].split(","))
     if gains:
         cfg = cfg._replace(gains=cfg.gains._replace(**gains))
     if flight.control:
@@ -153,20 +155,27 @@ def refly(flight: RecordedFlight, controller: str | None = None,
 
 
 def verify(flight: RecordedFlight, replayed: list[c.ControlInfo]) -> VerifyResult:
+    """Compare step by step, matched by time: a recorded step that the log lost (a real-time
+    publisher drops rather than blocks) is counted as missing, not as a divergence."""
     first = None
     worst, worst_t = 0.0, 0
-    recorded = flight.control
-    if flight.truncated:  # a cut-short log: its last commands may not have been recorded
-        replayed = replayed[:len(recorded)]
-    n = min(len(recorded), len(replayed))
-    for k in range(n):
-        a, b = recorded[k].output_rad, replayed[k].output_rad
+    recorded = {r.t_ns: r for r in flight.control}
+    compared = 0
+    for k, new in enumerate(replayed):
+        old = recorded.get(new.t_ns)
+        if old is None:
+            continue
+        compared += 1
+        a, b = old.output_rad, new.output_rad
         if a != b:
             if first is None:
-                first = Divergence(k, replayed[k].t_ns, replayed[k].sample_seq, a, b)
+                first = Divergence(k, new.t_ns, new.sample_seq, a, b)
             if abs(a - b) > worst:
-                worst, worst_t = abs(a - b), replayed[k].t_ns
-    return VerifyResult(len(replayed), n, first, worst, worst_t)
+                worst, worst_t = abs(a - b), new.t_ns
+    steps = len(replayed)
+    if flight.truncated:  # steps past the cut were never in the log
+        steps = sum(1 for r in replayed if r.t_ns <= max(recorded, default=0))
+    return VerifyResult(steps, compared, first, worst, worst_t)
 
 
 def write_reflown(flight: RecordedFlight, replayed: list[c.ControlInfo], path: Path,
@@ -175,6 +184,8 @@ def write_reflown(flight: RecordedFlight, replayed: list[c.ControlInfo], path: P
     meta = dict(flight.meta, replay_of=flight.meta.get("scenario", ""),
                 controller=controller or flight.meta.get("controller", ""),
                 gains=",".join(f"{k}={v!r}" for k, v in gains.items()))
+    if controller not in (None, flight.meta.get("controller")):
+        meta["fin_deg"] = ""  # a fixed deflection belonged to the open-loop preset
     rec = Recorder(path, metadata=meta)
     for name, data in flight.attachments:
         rec.attach(name, data)
@@ -193,8 +204,8 @@ def report(result: VerifyResult, truncated: bool = False) -> str:
         return f"identical: {result.steps} control steps, every fin command bit for bit{note}"
     lines = [note.strip(" ()")] if note else []
     if result.compared != result.steps:
-        lines.append(f"the log has {result.compared} recorded commands, the re-flight "
-                     f"{result.steps}")
+        lines.append(f"{result.steps - result.compared} of {result.steps} steps have no "
+                     "recorded command to compare (lost from the log)")
     d = result.first
     if d is not None:
         lines.append(f"first divergence at step {d.step} (t = {d.t_ns * 1e-9:.3f} s, sample "

@@ -447,6 +447,7 @@ def _validate(sc: Scenario) -> None:
                f"{fault.target} faults are {kinds}, got {fault.kind!r}")
         _check(p, fault.start_s >= 0 and fault.duration_s >= 0, f"[[faults]] #{i + 1}",
                "start_s and duration_s must not be negative")
+        _check_fault_value(p, f"[[faults]] #{i + 1} value", fault, imu_period)
     c = sc.controller
     _check(p, c.gyro_unit in ("rad/s", "deg/s"), "[controller] gyro_unit",
            f"must be 'rad/s' or 'deg/s', got {c.gyro_unit!r}")
@@ -464,6 +465,18 @@ def _validate(sc: Scenario) -> None:
     _check(p, sc.fins.max_deflection_deg > 0, "[fins] max_deflection_deg", "must be positive")
     _check(p, sc.controller.max_deflection_deg > 0, "[controller] max_deflection_deg",
            "must be positive")
+
+
+def _check_fault_value(p: Path, where: str, f: Fault, imu_period: float) -> None:
+    if f.label == "servo:slow":
+        _check(p, 0 < f.value < 1, where, "servo:slow needs a speed factor between 0 and 1, "
+               "e.g. servo:slow@8=0.2")
+    elif f.label == "gyro:noise":
+        _check(p, f.value > 0, where, "gyro:noise needs a sigma, e.g. gyro:noise@4+1=0.5")
+    elif f.label == "gyro:delay":
+        _check(p, f.value > 0 and _whole(f.value / imu_period), where,
+               f"gyro:delay needs a delay that is a whole number of IMU periods "
+               f"({imu_period:g} s), e.g. gyro:delay@5=0.05")
 
 
 def _whole(x: float) -> bool:

@@ -68,11 +68,14 @@ class Node:
         self._watch = None
         self._alive: set[str] = set()
         self._alive_cv = threading.Condition()
-        self.lost_peer: str | None = None
         self._on_lost: list[Callable[[str], None]] = []
-        self._peer_watch = self.session.liveliness().declare_subscriber(
-            f"{KEY_ALIVE_PREFIX}/*", self._on_liveliness, history=True
-        )
+        try:
+            self._peer_watch = self.session.liveliness().declare_subscriber(
+                f"{KEY_ALIVE_PREFIX}/*", self._on_liveliness, history=True
+            )
+        except zenoh.ZError as exc:
+            self.session.close()
+            raise LinkError(f"{name}: cannot watch peers: {exc}") from None
 
     # --- liveliness --------------------------------------------------------------------------
 
@@ -83,8 +86,6 @@ class Node:
                 self._alive.add(peer)
             else:
                 self._alive.discard(peer)
-                if self.lost_peer is None:
-                    self.lost_peer = peer
             self._alive_cv.notify_all()
         if sample.kind != zenoh.SampleKind.PUT:
             for fn in self._on_lost:

@@ -56,6 +56,10 @@ def make_config(sc: Scenario, controller: str | None = None,
     the fins at a fixed deflection, for step responses."""
     name = controller or sc.controller.preset
     preset = presets.get(name)
+    g = _gains(sc, preset.gains)
+    if g.form == "thesis" and g.tf <= 0:
+        raise ValueError(f"controller '{name}': the thesis's derivative (Kd/Tf) de/dt needs "
+                         f"tf > 0, got {g.tf}")
     if fin_deg is not None and name != presets.OPEN_LOOP:
         raise ValueError(f"a fixed fin deflection goes with --controller {presets.OPEN_LOOP}, "
                          f"not {name}")

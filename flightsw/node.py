@@ -125,7 +125,9 @@ class FlightSoftware:
                     self.counters["dropped_bad_samples"] += 1
                     continue
                 self.counters["ticks"] += 1
-                self.counters["dropped_lost_samples"] += 1  # the tick stands for a lost sample
+                # the tick stands for a lost sample, and so does every seq since the last one
+                lost = tick.seq - self.last_seq if self.last_seq >= 0 else 1
+                self.counters["dropped_lost_samples"] += max(lost, 1)
                 self.last_seq = max(self.last_seq, tick.seq)
                 sample, t_ns = None, tick.t_ns
             else:

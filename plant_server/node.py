@@ -29,8 +29,9 @@ from .dynamics import Plant
 class Flight:
     """One flight of the plant behind a Zenoh node."""
 
-    def __init__(self, node: Node, sc: scn.Scenario, mode: str):
+    def __init__(self, node: Node, sc: scn.Scenario, mode: str, peers: list[str]):
         self.node, self.sc, self.mode = node, sc, mode
+        self.peers = set(peers)  # the nodes the flight needs; others may come and go
         self.plant = Plant(sc)
         self.answers = node.inbox(c.KEY_FSW_MAVLINK)
         self.pub_imu = node.publisher(c.KEY_IMU)
@@ -38,7 +39,7 @@ class Flight:
         self.pub_report = node.publisher(c.KEY_PLANT_REPORT)
         self.pub_fault = node.publisher(c.KEY_FAULT)
         self.pub_tick = node.publisher(c.KEY_TICK)
-        self.decoder = Decoder(track_seq=False)  # the bridge watches the link
+        self.decoder = Decoder(track_seq=False)  # the bridge watches the link's sequence
         self.counters = {"answers": 0, "dropped_stale_answers": 0, "dropped_future_answers": 0,
                          "dropped_missing_answers": 0, "imu_dropped_by_fault": 0}
         self.stop_reason: str | None = None
@@ -52,7 +53,8 @@ class Flight:
         self.node.wake(c.KEY_FSW_MAVLINK)
 
     def _peer_lost(self, peer: str) -> None:
-        self.interrupt(f"error: {peer} went away")
+        if peer in self.peers:
+            self.interrupt(f"error: {peer} went away")
 
     # ------------------------------------------------------------------------------------------
 
@@ -168,8 +170,7 @@ class Flight:
         wall = time.perf_counter() - t_wall
         st = self.decoder.stats
         counters = dict(self.counters, mavlink_frames=st.frames,
-                        dropped_bad_frames=st.bad_frames, dropped_seq_gaps=st.seq_gaps,
-                        dropped_duplicate_frames=st.duplicates)
+                        dropped_bad_frames=st.bad_frames)
         report = c.NodeReport(
             node=c.NODE_PLANT, pid=pid(), reason=reason, sim_time_s=self.plant.t_ns * 1e-9,
             wall_time_s=wall, steps=self.plant.imu_seq, counters=counters,
@@ -211,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         with Node(c.NODE_PLANT, args.listen, args.connect) as node:
-            flight = Flight(node, sc, args.mode)
+            flight = Flight(node, sc, args.mode, args.wait_for)
             Signals(lambda sig: flight.interrupt(f"error: stopped by signal {sig}"))
             node.announce()
             node.wait_for(args.wait_for, args.startup_timeout)

@@ -118,4 +118,3 @@ class Sensors:
         self.gyro = Inertial(sc.sensors.gyro, streams[0], period)
         self.accel = Inertial(sc.sensors.accel, streams[1], period)
         self.baro = Baro(sc.sensors.baro, streams[2], period)
-        self.gyro_scale = UNIT_SCALE[sc.sensors.gyro.unit]

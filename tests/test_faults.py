@@ -130,6 +130,30 @@ def test_faults_can_come_from_the_scenario_file(tmp_path):
     _check_logged(log, "gyro:off")
 
 
+@pytest.mark.parametrize(("spec", "why"), [
+    ("servo:slow@1", "servo:slow needs a speed factor"),
+    ("servo:slow@1=1.5", "servo:slow needs a speed factor"),
+    ("gyro:noise@1+1", "gyro:noise needs a sigma"),
+    ("gyro:delay@1=-0.01", "gyro:delay needs a delay"),
+    ("gyro:delay@1=0.015", "whole number of IMU periods"),
+])
+def test_fault_values_that_would_do_something_else_are_refused(spec, why):
+    from bridge.scenario import load, with_overrides
+
+    with pytest.raises(ScenarioError, match=why):
+        with_overrides(load("vanguard"), faults=(parse_fault(spec),))
+
+
+@pytest.mark.integration
+def test_lost_samples_are_all_counted_when_the_imu_is_faster_than_the_loop(tmp_path):
+    proc = arc_sitl("run", "--out", str(tmp_path), "--no-plot", "--port", str(free_port_pair()),
+                    "--imu-rate", "1000", "--max-time", "3", "--fault", "imu:drop@2+0.2")
+    assert proc.returncode == 0, proc.stderr
+    drops = json.loads((tmp_path / "summary.json").read_text())["drops"]
+    assert drops["flightsw.dropped_lost_samples"] == 200  # 0.2 s of 1 kHz samples
+    assert drops["arc-bridge.dropped_seq_gaps"] == 200
+
+
 def test_bad_fault_specs_are_named():
     with pytest.raises(ScenarioError, match="unknown fault"):
         parse_fault("gyro:explode@3")

@@ -135,6 +135,30 @@ def test_landing_flight_flies_on_past_apogee(tmp_path):
     assert s["sim_time_s"] > 35.0  # the thesis: about 40 s of ballistic flight
 
 
+def test_ksp_open_loop_step_identifies_the_scenarios_own_model(tmp_path):
+    from bridge.identify import fit, series
+
+    from sitl_helpers import scenario_copy
+
+    sc = scenario_copy(tmp_path, lambda t: t.replace("disturbance_deg = 1.5",
+                                                     "disturbance_deg = 0.0"), builtin="ksp")
+    s = _fly(tmp_path / "run", "--in-process", "--scenario", str(sc), "--controller", "open-loop",
+             "--fin-deg", "10")
+    assert s["end_reason"] == "apogee"
+    model = fit(*series(tmp_path / "run" / "flight.mcap"), kind="lag", unit_deg=10.0,
+                offset=False)
+    assert model.gain == pytest.approx(-2.4, rel=0.01)
+    assert model.tau_s == pytest.approx(2.25, rel=0.03)
+    assert model.lag_s == pytest.approx(0.4, rel=0.1)
+    assert model.fit_r2 > 0.9999
+    proc = arc_sitl("identify", str(tmp_path / "run" / "flight.mcap"), "--lag", "--unit-deg",
+                    "10", "--no-offset", "--json", "--png", str(tmp_path / "fit.png"))
+    assert proc.returncode == 0, proc.stderr
+    d = json.loads(proc.stdout)
+    assert {"gain", "tau_s", "lag_s", "fit_r2"} <= set(d)
+    assert (tmp_path / "fit.png").exists()
+
+
 def test_run_writes_the_plot(tmp_path):
     proc = arc_sitl("run", "--in-process", "--out", str(tmp_path))
     assert proc.returncode == 0, proc.stderr

@@ -8,7 +8,6 @@ import json
 import subprocess
 import sys
 import textwrap
-import time
 
 import pytest
 
@@ -108,6 +107,7 @@ LISTENER = textwrap.dedent("""
     import json, sys, time
     from pymavlink import mavutil
     conn = mavutil.mavlink_connection(sys.argv[1], dialect="common")
+    print("ready", flush=True)
     counts, deadline, last = {}, time.time() + 60, time.time()
     while time.time() < deadline and time.time() - last < 3:
         m = conn.recv_match(blocking=True, timeout=0.5)
@@ -125,7 +125,7 @@ def test_bridge_forwards_mavlink_to_a_ground_station_peer(tmp_path, port):
     udp = port + 7
     listener = subprocess.Popen([sys.executable, "-c", LISTENER, f"udpin:127.0.0.1:{udp}"],
                                 stdout=subprocess.PIPE, text=True)
-    time.sleep(1.0)  # let it bind
+    assert listener.stdout.readline().strip() == "ready"  # bound: nothing will be missed
     run = arc_sitl("run", "--out", str(tmp_path), "--no-plot", "--port", str(port),
                    "--gcs", f"udpout:127.0.0.1:{udp}")
     out, _ = listener.communicate(timeout=90)

@@ -61,6 +61,26 @@ def test_another_controller_writes_a_new_log_of_the_reflown_commands(flight, tmp
     assert arc_sitl("replay", str(out), "--verify").returncode == 0
 
 
+def test_a_log_reflown_with_other_gains_replays_exactly_itself(flight, tmp_path):
+    out = tmp_path / "kp.mcap"
+    assert arc_sitl("replay", str(flight), "--gain", "kp=3.5", "--out", str(out)).returncode == 0
+    proc = arc_sitl("replay", str(out), "--verify")
+    assert proc.returncode == 0, proc.stdout
+    assert logs.read(out).metadata["run"]["gains"] == "kp=3.5"
+
+
+def test_a_step_missing_from_the_log_is_reported_as_missing_not_as_a_change(flight):
+    from bridge import replay
+
+    rec = replay.read_flight(flight)
+    reflown = replay.refly(rec)
+    rec.control = rec.control[:100] + rec.control[101:]  # as a dropping publisher would lose it
+    result = replay.verify(rec, reflown)
+    assert result.first is None and result.compared == result.steps - 1
+    assert not result.identical
+    assert "1 of 2025 steps have no recorded command" in replay.report(result)
+
+
 def test_publish_drives_a_separate_flight_software_process_to_the_same_commands(flight):
     port = free_port_pair()
     fsw = subprocess.Popen([sys.executable, "-m", "flightsw.node", "--listen", tcp(port)],
