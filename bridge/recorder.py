@@ -2,7 +2,7 @@
 
 Channels:
 
-- every contract topic (``arc/plant/imu``, ...) as ``json`` with its JSON Schema from
+- every contract topic (``arc/plant/sensors/imu``, ...) as ``json`` with its JSON Schema from
   ``bridge.contract``: the payload is stored byte for byte as it was on the wire;
 - ``arc/fsw/mavlink``: the raw MAVLink 2 frames byte for byte (message encoding ``mavlink2``,
   no schema; a viewer skips it);
