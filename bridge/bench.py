@@ -13,8 +13,6 @@ import statistics
 import tempfile
 from pathlib import Path
 
-from .launcher import RunOptions, run
-
 
 def machine() -> str:
     cpu = platform.processor() or platform.machine()
@@ -29,14 +27,30 @@ def machine() -> str:
             f"Python {platform.python_version()}")
 
 
+def _fly(scenario: str, in_process: bool, out: Path) -> dict:
+    """One ``arc-sitl run`` as a user starts it, in a fresh process: a figure measured inside
+    a long-lived process that has already flown (and read back) other flights is lower."""
+    import json
+    import subprocess
+    import sys
+
+    from .launcher import LaunchError
+
+    cmd = [sys.executable, "-m", "bridge.cli", "run", "--scenario", scenario, "--no-plot",
+           "--out", str(out)] + (["--in-process"] if in_process else [])
+    proc = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    if proc.returncode != 0:
+        raise LaunchError(proc.stderr.strip() or f"arc-sitl run exited {proc.returncode}")
+    return json.loads((out / "summary.json").read_text())
+
+
 def bench(runs: int = 5, scenario: str = "vanguard") -> dict:
     results: dict = {"machine": machine(), "scenario": scenario, "runs": runs}
     with tempfile.TemporaryDirectory() as tmp:
         for label, in_process in (("three_process_lockstep", False), ("in_process", True)):
             factors, per_step, dropped = [], [], 0
             for i in range(runs):
-                s, _ = run(RunOptions(scenario=scenario, in_process=in_process, plot=False,
-                                      out=Path(tmp) / f"{label}-{i}"))
+                s = _fly(scenario, in_process, Path(tmp) / f"{label}-{i}")
                 factors.append(s["realtime_factor"])
                 per_step.append(s["wall_time_s"] / s["control_steps"])
                 dropped += s["dropped_messages"]

@@ -34,9 +34,13 @@ def fly(sc: Scenario, mcap_path: Path, controller: str | None = None,
     write = rec.write_contract
     fin = 0.0
     reason = None
+    try:
+        rec.attach_scenario(sc.source)  # start-up, not flight: before the clock starts
+    except BaseException:
+        rec.close()
+        raise
     t_wall = time.perf_counter()
     try:
-        rec.attach_scenario(sc.source)
         while True:
             for ev in plant.update_faults():
                 write(c.KEY_FAULT, ev.t_ns, ev.encode())

@@ -178,16 +178,19 @@ class Plant:
         """The IMU sample of now, as the sensors deliver it; None if the IMU message is lost
         (imu:drop fault). The sequence number counts every sample, lost ones too, so the
         receiver sees the gap."""
-        y, o = self.y, self.out
+        y, o = self.y.tolist(), self.out.tolist()
         seq = self.imu_seq
         self.imu_seq += 1
         f = self.faults
-        body = (float(y[kn.Y_P]), float(o[kn.O_DGAMMA]), 0.0)
-        noise = f.get("gyro:noise")
-        delay = f.get("gyro:delay")
-        gyro = self.sensors.gyro.read(
-            body, noise.value if noise else 0.0,
-            round(delay.value * self.sc.timing.imu_rate_hz) if delay else 0)
+        body = (y[kn.Y_P], o[kn.O_DGAMMA], 0.0)
+        if not f.active:
+            gyro = self.sensors.gyro.read(body)
+        else:
+            noise = f.get("gyro:noise")
+            delay = f.get("gyro:delay")
+            gyro = self.sensors.gyro.read(
+                body, noise.value if noise else 0.0,
+                round(delay.value * self.sc.timing.imu_rate_hz) if delay else 0)
         if f.active:
             if f.get("gyro:stuck"):
                 gyro = self._last_gyro if self._last_gyro is not None else gyro
@@ -196,13 +199,13 @@ class Plant:
             if f.get("gyro:nan"):
                 gyro = (math.nan, math.nan, math.nan)
         self._last_gyro = gyro
-        accel_body = (float(o[kn.O_DV] + G * math.sin(y[kn.Y_GAMMA])), 0.0, 0.0)
+        accel_body = (o[kn.O_DV] + G * math.sin(y[kn.Y_GAMMA]), 0.0, 0.0)
         sample = ImuSample(
             seq=seq,
             t_ns=self.t_ns,
             gyro=gyro,
             accel=self.sensors.accel.read(accel_body),
-            baro_alt_m=self.sensors.baro.read(float(y[kn.Y_H])),
+            baro_alt_m=self.sensors.baro.read(y[kn.Y_H]),
         )
         if f.active and f.get("imu:drop"):
             return None

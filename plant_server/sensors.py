@@ -47,6 +47,15 @@ class Noise:
         self.i += 1
         return self.buf[self.i - 1]
 
+    def take3(self) -> tuple[float, float, float]:
+        i = self.i
+        if i + 3 > len(self.buf):  # BLOCK is a multiple of 3: a block never splits a triple
+            self.buf = self.rng.standard_normal(self.BLOCK).tolist()
+            i = 0
+        self.i = i + 3
+        b = self.buf
+        return b[i], b[i + 1], b[i + 2]
+
 
 class Inertial:
     """A three-axis gyroscope or accelerometer."""
@@ -74,13 +83,12 @@ class Inertial:
             sigma = math.hypot(m.noise_std, noise_std) if noise_std else m.noise_std
             b = m.bias
             if sigma:
-                take = self.noise.take
-                v0, v1, v2 = (v0 + b + sigma * take(), v1 + b + sigma * take(),
-                              v2 + b + sigma * take())
+                n0, n1, n2 = self.noise.take3()
+                v0, v1, v2 = v0 + b + sigma * n0, v1 + b + sigma * n1, v2 + b + sigma * n2
             else:
                 v0, v1, v2 = v0 + b, v1 + b, v2 + b
-            if m.range:
-                r = m.range
+            r = m.range
+            if r and (abs(v0) > r or abs(v1) > r or abs(v2) > r):
                 v0, v1, v2 = min(max(v0, -r), r), min(max(v1, -r), r), min(max(v2, -r), r)
             if m.resolution:
                 q = m.resolution
