@@ -64,3 +64,14 @@ def scenario_copy(tmp_path: Path, edit=lambda text: text, builtin: str = "vangua
     path = tmp_path / name
     path.write_text(edit(text))
     return path
+
+
+def start_flight(port: int, out: Path, *extra: str):
+    """``arc-sitl run`` in real time, in the background, for tests that break it mid-flight."""
+    import subprocess
+    import sys
+
+    return subprocess.Popen(
+        [sys.executable, "-m", "bridge.cli", "run", "--mode", "realtime", "--max-time", "30",
+         "--port", str(port), "--out", str(out), "--no-plot", *extra],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

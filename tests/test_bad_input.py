@@ -17,7 +17,7 @@ from bridge import contract as c
 from bridge.bench import pids_with, wait_for_flight_time
 from bridge.summary import summarize
 
-from sitl_helpers import ROOT, arc_sitl, read_messages, scenario_copy
+from sitl_helpers import ROOT, arc_sitl, read_messages, scenario_copy, start_flight
 
 pytestmark = pytest.mark.integration
 
@@ -74,10 +74,7 @@ def test_node_alone_reports_a_port_in_use(port):
 
 def test_a_child_that_dies_ends_the_run_and_the_log_stays_readable(tmp_path, port):
     out = tmp_path / "run"
-    launcher = subprocess.Popen(
-        [sys.executable, "-m", "bridge.cli", "run", "--mode", "realtime", "--max-time", "30",
-         "--port", str(port), "--out", str(out), "--no-plot"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    launcher = start_flight(port, out)
     try:
         deadline = time.monotonic() + 30
         victim = []

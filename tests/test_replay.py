@@ -20,7 +20,7 @@ from bridge.bench import pids_with, wait_for_flight_time
 from bridge.recorder import Recorder
 from bridge.zenoh_link import Node, tcp
 
-from sitl_helpers import ROOT, arc_sitl, fin_commands, free_port_pair
+from sitl_helpers import ROOT, arc_sitl, fin_commands, free_port_pair, start_flight
 
 pytestmark = pytest.mark.integration
 
@@ -125,10 +125,7 @@ def test_publish_keeps_the_recorded_pace(flight, tmp_path):
 def test_a_killed_recorder_leaves_a_log_that_reads_and_replays(tmp_path):
     port = free_port_pair()
     out = tmp_path / "crash"
-    launcher = subprocess.Popen(
-        [sys.executable, "-m", "bridge.cli", "run", "--mode", "realtime", "--max-time", "30",
-         "--port", str(port), "--out", str(out), "--no-plot"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    launcher = start_flight(port, out)
     try:
         wait_for_flight_time(port, 2.0)
         (pid,) = pids_with("bridge.node", tcp(port + 1))
