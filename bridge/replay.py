@@ -155,14 +155,16 @@ def refly(flight: RecordedFlight, controller: str | None = None,
 
 
 def verify(flight: RecordedFlight, replayed: list[c.ControlInfo]) -> VerifyResult:
-    """Compare step by step, matched by time: a recorded step that the log lost (a real-time
-    publisher drops rather than blocks) is counted as missing, not as a divergence."""
+    """Compare step by step, matched by (time, sample used): a recorded step that the log
+    lost (a real-time publisher drops rather than blocks) is counted as missing, not as a
+    divergence. Time alone is not enough: in real time a period without a new sample and the
+    next one that gets it can carry the same time."""
     first = None
     worst, worst_t = 0.0, 0
-    recorded = {r.t_ns: r for r in flight.control}
+    recorded = {(r.t_ns, r.sample_seq): r for r in flight.control}
     compared = 0
     for k, new in enumerate(replayed):
-        old = recorded.get(new.t_ns)
+        old = recorded.get((new.t_ns, new.sample_seq))
         if old is None:
             continue
         compared += 1
@@ -174,7 +176,8 @@ def verify(flight: RecordedFlight, replayed: list[c.ControlInfo]) -> VerifyResul
                 worst, worst_t = abs(a - b), new.t_ns
     steps = len(replayed)
     if flight.truncated:  # steps past the cut were never in the log
-        steps = sum(1 for r in replayed if r.t_ns <= max(recorded, default=0))
+        last = max((t for t, _ in recorded), default=0)
+        steps = sum(1 for r in replayed if r.t_ns <= last)
     return VerifyResult(steps, compared, first, worst, worst_t)
 
 
