@@ -125,7 +125,8 @@ def test_realtime_flight_keeps_pace_and_reports_its_loop_timing(tmp_path):
                 "loop_cycle_time_max_s"):
         assert key in s
     assert s["loop_period_error_median_s"] < 0.002
-    assert s["loop_cycle_time_max_s"] < s["loop_period_s"] * 5  # one cycle's work, not a hang
+    assert s["loop_cycle_time_max_s"] < 0.5  # one cycle's work, not a hang (a loaded machine
+    # can stretch a cycle well past the 10 ms period; the figure is reported, not judged here)
     assert s["control_steps"] > 150
 
 

@@ -107,6 +107,13 @@ LISTENER = textwrap.dedent("""
     import json, sys, time
     from pymavlink import mavutil
     conn = mavutil.mavlink_connection(sys.argv[1], dialect="common")
+    import socket
+    for opt in (getattr(socket, "SO_RCVBUFFORCE", 33), socket.SO_RCVBUF):
+        try:  # room for the whole flight, so a busy machine cannot overflow the socket
+            conn.port.setsockopt(socket.SOL_SOCKET, opt, 16 * 1024 * 1024)
+            break
+        except OSError:
+            pass
     print("ready", flush=True)
     counts, deadline, last = {}, time.time() + 60, time.time()
     while time.time() < deadline and time.time() - last < 3:

@@ -143,7 +143,8 @@ def test_a_killed_recorder_leaves_a_log_that_reads_and_replays(tmp_path):
     # what was lost: the plant's last sample against the last one in the log
     plant_end = float((out / "plant-server.log").read_text().split(" at ")[-1].split(" s")[0])
     loss_s = plant_end - info["end_s"]
-    assert 0 <= loss_s < 0.5, loss_s
+    # the flush bound is 0.25 s; the plant also keeps flying until it sees the recorder gone
+    assert 0 <= loss_s < 1.0, loss_s
     replay = arc_sitl("replay", str(mcap), "--verify")
     assert replay.returncode == 0 and "identical" in replay.stdout
 
