@@ -159,7 +159,6 @@ class Watchdog:
     def __init__(self, timeout_s: float, on_expire: Callable[[], None]):
         self.timeout_s = timeout_s
         self.last = time.monotonic()
-        self.expired = False
         self._stop = threading.Event()
         self._fn = on_expire
         self._thread = threading.Thread(target=self._run, daemon=True, name="watchdog")
@@ -172,7 +171,6 @@ class Watchdog:
         period = min(0.1, self.timeout_s / 4)
         while not self._stop.wait(period):
             if time.monotonic() - self.last > self.timeout_s:
-                self.expired = True
                 self._fn()
                 return
 
@@ -195,13 +193,11 @@ class Signals:
         signal.pthread_sigmask(signal.SIG_BLOCK, cls.SIGNALS)
 
     def __init__(self, on_signal: Callable[[int], None]):
-        self.received: int | None = None
         self._fn = on_signal
         threading.Thread(target=self._run, daemon=True, name="signals").start()
 
     def _run(self) -> None:
         sig = signal.sigwait(self.SIGNALS)
-        self.received = sig
         self._fn(sig)
 
 

@@ -41,6 +41,7 @@ class FlightSoftware:
         self.n_fins = sc.fins.count
         self.inbox = node.inbox(c.KEY_SENSORS)  # samples, and lockstep ticks for lost ones
         node.session.declare_subscriber(c.KEY_PLANT_REPORT, self._on_plant_report)
+        self.mode = mode
         realtime = mode == "realtime"  # the fixed-rate loop never blocks on I/O
         self.pub_mav = node.publisher(c.KEY_FSW_MAVLINK, never_block=realtime)
         self.pub_control = node.publisher(c.KEY_FSW_CONTROL, never_block=realtime)
@@ -204,9 +205,9 @@ class FlightSoftware:
             self.stats["cycle_time_max_s"] = cycle_times[-1]
         return self.stop_reason
 
-    def run(self, mode: str) -> int:
+    def run(self) -> int:
         t_wall = time.perf_counter()
-        reason = self.run_lockstep() if mode == "lockstep" else self.run_realtime()
+        reason = self.run_lockstep() if self.mode == "lockstep" else self.run_realtime()
         wall = time.perf_counter() - t_wall
         self.counters["invalid_samples"] = self.state.invalid_samples
         report = c.NodeReport(
@@ -249,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
             Signals(lambda sig: fsw.interrupt(f"error: stopped by signal {sig}"))
             node.wait_for(args.wait_for, args.startup_timeout)
             node.announce()
-            code = fsw.run(args.mode)
+            code = fsw.run()
             node.wait_gone([n for n in args.wait_for if n == c.NODE_BRIDGE], timeout_s=5.0)
             return code
     except LinkError as exc:
