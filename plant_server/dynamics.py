@@ -170,6 +170,7 @@ class Plant:
             jam = self.faults.get("servo:jam")
             slow = self.faults.get("servo:slow")
             self.k[kn.K_SERVO_JAM] = 1.0 if jam else 0.0
+            # an ideal servo has no speed limit to slow down: take 1000 deg/s as its speed
             rate = self.servo_rate_rad_s or math.radians(1000.0)
             self.k[kn.K_SERVO_RATE] = rate * slow.value if slow else self.servo_rate_rad_s
         return events
@@ -191,7 +192,6 @@ class Plant:
             gyro = self.sensors.gyro.read(
                 body, noise.value if noise else 0.0,
                 round(delay.value * self.sc.timing.imu_rate_hz) if delay else 0)
-        if f.active:
             if f.get("gyro:stuck"):
                 gyro = self._last_gyro if self._last_gyro is not None else gyro
             if f.get("gyro:off"):
