@@ -111,3 +111,28 @@ def pid_step(
     u = saturate(u_raw, lim)
     new_state = PidState(i_new, d, error, u, True)
     return new_state, PidInfo(error, p, i_new, d, u_raw, u, u != u_raw, True)
+
+
+def retune(old: PidGains, new: PidGains, limits: PidLimits, state: PidState) -> PidState:
+    """The state with which ``new`` gains give the same output as ``old`` did on the last
+    step: a bumpless gain change. The integrator takes up the change of the P term (at the
+    last error) and of the D term; the derivative filter's state is rescaled to the new Kd.
+    Applied at every change of a scheduled gain, this is the velocity form of the PI, the
+    usual way to schedule gains without kicks.
+
+    A state that has not run yet needs nothing. A saturated output stays saturated: the
+    integrator is clamped to the output limit as ``pid_step`` would clamp it (except with
+    ``anti_windup = "none"``).
+    """
+    if not state.started or old == new:
+        return state
+    e = state.prev_error
+    d_new = state.derivative * (new.kd / old.kd) if old.kd else 0.0
+    if new.form != old.form or new.tf != old.tf:
+        d_new = 0.0 if not new.kd else d_new
+    i_new = state.integrator + (old.kp - new.kp) * e + (state.derivative - d_new)
+    if limits.anti_windup != "none":
+        i_new = saturate(i_new, limits.output_limit)
+    if not math.isfinite(i_new):
+        return state
+    return state._replace(integrator=i_new, derivative=d_new)

@@ -19,6 +19,7 @@ from flightsw.controller import (
     PidLimits,
     PidState,
     pid_step,
+    retune,
     saturate,
 )
 
@@ -466,3 +467,28 @@ def test_presets_have_thesis_gains():
     for preset in presets.PRESETS.values():
         assert preset.output_scale_rad > 0
         assert preset.gains.tf >= 0
+
+
+def test_retune_keeps_the_output_and_the_next_step_continuous():
+    old, new = PidGains(2.89, 1.877, kd=0.1, tf=0.05), PidGains(1.2, 0.9, kd=0.3, tf=0.05)
+    limits = PidLimits(0.5)
+    state = PidState()
+    for k in range(20):
+        state, info = pid_step(old, limits, state, 0.0, 0.08 - 0.002 * k, 0.01)
+    tuned = retune(old, new, limits, state)
+    assert new.kp * tuned.prev_error + tuned.integrator + tuned.derivative == pytest.approx(
+        info.output, abs=1e-12)
+    # one more step at the same error moves the output by the integral and the decay of the
+    # filtered derivative only, not by the change of Kp
+    nxt, after = pid_step(new, limits, tuned, 0.0, 0.08 - 0.002 * 19, 0.01)
+    expected = new.ki * tuned.prev_error * 0.01 + nxt.derivative - tuned.derivative
+    assert after.output - info.output == pytest.approx(expected, abs=1e-12)
+    _, kicked = pid_step(new, limits, state, 0.0, 0.08 - 0.002 * 19, 0.01)
+    assert abs(kicked.output - info.output) > 0.05  # what retune prevents
+
+
+def test_retune_leaves_a_fresh_state_and_equal_gains_alone():
+    g, limits = PidGains(1.0, 1.0), PidLimits(1.0)
+    assert retune(g, PidGains(2.0), limits, PidState()) == PidState()
+    s, _ = pid_step(g, limits, PidState(), 0.0, 0.3, 0.01)
+    assert retune(g, g, limits, s) is s
