@@ -30,9 +30,9 @@ def _run_parser(sub) -> None:
                    help=f"controller preset, default the scenario's ({', '.join(PRESETS)})")
     p.add_argument("--anti-windup", choices=ANTI_WINDUP_MODES, default="conditional",
                    help="integrator protection of the controller (none shows the windup)")
-    p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep",
-                   help="lockstep: as fast as the processes go, every sample answered; "
-                        "realtime: paced by the wall clock")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default=None,
+                   help="lockstep (default): as fast as the processes go, every sample "
+                        "answered; realtime (default with --hil): paced by the wall clock")
     p.add_argument("--in-process", action="store_true",
                    help="step plant and flight software in this process, without Zenoh")
     p.add_argument("--until", choices=("apogee", "landing"), default=None,
@@ -54,6 +54,13 @@ def _run_parser(sub) -> None:
     p.add_argument("--mavlink-out", "--gcs", dest="mavlink_out", default=None, metavar="URL",
                    help="forward MAVLink to this pymavlink connection string, "
                         "e.g. udpout:127.0.0.1:14550")
+    p.add_argument("--hil", default=None, metavar="DEVICE[:BAUD]",
+                   help="hardware in the loop: plant and bridge in real time, the flight "
+                        "computer on this serial device flies (HIL_SENSOR out, fin commands "
+                        "back; baud default 230400), e.g. /dev/ttyUSB0:921600")
+    p.add_argument("--hil-heartbeat-timeout", type=float, default=None, metavar="S",
+                   help="with --hil: fins neutral when the flight computer's HEARTBEAT is "
+                        "missing this long (default 3)")
     p.add_argument("--no-plot", dest="plot", action="store_false", help="skip flight.png")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
@@ -129,6 +136,11 @@ def _main(argv: list[str] | None = None) -> int:
     dpi.add_argument("--overshoot", type=float, required=True, help="OS [%%]")
     dpi.add_argument("--settling", type=float, required=True, help="Ts, 2 %% band [s]")
     dpi.add_argument("--json", action="store_true")
+    pl = sub.add_parser("pty-link", help="two linked pseudo-terminals, a serial cable for "
+                                         "hardware in the loop without hardware")
+    from .ptylink import add_args as add_pty_args
+
+    add_pty_args(pl)
     b = sub.add_parser("bench", help="measure the speed figures quoted in the README")
     b.add_argument("--runs", type=int, default=5, help="flights per configuration")
     b.add_argument("--json", action="store_true")
@@ -251,6 +263,10 @@ def _main(argv: list[str] | None = None) -> int:
             print(replay.report(result, flight.truncated))
             return 0 if result.identical else 1
         return 0
+    if args.command == "pty-link":
+        from .ptylink import run_from_args
+
+        return run_from_args(args)
     if args.command == "bench":
         import json
 
@@ -271,8 +287,10 @@ def _main(argv: list[str] | None = None) -> int:
         print(json.dumps(result, indent=2) if args.json else format_bench(result))
         return 0
     if args.command == "run":
+        mode = args.mode or ("realtime" if args.hil else "lockstep")
         opts = RunOptions(scenario=args.scenario, controller=args.controller,
-                          anti_windup=args.anti_windup, mode=args.mode,
+                          anti_windup=args.anti_windup, mode=mode, hil=args.hil,
+                          hil_heartbeat_timeout=args.hil_heartbeat_timeout,
                           in_process=args.in_process, until=args.until, imu_rate=args.imu_rate,
                           max_time=args.max_time, fin_deg=args.fin_deg, faults=args.fault,
                           out=args.out, port=args.port, mavlink_out=args.mavlink_out,

@@ -16,7 +16,10 @@ Conventions
   in their shortest exact form and so survive the trip bit for bit. A non-finite float travels
   as ``null`` (JSON has no NaN) and is read back as NaN: a consumer that needs finite values
   must check.
-- MAVLink travels as raw MAVLink 2 frames (one or more back to back) on ``KEY_FSW_MAVLINK``.
+- MAVLink travels as raw MAVLink 2 frames (one or more back to back) on ``KEY_FSW_MAVLINK``
+  (the flight software's, or in hardware in the loop the flight computer's as the bridge
+  read them off the serial line), ``KEY_GCS_MAVLINK`` (ground-station commands the bridge
+  accepted), ``KEY_BRIDGE_MAVLINK`` and ``KEY_HIL_MAVLINK`` (what the bridge itself sends).
 - Every message carries a 16-byte attachment, ``stamp(t_ns, seq)`` (little-endian int64,
   uint64), so the recorder can time-stamp and sequence-check a message without decoding it.
 """
@@ -43,6 +46,12 @@ KEY_FSW_MAVLINK = "arc/fsw/mavlink"  # raw MAVLink 2 frames, flight software -> 
 KEY_FSW_CONTROL = "arc/fsw/control"  # ControlInfo, what the controller computed each step
 KEY_FSW_REPORT = "arc/fsw/report"  # NodeReport, sent once when the flight software stops
 KEY_BRIDGE_REPORT = "arc/bridge/report"  # NodeReport of the recorder, written to the log only
+KEY_GCS_MAVLINK = "arc/gcs/mavlink"  # raw MAVLink 2: accepted ground-station commands -> flightsw
+KEY_FSW_PARAM = "arc/fsw/param"  # ParamChange, every parameter set the flight software handled
+KEY_BRIDGE_MAVLINK = "arc/bridge/mavlink"  # raw MAVLink 2 the bridge itself sends a ground
+#                                            station: SYS_STATUS, its HEARTBEAT, link STATUSTEXT
+KEY_HIL_MAVLINK = "arc/hil/mavlink"  # raw MAVLink 2 the bridge writes to the HIL serial line
+KEY_LINK_EVENT = "arc/bridge/event"  # LinkEvent: a MAVLink peer's heartbeat lost or back
 KEY_ALIVE_PREFIX = "arc/alive"  # liveliness tokens: arc/alive/<node name>
 
 NODE_PLANT = "plant-server"
@@ -287,6 +296,39 @@ class NodeReport(Message, frozen=True):
         return sum(v for k, v in self.counters.items() if k.startswith("dropped_"))
 
 
+class ParamChange(Message, frozen=True):
+    """A parameter set (MAVLink PARAM_SET) the flight software handled, applied or not.
+
+    A change takes effect at a control-step boundary: ``step`` is the number of control steps
+    run before it, so the step with ``ControlInfo.seq == step`` is the first with the new value,
+    and ``t_ns`` is the time of the step before that one.
+    Replay applies the accepted changes at exactly those steps."""
+
+    seq: Annotated[int, _doc("change counter, +1 per PARAM_SET handled")]
+    t_ns: Annotated[int, _doc("simulated time of the last control step before the change "
+                              "[ns]")]
+    step: Annotated[int, _doc("control steps run before the change took effect")]
+    name: Annotated[str, _doc("MAVLink parameter name, e.g. RR_KP")]
+    old: Annotated[float, _doc("value in force before")]
+    new: Annotated[float, _doc("value in force after, as applied (the old one when "
+                               "rejected)")]
+    requested: Annotated[float, _doc("value the PARAM_SET asked for")]
+    accepted: bool
+    source: Annotated[str, _doc("who asked: 'mavlink SYSID/COMPID'")]
+    reason: Annotated[str, _doc("why it was rejected; empty when accepted")] = ""
+
+
+class LinkEvent(Message, frozen=True):
+    """A MAVLink peer link changing state, e.g. the HIL flight computer's heartbeat lost (fins
+    held neutral) or back."""
+
+    seq: int
+    t_ns: Annotated[int, _doc("simulated time when the bridge noticed [ns]")]
+    link: Annotated[str, _doc("hil or gcs")]
+    kind: Annotated[str, _doc("heartbeat_lost or heartbeat_back")]
+    detail: str = ""
+
+
 # Which message each JSON key carries; the recorder and the log reader use this.
 JSON_TOPICS: dict[str, type[Message]] = {
     KEY_IMU: ImuSample,
@@ -297,6 +339,8 @@ JSON_TOPICS: dict[str, type[Message]] = {
     KEY_FSW_CONTROL: ControlInfo,
     KEY_FSW_REPORT: NodeReport,
     KEY_BRIDGE_REPORT: NodeReport,
+    KEY_FSW_PARAM: ParamChange,
+    KEY_LINK_EVENT: LinkEvent,
 }
-RAW_MAVLINK_TOPICS = (KEY_FSW_MAVLINK,)
+RAW_MAVLINK_TOPICS = (KEY_FSW_MAVLINK, KEY_GCS_MAVLINK, KEY_BRIDGE_MAVLINK, KEY_HIL_MAVLINK)
 MAVLINK_DECODED_PREFIX = "mavlink"  # decoded frames are logged on mavlink/<MESSAGE_NAME>

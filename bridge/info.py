@@ -40,8 +40,14 @@ def info(path: Path) -> dict[str, Any]:
     if dec.stats.seq_gaps or dec.stats.bad_frames:
         gaps[f"{c.KEY_FSW_MAVLINK} (MAVLink seq)"] = dec.stats.seq_gaps
         gaps[f"{c.KEY_FSW_MAVLINK} (bad frames)"] = dec.stats.bad_frames
+    changes = sorted((json.loads(d) for _, _, d in log.by_topic(c.KEY_FSW_PARAM)),
+                     key=lambda d: d["seq"])
+    events = sorted((json.loads(d) for _, _, d in log.by_topic(c.KEY_LINK_EVENT)),
+                    key=lambda d: d["seq"])
     return {
         "file": str(path),
+        "param_changes": changes,
+        "link_events": events,
         "complete": log.complete,
         "truncated": not log.complete,
         "problem": log.problem,
@@ -74,7 +80,18 @@ def format_info(r: dict[str, Any]) -> str:
         lines.append(f"attachments: {', '.join(r['attachments'])}")
     for name, meta in r["metadata"].items():
         lines.append(f"metadata {name}: " + ", ".join(f"{k}={v}" for k, v in meta.items()))
+    for ch in r.get("param_changes", []):
+        lines.append(f"param:       t = {ch['t_ns'] * 1e-9:.3f} s (step {ch['step']}) "
+                     f"{ch['name']} {_num(ch['old'])} -> {_num(ch['new'])}"
+                     + ("" if ch["accepted"] else f", refused: {ch['reason']}")
+                     + f" ({ch['source']})")
+    for ev in r.get("link_events", []):
+        lines.append(f"link:        t = {ev['t_ns'] * 1e-9:.3f} s {ev['link']} {ev['kind']}")
     gaps = r["sequence_gaps"]
     lines.append("sequence gaps: " + (", ".join(f"{k}: {v}" for k, v in gaps.items())
                                       if gaps else "none"))
     return "\n".join(lines)
+
+
+def _num(x) -> str:
+    return "nan" if x is None else f"{x:g}"

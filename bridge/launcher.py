@@ -9,6 +9,10 @@ Wiring (no router, no discovery; the same in ``docker/compose.yaml``)::
 
 Start-up order is enforced by liveliness tokens, not by sleeping: flightsw waits for the bridge,
 and the plant publishes its first sample only once it sees both.
+
+Hardware in the loop (``--hil DEVICE[:BAUD]``): plant-server and arc-bridge only, in real time;
+the flight computer on the serial line is the flight software. The bridge announces itself
+once the flight computer's first HEARTBEAT has come, so the flight starts then.
 """
 
 from __future__ import annotations
@@ -44,6 +48,8 @@ class RunOptions:
     out: Path | None = None
     port: int | None = None
     mavlink_out: str | None = None
+    hil: str | None = None  # DEVICE[:BAUD] of the flight computer's serial line
+    hil_heartbeat_timeout: float | None = None
     plot: bool = True
     extra: dict[str, list[str]] = field(default_factory=dict)  # more flags per node
 
@@ -91,8 +97,10 @@ def node_commands(sc_path: Path, opts: RunOptions, plant_port: int, fsw_port: in
     if opts.imu_rate:
         common += ["--imu-rate", str(opts.imu_rate)]
     plant_ep, fsw_ep = f"tcp/127.0.0.1:{plant_port}", f"tcp/127.0.0.1:{fsw_port}"
-    plant = py + ["plant_server.node", *common, "--listen", plant_ep,
-                  "--wait-for", c.NODE_FSW, "--wait-for", c.NODE_BRIDGE]
+    peers = [c.NODE_BRIDGE] if opts.hil else [c.NODE_FSW, c.NODE_BRIDGE]
+    plant = py + ["plant_server.node", *common, "--listen", plant_ep]
+    for peer in peers:
+        plant += ["--wait-for", peer]
     if opts.until:
         plant += ["--until", opts.until]
     if opts.max_time:
@@ -107,12 +115,20 @@ def node_commands(sc_path: Path, opts: RunOptions, plant_port: int, fsw_port: in
     if opts.fin_deg is not None:
         fsw += ["--fin-deg", repr(opts.fin_deg)]
     bridge = py + ["bridge.node", "--out", str(mcap), "--connect", plant_ep,
-                   "--connect", fsw_ep, "--scenario", str(sc_path)]
+                   "--scenario", str(sc_path)]
+    if not opts.hil:
+        bridge += ["--connect", fsw_ep]
     for k, v in meta.items():
         bridge += ["--meta", f"{k}={v}"]
     if opts.mavlink_out:
         bridge += ["--mavlink-out", opts.mavlink_out]
-    cmds = {c.NODE_BRIDGE: bridge, c.NODE_FSW: fsw, c.NODE_PLANT: plant}
+    if opts.hil:  # no flightsw; the flight computer on the line may take a while to come
+        bridge += ["--hil", opts.hil, "--expect", c.NODE_PLANT, "--startup-timeout", "60"]
+        if opts.hil_heartbeat_timeout is not None:
+            bridge += ["--hil-heartbeat-timeout", repr(opts.hil_heartbeat_timeout)]
+        cmds = {c.NODE_BRIDGE: bridge, c.NODE_PLANT: plant}
+    else:
+        cmds = {c.NODE_BRIDGE: bridge, c.NODE_FSW: fsw, c.NODE_PLANT: plant}
     for name, flags in opts.extra.items():
         cmds[name] = cmds[name] + list(flags)
     return cmds
@@ -217,13 +233,25 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
     make_config(sc, opts.controller, opts.anti_windup, opts.fin_deg)  # names a bad choice
     if opts.in_process and opts.mode != "lockstep":
         raise LaunchError("--in-process runs in lockstep only (there is no wall clock to pace)")
+    if opts.hil:
+        if opts.in_process or opts.mode != "realtime":
+            raise LaunchError("--hil runs in real time, as three processes: the flight "
+                              "computer on the line keeps the wall clock's pace")
+        from .hil import HilError, parse_device
+
+        try:
+            parse_device(opts.hil)
+        except HilError as exc:
+            raise LaunchError(f"--hil {exc}") from None
     out = Path(opts.out) if opts.out else default_out_dir(sc.name)
     out.mkdir(parents=True, exist_ok=True)
-    mode = opts.mode + (" in-process" if opts.in_process else "")
+    mode = opts.mode + (" in-process" if opts.in_process else "") + (" hil" if opts.hil else "")
     meta = {"scenario": sc.name, "controller": controller, "mode": mode,
             "anti_windup": opts.anti_windup, "scenario_file": sc.source.name,
             "imu_rate_hz": str(sc.timing.imu_rate_hz),
             "fin_deg": "" if opts.fin_deg is None else repr(opts.fin_deg)}
+    if opts.hil:  # the flight computer's controller is its own business
+        meta.update(controller="hil", hil=opts.hil)
     mcap = out / "flight.mcap"
     if opts.in_process:
         inprocess.fly(sc, mcap, opts.controller, meta, anti_windup=opts.anti_windup,

@@ -69,6 +69,46 @@ class Encoder:
             mavlink2.MAV_STATE_ACTIVE,
         ))
 
+    def param_value(self, name: str, value: float, count: int, index: int) -> bytes:
+        """PARAM_VALUE of one REAL32 parameter; ``name`` at most 16 characters."""
+        return self._pack(self.mav.param_value_encode(
+            name.encode()[:16], value, mavlink2.MAV_PARAM_TYPE_REAL32, count, index))
+
+    def attitude(self, time_boot_ms: int, roll: float, rollspeed: float,
+                 pitch: float = 0.0, yaw: float = 0.0, pitchspeed: float = 0.0,
+                 yawspeed: float = 0.0) -> bytes:
+        """ATTITUDE [rad, rad/s]; ``time_boot_ms`` wraps at 2^32."""
+        return self._pack(self.mav.attitude_encode(time_boot_ms & 0xFFFFFFFF, roll, pitch, yaw,
+                                                   rollspeed, pitchspeed, yawspeed))
+
+    def sys_status(self, errors_comm: int, drop_rate_comm: int, sensors: int = 0,
+                   load: int = 0) -> bytes:
+        """SYS_STATUS with the link's drop counts (``errors_comm``, saturating at 65535;
+        ``drop_rate_comm`` in centi-percent) and no battery (unknown)."""
+        return self._pack(self.mav.sys_status_encode(
+            sensors, sensors, sensors, load, 0xFFFF, -1, -1,
+            max(0, min(10_000, drop_rate_comm)), max(0, min(0xFFFF, errors_comm)), 0, 0, 0, 0))
+
+    def heartbeat_as(self, mav_type: int, autopilot: int = mavlink2.MAV_AUTOPILOT_INVALID,
+                     state: int = mavlink2.MAV_STATE_ACTIVE) -> bytes:
+        """HEARTBEAT of a component that is not the autopilot (the bridge, a simulator)."""
+        return self._pack(self.mav.heartbeat_encode(mav_type, autopilot, 0, 0, state))
+
+    def hil_sensor(self, time_usec: int, accel: tuple[float, float, float],
+                   gyro: tuple[float, float, float], abs_pressure_hpa: float,
+                   pressure_alt_m: float, temperature_c: float) -> bytes:
+        """HIL_SENSOR: body-frame specific force [m/s^2] and rate [rad/s], static pressure
+        [hPa], pressure altitude [m]; no magnetometer or differential pressure."""
+        updated = 0b111 | 0b111000 | (1 << 9) | (1 << 11) | (1 << 12)
+        return self._pack(self.mav.hil_sensor_encode(
+            time_usec, *accel, *gyro, 0.0, 0.0, 0.0, abs_pressure_hpa, 0.0, pressure_alt_m,
+            temperature_c, updated, 0))
+
+    def named_value_int(self, time_boot_ms: int, name: str, value: int) -> bytes:
+        """NAMED_VALUE_INT, ``name`` at most 10 characters."""
+        return self._pack(self.mav.named_value_int_encode(
+            time_boot_ms & 0xFFFFFFFF, name.encode()[:10], max(-2**31, min(2**31 - 1, value))))
+
 
 @dataclass
 class LinkStats:

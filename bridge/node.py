@@ -1,6 +1,15 @@
-"""The ``arc-bridge`` process: records every message on ``arc/**`` to one MCAP file and
-forwards the flight software's MAVLink frames, byte for byte, to a pymavlink connection string
-(``udpout:127.0.0.1:14550`` for a ground station).
+"""The ``arc-bridge`` process: records every message on ``arc/**`` to one MCAP file, and is
+where the stack meets real MAVLink peers.
+
+- Ground station (``--mavlink-out URL``, any pymavlink connection string, e.g.
+  ``udpout:127.0.0.1:14550``): the flight software's telemetry goes out at ground-station
+  rates (``bridge.gcs``), with the bridge's own HEARTBEAT and SYS_STATUS (component
+  ``MAV_COMP_ID_UDP_BRIDGE``) once a second; SYS_STATUS carries the drop counts of every
+  MAVLink input (``errors_comm``, ``drop_rate_comm``). What the ground station sends is read
+  by a thread, filtered (``bridge.inbound``) and published on ``arc/gcs/mavlink`` for the
+  flight software; its answers come back on ``arc/fsw/mavlink``.
+- Hardware in the loop (``--hil DEVICE[:BAUD]``): the flight computer on a serial line takes
+  the flight software's place (``bridge.hil``).
 
 It stops when every node of ``--expect`` has sent its report (or has gone away), or on
 SIGINT/SIGTERM, and always finishes the MCAP file so it stays readable.
@@ -9,13 +18,17 @@ SIGINT/SIGTERM, and always finishes the MCAP file so it stays readable.
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import sys
 import time
 
 from bridge import contract as c
-from bridge.mavlink_codec import Decoder
-from bridge.recorder import MAVLINK_ENCODING, Recorder
+from bridge.gcs import Decimator, PeerLink
+from bridge.hil import BRIDGE_COMPONENT, HilError, HilLink, line_load, parse_device
+from bridge.inbound import GCS_COMMANDS, Inbound
+from bridge.mavlink_codec import Decoder, Encoder, mavlink2
+from bridge.recorder import MAVLINK_ENCODING, Recorder, mavlink_json, mavlink_schema
 from bridge.scenario import ScenarioError
 from bridge.scenario import resolve as resolve_scenario
 from bridge.zenoh_link import LinkError, Node, Signals, add_link_args, pid
@@ -23,29 +36,125 @@ from bridge.zenoh_link import LinkError, Node, Signals, add_link_args, pid
 REPORT_OF = {c.KEY_PLANT_REPORT: c.NODE_PLANT, c.KEY_FSW_REPORT: c.NODE_FSW}
 WAKE_KEY = "arc/bridge/wake"
 SEQ_CHECKED = (c.KEY_IMU, c.KEY_TRUTH, c.KEY_FSW_CONTROL, c.KEY_FSW_MAVLINK)
+STATUS_PERIOD_NS = 1_000_000_000  # the bridge's HEARTBEAT and SYS_STATUS
+DECODED_PREFIX = {c.KEY_FSW_MAVLINK: c.MAVLINK_DECODED_PREFIX,
+                  c.KEY_GCS_MAVLINK: f"{c.MAVLINK_DECODED_PREFIX}/gcs",
+                  c.KEY_BRIDGE_MAVLINK: f"{c.MAVLINK_DECODED_PREFIX}/bridge",
+                  c.KEY_HIL_MAVLINK: f"{c.MAVLINK_DECODED_PREFIX}/hil"}
 
 
 class Bridge:
     def __init__(self, node: Node, recorder: Recorder, expect: list[str],
-                 mavlink_out: str | None, flush_every_s: float = 0.25):
+                 mavlink_out: str | None, flush_every_s: float = 0.25,
+                 hil: str | None = None, scenario=None, hil_heartbeat_timeout_s: float = 3.0):
         self.node, self.rec = node, recorder
         self.flush_every_ns = int(flush_every_s * 1e9)
         self.next_flush_ns = self.flush_every_ns
         self.waiting = set(expect)
         self.inbox = node.inbox(c.KEY_ALL, capacity=1 << 16)
         self.decoder = Decoder()
-        self.forward = None
-        if mavlink_out:
-            from pymavlink import mavutil
-
-            self.forward = mavutil.mavlink_connection(mavlink_out, source_system=255)
         self.last_seq: dict[str, int] = {}
         self.last_t_ns = 0
-        self.frames: list[tuple[int, bytes]] = []  # decoded for viewers when the log closes
+        # frames by topic, decoded for viewers when the log closes
+        self.frames: list[tuple[str, int, bytes]] = []
         self.counters = {"messages": 0, "forwarded_payloads": 0, "dropped_seq_gaps": 0,
                          "dropped_bad_frames": 0, "dropped_bad_messages": 0}
+        self.stats: dict[str, float] = {}
         self.stop_reason: str | None = None
+        self.own = Encoder(component_id=BRIDGE_COMPONENT)  # the bridge's frames to the GCS
+        self.next_status_ns = 0
+        self.event_seq = itertools.count()
+        self.gcs_seq = itertools.count()
+        self.fsw_seq = itertools.count()  # HIL: the flight computer's frames, republished
+        self.forward: PeerLink | None = None
+        self.decimator = Decimator()
+        self.hil: HilLink | None = None
+        self.sc = scenario
+        if hil:
+            device, baud = parse_device(hil)
+            self.pub_fsw = node.publisher(c.KEY_FSW_MAVLINK)
+            sc = scenario
+            self.hil = HilLink(device, baud, sc.sensors, sc.timing.control_period_ns,
+                               sc.fins.count, sc.fins.max_deflection_rad,
+                               hil_heartbeat_timeout_s, self._publish_fsw)
+            down, up = line_load(sc.timing.imu_rate_hz, sc.timing.control_rate_hz, baud)
+            if max(down, up) > 0.8:
+                print(f"arc-bridge: warning: at {baud} baud the flight's traffic fills "
+                      f"{100 * down:.0f} % of the line down and {100 * up:.0f} % up: expect "
+                      f"latency and losses", file=sys.stderr)
+        if mavlink_out:
+            self.pub_gcs = node.publisher(c.KEY_GCS_MAVLINK)
+            self.forward = PeerLink(mavlink_out, Inbound(GCS_COMMANDS), self._from_gcs)
         node.on_peer_lost(self._peer_lost)
+
+    # --- called from the link threads ---------------------------------------------------------
+
+    def _from_gcs(self, accepted: list[tuple[object, bytes]]) -> None:
+        payload = b"".join(frame for _, frame in accepted)
+        self.pub_gcs.put(payload, attachment=c.stamp(self.last_t_ns, next(self.gcs_seq)))
+
+    def _publish_fsw(self, payload: bytes, t_ns: int) -> None:
+        self.pub_fsw.put(payload, attachment=c.stamp(t_ns, next(self.fsw_seq)))
+
+    # --- main loop ------------------------------------------------------------------------------
+
+    def _send_gcs(self, payload: bytes, t_ns: int) -> None:
+        if self.forward is not None:
+            out = self.decimator.select(payload, t_ns)
+            if out:
+                self.forward.write(out)
+                self.counters["forwarded_payloads"] += 1
+
+    def _own_frames(self, frames: bytes, t_ns: int) -> None:
+        """Frames the bridge itself sends the ground station: logged, then sent."""
+        self.rec.write(c.KEY_BRIDGE_MAVLINK, t_ns, frames, MAVLINK_ENCODING)
+        self.frames.append((c.KEY_BRIDGE_MAVLINK, t_ns, frames))
+        self._send_gcs(frames, t_ns)
+
+    def input_drops(self) -> tuple[int, int]:
+        """(frames dropped, drop rate in 0.01 %) over every MAVLink input of the bridge."""
+        dropped = seen = 0
+        for inbound in self._inbounds():
+            dropped += inbound.dropped
+            seen += inbound.dropped + inbound.counters["accepted"]
+        return dropped, round(10_000 * dropped / seen) if seen else 0
+
+    def _inbounds(self) -> list[Inbound]:
+        out = []
+        if self.forward is not None:
+            out.append(self.forward.inbound)
+        if self.hil is not None:
+            out.append(self.hil.inbound)
+        return out
+
+    def _status(self, t_ns: int) -> None:
+        """Once a second of simulated time: the bridge's HEARTBEAT and SYS_STATUS."""
+        if self.forward is None or t_ns < self.next_status_ns:
+            return
+        self.next_status_ns = (t_ns // STATUS_PERIOD_NS + 1) * STATUS_PERIOD_NS
+        errors, rate = self.input_drops()
+        frames = self.own.heartbeat_as(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER)
+        frames += self.own.sys_status(errors, rate)
+        self._own_frames(frames, t_ns)
+
+    def _hil_sample(self, t_ns: int, payload: bytes) -> None:
+        try:
+            sample = c.ImuSample.decode(payload)
+        except c.ContractError:
+            self.counters["dropped_bad_messages"] += 1
+            return
+        frame = self.hil.send_sample(sample)
+        self.rec.write(c.KEY_HIL_MAVLINK, t_ns, frame, MAVLINK_ENCODING)
+        self.frames.append((c.KEY_HIL_MAVLINK, t_ns, frame))
+        change = self.hil.check()
+        if change is not None:
+            kind, text = change
+            ev = c.LinkEvent(seq=next(self.event_seq), t_ns=t_ns, link="hil", kind=kind,
+                             detail=f"heartbeat timeout {self.hil.heartbeat_timeout_s:g} s")
+            self.rec.write_contract(c.KEY_LINK_EVENT, t_ns, ev.encode())
+            self._own_frames(text, t_ns)
+            print(f"arc-bridge: HIL {kind.replace('_', ' ')} at {t_ns * 1e-9:.2f} s",
+                  file=sys.stderr)
 
     def interrupt(self, reason: str) -> None:
         if self.stop_reason is None:
@@ -80,14 +189,21 @@ class Bridge:
             self.last_seq[topic] = seq
         if topic == c.KEY_FSW_MAVLINK:
             self.rec.write(topic, t_ns, payload, MAVLINK_ENCODING)
-            self.frames.append((t_ns, payload))
-            if self.forward is not None:
-                self.forward.write(payload)
-                self.counters["forwarded_payloads"] += 1
+            self.frames.append((topic, t_ns, payload))
+            self._send_gcs(payload, t_ns)
+            self._status(t_ns)
+            return
+        if topic == c.KEY_GCS_MAVLINK:
+            self.rec.write(topic, t_ns, payload, MAVLINK_ENCODING)
+            self.frames.append((topic, t_ns, payload))
+            if self.hil is not None:  # the flight computer answers them over its line
+                self.hil.write(payload)
             return
         if topic not in c.JSON_TOPICS:
             return
         self.rec.write_contract(topic, t_ns, payload)
+        if topic == c.KEY_IMU and self.hil is not None:
+            self._hil_sample(t_ns, payload)
         node = REPORT_OF.get(topic)
         if node is not None:
             self.waiting.discard(node)
@@ -102,6 +218,11 @@ class Bridge:
                     break
                 continue
             self.handle(str(msg.key_expr), payload, msg.attachment)
+        if self.hil is not None:  # the flight computer's last answers and its counters
+            frame = self.hil.end()
+            self.rec.write(c.KEY_HIL_MAVLINK, self.last_t_ns, frame, MAVLINK_ENCODING)
+            self.frames.append((c.KEY_HIL_MAVLINK, self.last_t_ns, frame))
+            time.sleep(0.05)
         # Whatever is already queued belongs in the log too.
         while (msg := self.inbox.try_recv()) is not None:
             payload = msg.payload.to_bytes()
@@ -113,18 +234,45 @@ class Bridge:
         # Decoding every frame live would cost the recorder more than the rest of its work
         # together and slow a lockstep flight down; the raw frames went to the log as they
         # came, the decoded copies for viewers are added here.
-        for t_ns, payload in self.frames:
-            self.rec.write_mavlink_decoded(t_ns, self.decoder.feed(payload))
+        decoders = {c.KEY_FSW_MAVLINK: self.decoder}
+        for topic, t_ns, payload in self.frames:
+            dec = decoders.get(topic)
+            if dec is None:
+                dec = decoders[topic] = Decoder()
+            msgs = dec.feed(payload)
+            if topic == c.KEY_FSW_MAVLINK:
+                self.rec.write_mavlink_decoded(t_ns, msgs)
+                continue
+            for m in msgs:
+                name = f"{DECODED_PREFIX[topic]}/{m.get_type()}"
+                schema = mavlink_schema(m) if name not in self.rec.counts else None
+                self.rec.write(name, t_ns, mavlink_json(m), "json", schema)
         st = self.decoder.stats
         self.counters["dropped_bad_frames"] = st.bad_frames
-        self.counters["dropped_mavlink_seq_gaps"] = st.seq_gaps
+        # In HIL the flight computer's losses on the line are counted by the link itself
+        # (dropped_hil_seq_gaps); the log's copy has the same holes, and those its failsafe cut.
+        self.counters["dropped_mavlink_seq_gaps" if self.hil is None
+                      else "mavlink_seq_gaps_in_log"] = st.seq_gaps
+        if self.forward is not None:
+            for k, v in self.forward.counters().items():
+                self.counters[f"dropped_gcs_{k[8:]}" if k.startswith("dropped_")
+                              else f"gcs_{k}"] = v
+            self.counters.update(gcs_frames_sent=self.decimator.kept,
+                                 gcs_frames_thinned=self.decimator.thinned,
+                                 gcs_bytes_in=self.forward.bytes_in,
+                                 gcs_bytes_out=self.forward.bytes_out)
+            self.forward.close()
+        if self.hil is not None:
+            counters, stats = self.hil.report()
+            self.counters.update(counters)
+            self.stats.update(stats)
+            self.hil.close()
         report = c.NodeReport(node=c.NODE_BRIDGE, pid=pid(), reason=reason,
                               sim_time_s=self.last_t_ns * 1e-9, wall_time_s=wall_s,
-                              steps=self.counters["messages"], counters=self.counters)
+                              steps=self.counters["messages"], counters=self.counters,
+                              stats=self.stats)
         self.rec.write_contract(c.KEY_BRIDGE_REPORT, self.last_t_ns, report.encode())
         self.rec.close()
-        if self.forward is not None:
-            self.forward.close()
 
 
 def _key_value(text: str) -> str:
@@ -150,6 +298,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--nice", type=int, default=10,
                    help="lower this process's CPU priority by this much (default 10): the "
                         "recorder must keep up, not compete with the control loop")
+    p.add_argument("--hil", default=None, metavar="DEVICE[:BAUD]",
+                   help="hardware in the loop: IMU samples out as HIL_SENSOR on this serial "
+                        "device, the flight computer's fin commands back from it (default "
+                        "baud 230400; needs --scenario)")
+    p.add_argument("--hil-heartbeat-timeout", type=float, default=3.0, metavar="S",
+                   help="with --hil: no HEARTBEAT from the flight computer for this long puts "
+                        "the fins to neutral until it is back (default 3)")
     p.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE", type=_key_value,
                    help="run metadata to store in the MCAP file (repeatable)")
     add_link_args(p)
@@ -163,6 +318,23 @@ def main(argv: list[str] | None = None) -> int:
     expect = args.expect or [c.NODE_PLANT, c.NODE_FSW]
     if args.nice:
         os.nice(args.nice)
+    sc = None
+    if args.hil:
+        from bridge import scenario as scn
+
+        if not args.scenario:
+            print("arc-bridge: --hil needs --scenario (the sensors' units and axes)",
+                  file=sys.stderr)
+            return 2
+        if args.hil_heartbeat_timeout <= 0:
+            print("arc-bridge: --hil-heartbeat-timeout must be positive", file=sys.stderr)
+            return 2
+        try:
+            sc = scn.load(args.scenario)
+            parse_device(args.hil)
+        except (scn.ScenarioError, HilError) as exc:
+            print(f"arc-bridge: {exc}", file=sys.stderr)
+            return 2
     try:
         node = Node(c.NODE_BRIDGE, args.listen, args.connect)
     except LinkError as exc:
@@ -183,14 +355,21 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             return 2
         try:
-            bridge = Bridge(node, recorder, expect, args.mavlink_out, args.flush_every)
-        except Exception as exc:  # a bad connection string, mostly
+            bridge = Bridge(node, recorder, expect, args.mavlink_out, args.flush_every,
+                            args.hil, sc, args.hil_heartbeat_timeout)
+        except Exception as exc:  # a bad connection string or serial device, mostly
             recorder.close()
             print(f"arc-bridge: {exc}", file=sys.stderr)
             return 2
         Signals(lambda sig: bridge.interrupt(f"error: stopped by signal {sig}"))
         try:
             node.wait_for(args.wait_for, args.startup_timeout)
+            # The flight starts when the bridge announces itself: in HIL, not before the flight
+            # computer is there.
+            if bridge.hil is not None and not bridge.hil.wait_for_heartbeat(
+                    args.startup_timeout):
+                raise LinkError(f"no HEARTBEAT from the flight computer on {args.hil} within "
+                                f"{args.startup_timeout:g} s")
         except LinkError as exc:
             bridge.finish(f"error: {exc}", 0.0)
             print(f"arc-bridge: {exc}", file=sys.stderr)

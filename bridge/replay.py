@@ -9,16 +9,19 @@ preset, a gain, a code change) is reported as the first divergent step and the l
 difference.
 
 The log carries what it takes: the scenario files as attachments (``scenario/<file>``) and the
-run's options in the ``run`` metadata record, both written when it was recorded.
+run's options in the ``run`` metadata record, both written when it was recorded. Parameters a
+ground station changed in flight (``arc/fsw/param``) are applied at the control steps the log
+says they took effect at, so a flight with a gain change replays exactly too.
 """
 
 from __future__ import annotations
 
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from flightsw.core import LoopState, control_step, is_control_sample, make_config
+from flightsw.params import replay_changes
 
 from . import contract as c
 from . import logs
@@ -57,6 +60,7 @@ class RecordedFlight:
     control: list[c.ControlInfo]  # what the flight software computed, by step
     attachments: list[tuple[str, bytes]]  # the scenario files, as stored
     truncated: bool = False  # the log was cut short; what is here is up to its last chunk
+    params: list[c.ParamChange] = field(default_factory=list)  # in-flight parameter sets
 
 
 def read_flight(path: Path) -> RecordedFlight:
@@ -81,11 +85,15 @@ def read_flight(path: Path) -> RecordedFlight:
         sc = scn.with_overrides(sc, imu_rate_hz=int(meta["imu_rate_hz"]))
     sensors: list[tuple[int, int, object]] = []
     control: list[c.ControlInfo] = []
+    params: list[c.ParamChange] = []
     seen = set()
-    for topic, _t, data in log.by_topic(c.KEY_IMU, c.KEY_TICK, c.KEY_FSW_CONTROL):
+    for topic, _t, data in log.by_topic(c.KEY_IMU, c.KEY_TICK, c.KEY_FSW_CONTROL,
+                                        c.KEY_FSW_PARAM):
         seen.add(topic)
         if topic == c.KEY_FSW_CONTROL:
             control.append(_decode(path, c.ControlInfo, data))
+        elif topic == c.KEY_FSW_PARAM:
+            params.append(_decode(path, c.ParamChange, data))
         else:
             m = _decode(path, c.ImuSample if topic == c.KEY_IMU else c.ClockTick, data)
             sensors.append((m.t_ns, m.seq, m))
@@ -95,8 +103,9 @@ def read_flight(path: Path) -> RecordedFlight:
                            "or one recorded without its flight software")
     sensors.sort(key=lambda x: (x[0], x[1]))
     control.sort(key=lambda x: x.seq)
+    params.sort(key=lambda x: x.seq)
     return RecordedFlight(sc, meta, [(t, m) for t, _, m in sensors], control, attachments,
-                          truncated=not log.complete)
+                          truncated=not log.complete, params=params)
 
 
 def _decode(path: Path, cls, data: bytes):
@@ -146,9 +155,15 @@ def refly(flight: RecordedFlight, controller: str | None = None,
     else:
         schedule = [(t, None if isinstance(m, c.ClockTick) else m) for t, m in flight.sensors
                     if isinstance(m, c.ClockTick) or is_control_sample(cfg, m)]
+    at_step: dict[int, list[c.ParamChange]] = {}
+    for ch in flight.params:
+        at_step.setdefault(ch.step, []).append(ch)
     state = LoopState()
     out = []
     for t_ns, sample in schedule:
+        changes = at_step.get(state.steps)
+        if changes:  # what a ground station set in flight, at the step it took effect
+            cfg, state = replay_changes(cfg, state, changes)
         state, _fin, info, _ = control_step(cfg, state, sample, t_ns)
         out.append(info)
     return out
@@ -197,6 +212,8 @@ def write_reflown(flight: RecordedFlight, replayed: list[c.ControlInfo], path: P
                            m.encode())
     for info in replayed:
         rec.write_contract(c.KEY_FSW_CONTROL, info.t_ns, info.encode())
+    for ch in flight.params:
+        rec.write_contract(c.KEY_FSW_PARAM, ch.t_ns, ch.encode())
     rec.close()
 
 

@@ -100,8 +100,40 @@ def summarize(path: Path, processes: dict[str, dict] | None = None) -> dict[str,
         out["missed_deadlines"] = fsw["counters"].get("missed_deadlines", 0)
         out["loop_overruns"] = fsw["counters"].get("overruns", 0)
         out["loop_cycle_time_max_s"] = st.get("cycle_time_max_s")
+    out.update(_links(topics, bridge))
     if processes is not None:
         out["processes"] = processes
+    return out
+
+
+def _links(topics: dict, bridge: dict | None) -> dict[str, Any]:
+    """Parameter changes, and the MAVLink links' figures from the bridge's report."""
+    out: dict[str, Any] = {}
+    changes = sorted(topics.get(c.KEY_FSW_PARAM, []), key=lambda d: d["seq"])
+    if changes:
+        out["param_changes"] = [
+            {"t_s": ch["t_ns"] * 1e-9, "step": ch["step"], "name": ch["name"],
+             "old": ch["old"], "new": ch["new"], "accepted": ch["accepted"],
+             "source": ch["source"], **({"reason": ch["reason"]} if ch["reason"] else {})}
+            for ch in changes]
+    events = sorted(topics.get(c.KEY_LINK_EVENT, []), key=lambda d: d["seq"])
+    if events:
+        out["link_events"] = [{"t_s": e["t_ns"] * 1e-9, "link": e["link"], "kind": e["kind"]}
+                              for e in events]
+    if not bridge:
+        return out
+    k, st = bridge["counters"], bridge.get("stats", {})
+    gcs = {name[4:]: v for name, v in k.items() if name.startswith("gcs_")}
+    gcs.update({f"dropped_{name[12:]}": v for name, v in k.items()
+                if name.startswith("dropped_gcs_")})
+    if gcs:
+        out["gcs"] = gcs
+    if "hil_samples_sent" in k:
+        hil = {name[4:]: v for name, v in k.items() if name.startswith("hil_")}
+        hil.update({f"dropped_{name[12:]}": v for name, v in k.items()
+                    if name.startswith("dropped_hil_")})
+        hil.update({name[4:]: v for name, v in st.items() if name.startswith("hil_")})
+        out["hil"] = dict(sorted(hil.items()))
     return out
 
 

@@ -9,7 +9,14 @@ sample that has arrived, and measures its own period error and missed deadlines,
 flight computer's loop would.
 
 Either way HEARTBEAT (MAV_TYPE_ROCKET) goes out at 1 Hz, by simulated time in lockstep and by
-the wall clock in real time.
+the wall clock in real time, and ATTITUDE at 25 Hz of simulated time (``telemetry``).
+
+Ground-station commands (the parameter protocol, ``params``) arrive on ``arc/gcs/mavlink``, as
+the bridge accepted them. They are taken between two control steps, never waited for
+(``try_recv``), right after a step's fin command is encoded: a change takes effect at the next
+step, is published on ``arc/fsw/param``, and its PARAM_VALUE answer goes out behind the fin
+command in the same payload (so the MAVLink sequence stays in order and lockstep's one payload
+per step holds).
 """
 
 from __future__ import annotations
@@ -21,12 +28,15 @@ import time
 
 from bridge import contract as c
 from bridge import scenario as scn
+from bridge.inbound import GCS_COMMANDS, Inbound
 from bridge.mavlink_codec import Encoder, mavlink2
 from bridge.zenoh_link import LinkError, Node, Signals, add_link_args, pid
 from flightsw import presets
 from flightsw.controller import ANTI_WINDUP_MODES
 
 from .core import LoopState, control_step, is_control_sample, make_config
+from .params import ParamServer
+from .telemetry import Attitude
 
 HEARTBEAT_PERIOD_NS = 1_000_000_000
 
@@ -46,7 +56,12 @@ class FlightSoftware:
         self.pub_mav = node.publisher(c.KEY_FSW_MAVLINK, never_block=realtime)
         self.pub_control = node.publisher(c.KEY_FSW_CONTROL, never_block=realtime)
         self.pub_report = node.publisher(c.KEY_FSW_REPORT)
+        self.pub_param = node.publisher(c.KEY_FSW_PARAM, never_block=realtime)
+        self.gcs_inbox = node.inbox(c.KEY_GCS_MAVLINK, capacity=256)
+        self.gcs_in = Inbound(GCS_COMMANDS)
         self.encoder = Encoder()
+        self.params = ParamServer(sc.fins.max_deflection_deg, self.encoder)
+        self.attitude = Attitude(self.encoder, self.cfg.control_period_ns)
         self.last_seq = -1
         self.next_heartbeat_ns = 0
         self.counters = {"samples": 0, "dropped_lost_samples": 0, "dropped_duplicate_samples": 0,
@@ -87,10 +102,30 @@ class FlightSoftware:
         self.last_seq = sample.seq
         return sample
 
+    def ground_station(self, t_ns: int) -> bytes:
+        """Handle the ground-station commands that have arrived, after the step at ``t_ns``;
+        the answers to send."""
+        out = b""
+        while (msg := self.gcs_inbox.try_recv()) is not None:
+            payload = msg.payload.to_bytes()
+            for m, _raw in self.gcs_in.feed(payload) if payload else ():
+                self.cfg, self.state, frames, changes = self.params.handle(
+                    m, self.cfg, self.state, t_ns)
+                out += frames
+                for ch in changes:
+                    self.pub_param.put(ch.encode(), attachment=c.stamp(ch.t_ns, ch.seq))
+                    print(f"flightsw: {ch.name} {ch.old:g} -> {ch.new:g} at "
+                          f"{t_ns * 1e-9:.2f} s" + (f" (refused: {ch.reason})" if ch.reason
+                                                    else ""), file=sys.stderr)
+        return out
+
     def cycle(self, sample: c.ImuSample | None, t_ns: int, heartbeat_due: bool) -> None:
         """One control period: ``sample`` is the newest sample, None when none came."""
         self.state, fin, info, status = control_step(self.cfg, self.state, sample, t_ns)
         frames = self.encoder.fin_command(t_ns // 1000, [fin] * self.n_fins, self.max_rad)
+        # between this step and the next: what the ground station asked for takes effect at
+        # the next step; the answers go out behind this step's command
+        frames += self.ground_station(t_ns) + self.attitude.step(info)
         if status:
             severity = (mavlink2.MAV_SEVERITY_INFO if "cleared" in status
                         else mavlink2.MAV_SEVERITY_CRITICAL)
@@ -210,6 +245,11 @@ class FlightSoftware:
         reason = self.run_lockstep() if self.mode == "lockstep" else self.run_realtime()
         wall = time.perf_counter() - t_wall
         self.counters["invalid_samples"] = self.state.invalid_samples
+        self.counters.update(self.params.counters, attitude_frames=self.attitude.sent)
+        # the bridge already filtered these; its sequence gaps are the bridge's filtering
+        k = self.gcs_in.counters
+        self.counters.update(gcs_frames=k["accepted"],
+                             dropped_gcs_bad_frames=k["dropped_bad_frames"])
         report = c.NodeReport(
             node=c.NODE_FSW, pid=pid(), reason=reason,
             sim_time_s=max(self.state.last_t_ns, 0) * 1e-9, wall_time_s=wall,
@@ -230,13 +270,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fin-deg", type=float, default=None, metavar="DEG",
                    help="with --controller open-loop: hold the fins at this deflection")
     p.add_argument("--imu-rate", type=int, default=None, metavar="HZ")
+    p.add_argument("--serial", default=None, metavar="DEVICE[:BAUD]",
+                   help="fly as the HIL flight computer: sensors from, commands to, this "
+                        "serial MAVLink line only, no Zenoh (baud default 230400)")
+    p.add_argument("--data-timeout", type=float, default=2.0, metavar="S",
+                   help="with --serial: stop (as an error) when no sensor data has come for "
+                        "this long after the flight started (default 2)")
     add_link_args(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    Signals.block()
     args = build_parser().parse_args(argv)
+    if args.serial:
+        from .serial_link import main as serial_main
+
+        return serial_main(args)
+    Signals.block()
     try:
         sc = scn.with_overrides(scn.load(args.scenario), imu_rate_hz=args.imu_rate)
         make_config(sc, args.controller, args.anti_windup, args.fin_deg)

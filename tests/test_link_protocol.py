@@ -15,7 +15,7 @@ from bridge import contract as c
 from bridge.mavlink_codec import Decoder, Encoder, fin_command_of
 from bridge.zenoh_link import Node, tcp
 
-from sitl_helpers import ROOT, arc_sitl, scenario_copy
+from sitl_helpers import ROOT, arc_sitl, fin_commands, scenario_copy
 
 pytestmark = pytest.mark.integration
 
@@ -123,7 +123,7 @@ LISTENER = textwrap.dedent("""
         last = time.time()
         counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
         if m.get_type() == "HEARTBEAT":
-            counts["heartbeat_type"] = m.type
+            counts[f"heartbeat_type_{m.get_srcComponent()}"] = m.type
     print(json.dumps(counts))
 """)
 
@@ -139,7 +139,12 @@ def test_bridge_forwards_mavlink_to_a_ground_station_peer(tmp_path, port):
     assert run.returncode == 0, run.stderr
     counts = json.loads(out)
     steps = json.loads((tmp_path / "summary.json").read_text())["control_steps"]
-    assert counts["ACTUATOR_OUTPUT_STATUS"] == steps  # loopback UDP: nothing lost
-    assert counts["SERVO_OUTPUT_RAW"] == steps
-    assert counts["HEARTBEAT"] >= 20
-    assert counts["heartbeat_type"] == 9  # MAV_TYPE_ROCKET
+    # thinned to 10 Hz of the flight's clock; loopback UDP: nothing lost
+    tenths = len({t // 100_000_000 for t, _ in fin_commands(tmp_path / "flight.mcap")})
+    assert tenths == pytest.approx(steps / 10, abs=1)
+    assert counts["ACTUATOR_OUTPUT_STATUS"] == tenths
+    assert counts["SERVO_OUTPUT_RAW"] == tenths
+    assert counts["HEARTBEAT"] >= 40  # the flight software's and the bridge's, 1 Hz each
+    assert counts["SYS_STATUS"] == pytest.approx(steps / 100, abs=1.5)
+    assert counts["heartbeat_type_1"] == 9  # the autopilot: MAV_TYPE_ROCKET
+    assert counts["heartbeat_type_240"] == 18  # the bridge: MAV_TYPE_ONBOARD_CONTROLLER

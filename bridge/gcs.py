@@ -1,0 +1,183 @@
+"""The bridge's MAVLink links to the outside: ``PeerLink`` runs one pymavlink connection (a
+ground station over UDP, any connection string pymavlink takes) with a reader thread, and
+``Decimator`` thins the flight's telemetry to the rates a ground station expects.
+
+Rates (by the flight's simulated clock, so a lockstep flight that runs 25 times faster than
+real time sends 25 times more per wall-clock second; the MCAP log keeps every frame):
+
+===========================================  ==========
+ATTITUDE                                     25 Hz (all the flight software sends)
+ACTUATOR_OUTPUT_STATUS, SERVO_OUTPUT_RAW     10 Hz
+HEARTBEAT, SYS_STATUS                        1 Hz
+STATUSTEXT, PARAM_VALUE, everything else     every one
+===========================================  ==========
+
+Thinning a stream leaves holes in its sequence numbers, which a ground station reads as link
+loss; so the frames that are kept are renumbered per sender (and their CRC recomputed) to the
+gap-free sequence a ground station expects from a link that loses nothing. Signed frames keep
+their numbers (the signature covers them).
+
+Inbound bytes go through ``bridge.inbound.Inbound`` (only the parameter protocol and
+heartbeats are accepted from a ground station); what it accepts is handed to a callback, which
+the bridge uses to publish the frames on ``arc/gcs/mavlink`` for the flight software.
+"""
+
+from __future__ import annotations
+
+import select
+import struct
+import threading
+import time
+from collections.abc import Callable
+
+from .inbound import Inbound
+from .mavlink_codec import mavlink2
+
+RATE_HZ = {
+    mavlink2.MAVLINK_MSG_ID_ATTITUDE: 25,
+    mavlink2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: 10,
+    mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 10,
+    mavlink2.MAVLINK_MSG_ID_HEARTBEAT: 1,
+    mavlink2.MAVLINK_MSG_ID_SYS_STATUS: 1,
+}
+_V2, _V1 = 0xFD, 0xFE
+
+
+def split_frames(data: bytes) -> list[tuple[int, bytes]]:
+    """(message id, frame) of each MAVLink frame in a payload, from the headers alone (no CRC
+    check, no decoding: the frames are the flight software's own). Bytes that do not start a
+    frame are returned as one piece with id -1."""
+    out = []
+    i, n = 0, len(data)
+    while i < n:
+        stx = data[i]
+        if stx == _V2 and i + 10 <= n:
+            size = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        elif stx == _V1 and i + 6 <= n:
+            size, msgid = 8 + data[i + 1], data[i + 5]
+        else:
+            out.append((-1, data[i:]))
+            break
+        out.append((msgid, data[i:i + size]))
+        i += size
+    return out
+
+
+def resequence(frame: bytes, seq: int) -> bytes:
+    """A MAVLink 2 frame with sequence number ``seq`` and its CRC recomputed; signed frames,
+    MAVLink 1 and unknown message ids come back unchanged."""
+    if len(frame) < 12 or frame[0] != _V2 or frame[2] & 1:
+        return frame
+    entry = mavlink2.mavlink_map.get(frame[7] | frame[8] << 8 | frame[9] << 16)
+    n = 10 + frame[1]
+    if entry is None or len(frame) != n + 2:
+        return frame
+    b = bytearray(frame)
+    b[4] = seq & 0xFF
+    crc = mavlink2.x25crc(bytes(b[1:n]))
+    crc.accumulate(struct.pack("B", entry.crc_extra))
+    b[n:n + 2] = struct.pack("<H", crc.crc)
+    return bytes(b)
+
+
+class Decimator:
+    """Keeps at most one frame of each rate-limited message id per sender and period of
+    simulated time, and renumbers what it keeps per sender."""
+
+    def __init__(self, rates: dict[int, float] = RATE_HZ):
+        self.period_ns = {k: int(1e9 / v) for k, v in rates.items()}
+        self._slot: dict[tuple, int] = {}
+        self._seq: dict[tuple[int, int], int] = {}
+        self.kept = self.thinned = 0
+
+    def select(self, payload: bytes, t_ns: int) -> bytes:
+        keep = []
+        for msgid, frame in split_frames(payload):
+            v2 = msgid >= 0 and len(frame) >= 12 and frame[0] == _V2
+            sender = (frame[5], frame[6]) if v2 else (-1, -1)
+            period = self.period_ns.get(msgid)
+            if period is not None:
+                slot, key = t_ns // period, (sender, msgid)
+                if self._slot.get(key) == slot:
+                    self.thinned += 1
+                    continue
+                self._slot[key] = slot
+            if v2:
+                seq = self._seq.get(sender, 0)
+                self._seq[sender] = seq + 1
+                frame = resequence(frame, seq)
+            keep.append(frame)
+        self.kept += len(keep)
+        return b"".join(keep)
+
+
+class PeerLink:
+    """One pymavlink connection, written by the bridge's main loop and read by a thread of its
+    own. ``on_frames(accepted)`` is called from that thread with the ``(message, frame)`` pairs
+    ``inbound`` accepted from one read."""
+
+    def __init__(self, url: str, inbound: Inbound,
+                 on_frames: Callable[[list[tuple[object, bytes]]], None]):
+        from pymavlink import mavutil
+
+        self.url = url
+        self.conn = mavutil.mavlink_connection(url, source_system=255)
+        self.inbound = inbound
+        self.on_frames = on_frames
+        self.bytes_in = self.bytes_out = 0
+        self.last_heartbeat = None  # time.monotonic() of the peer's last HEARTBEAT
+        self._stop = threading.Event()
+        self._lock = threading.Lock()  # inbound's counters are read by the main loop
+        self._thread = threading.Thread(target=self._run, daemon=True, name="gcs-reader")
+        self._thread.start()
+
+    def write(self, frames: bytes) -> None:
+        if frames:
+            self.conn.write(frames)
+            self.bytes_out += len(frames)
+
+    def _run(self) -> None:
+        fd = getattr(self.conn, "fd", None)
+        while not self._stop.is_set():
+            if fd is not None:
+                try:
+                    ready, _, _ = select.select([fd], [], [], 0.1)
+                except (OSError, ValueError):  # closed under us
+                    return
+                if not ready:
+                    continue
+            try:
+                data = self.conn.recv()
+            except OSError:
+                if self._stop.wait(0.1):
+                    return
+                continue
+            if not data:
+                if fd is None:
+                    self._stop.wait(0.01)
+                continue
+            if isinstance(data, str):
+                data = data.encode("latin-1")
+            self.bytes_in += len(data)
+            with self._lock:
+                accepted = self.inbound.feed(data)
+            for msg, _ in accepted:
+                if msg.get_type() == "HEARTBEAT":
+                    self.last_heartbeat = time.monotonic()
+            if accepted:
+                self.on_frames(accepted)
+
+    def counters(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self.inbound.counters)
+
+    def drops(self) -> tuple[int, int]:
+        """(errors_comm, drop_rate_comm) for SYS_STATUS."""
+        with self._lock:
+            return self.inbound.dropped, self.inbound.drop_rate_centipercent()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.conn.close()

@@ -1,0 +1,353 @@
+"""Hardware in the loop over a serial line: the bridge's side.
+
+With ``arc-bridge --hil DEVICE[:BAUD]`` the bridge stands where the flight software's Zenoh
+link was. Each IMU sample of the plant goes down the line as a MAVLink ``HIL_SENSOR``
+(``imu_to_hil``: body axes FRD, rad/s, m/s^2, hPa, ``time_usec`` = the sample's simulated time),
+and the flight computer's frames come back up through ``bridge.inbound.Inbound`` (HEARTBEAT,
+ACTUATOR_OUTPUT_STATUS, SERVO_OUTPUT_RAW, STATUSTEXT, ATTITUDE, PARAM_VALUE, NAMED_VALUE_INT,
+from system 1 component 1 only). Accepted frames are published on ``arc/fsw/mavlink``, where
+the plant takes its fin command from and the recorder logs them, exactly as the flight
+software's own.
+
+The link is measured, not assumed:
+
+- latency: wall time from writing a control-period sample to reading the
+  ACTUATOR_OUTPUT_STATUS whose ``time_usec`` names it (median, p99, max);
+- losses up: samples answered by no command (``dropped_hil_missing_commands``) and frames the
+  flight computer's sequence numbers say were lost (``dropped_hil_seq_gaps``), bad frames;
+- losses down: what the flight computer counted (its sequence gaps, lost samples), sent back
+  at the end as NAMED_VALUE_INT and reported as ``hil_peer_*``.
+
+Heartbeat loss: no HEARTBEAT from the flight computer for ``heartbeat_timeout_s`` is a
+failsafe. The bridge publishes a neutral fin command at once and at every control period after
+it, ignores the flight computer's commands until its heartbeat is back, and says so (a
+STATUSTEXT to the ground station and a ``LinkEvent``).
+
+A flight ends with a STATUSTEXT ``END_TEXT`` down the line; the flight computer answers with
+its counters and stops.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import statistics
+import threading
+import time
+from collections.abc import Callable
+
+from plant_server.atmosphere import isa
+from plant_server.sensors import G0
+
+from . import contract as c
+from .inbound import HIL_FROM_FLIGHT_COMPUTER, Inbound
+from .mavlink_codec import Encoder, fin_command_of, mavlink2
+
+DEFAULT_BAUD = 230400
+END_TEXT = "arc-sitl: flight over"  # STATUSTEXT that ends a HIL flight
+PEER_DONE = "done"  # the flight computer's last NAMED_VALUE_INT
+PEER_LOSSES = ("lost", "seq_gaps", "bad_frames", "dup", "ooo")  # its counts of what it lost
+BRIDGE_COMPONENT = mavlink2.MAV_COMP_ID_UDP_BRIDGE
+GYRO_RAD_S = {"rad/s": 1.0, "deg/s": math.pi / 180.0}
+ACCEL_M_S2 = {"m/s^2": 1.0, "g": G0}
+HIL_SENSOR_BYTES = 74  # one frame on the wire, as pymavlink packs it (MAVLink 2, unsigned)
+COMMAND_BYTES = 52  # ACTUATOR_OUTPUT_STATUS (2 fins) and SERVO_OUTPUT_RAW
+
+
+class HilError(ValueError):
+    """A device specification or serial port that cannot be used."""
+
+
+def parse_device(spec: str) -> tuple[str, int]:
+    """``DEVICE[:BAUD]`` -> (device, baud); the baud defaults to ``DEFAULT_BAUD``."""
+    dev, sep, baud = spec.rpartition(":")
+    if sep and baud.isdigit() and dev:
+        return dev, int(baud)
+    if sep and dev and not baud.isdigit() and "/" not in baud:
+        raise HilError(f"{spec!r}: the baud rate after ':' must be a whole number")
+    return spec, DEFAULT_BAUD
+
+
+def line_load(imu_rate_hz: float, control_rate_hz: float, baud: int) -> tuple[float, float]:
+    """Fraction of each direction of an 8N1 line at ``baud`` the flight's traffic takes:
+    (down: HIL_SENSOR, up: fin commands)."""
+    bytes_s = baud / 10.0
+    return (imu_rate_hz * HIL_SENSOR_BYTES / bytes_s,
+            control_rate_hz * COMMAND_BYTES / bytes_s)
+
+
+def _mounting(axes) -> list[tuple[int, float]]:
+    return [("xyz".index(a[1]), -1.0 if a[0] == "-" else 1.0) for a in axes]
+
+
+def _to_body(v, axes, scale: float) -> tuple[float, float, float]:
+    body = [0.0, 0.0, 0.0]
+    for value, (axis, sign) in zip(v, _mounting(axes), strict=True):
+        body[axis] = sign * value * scale
+    return tuple(body)
+
+
+def _from_body(body, axes, scale: float) -> tuple[float, float, float]:
+    return tuple(sign * body[axis] / scale for axis, sign in _mounting(axes))
+
+
+def imu_to_hil(sample: c.ImuSample, sensors) -> tuple:
+    """(accel [m/s^2], gyro [rad/s], both body FRD; pressure [hPa]; pressure altitude [m];
+    temperature [degC]) of an IMU sample in its sensors' own axes and units
+    (``sensors``: the scenario's ``[sensors]``)."""
+    gyro = _to_body(sample.gyro, sensors.gyro.axes, GYRO_RAD_S[sensors.gyro.unit])
+    accel = _to_body(sample.accel, sensors.accel.axes, ACCEL_M_S2[sensors.accel.unit])
+    alt = sample.baro_alt_m
+    if math.isfinite(alt):
+        t_k, p_pa, _, _ = isa(min(max(alt, -4000.0), 80_000.0))
+    else:
+        t_k, p_pa = math.nan, math.nan
+    return accel, gyro, p_pa / 100.0, alt, t_k - 273.15
+
+
+def hil_to_imu(msg, sensors, seq: int) -> c.ImuSample:
+    """The inverse of ``imu_to_hil``: a HIL_SENSOR message back in the sensors' own axes and
+    units, so the flight software's one conversion (``flightsw.core.roll_rate_of``) applies
+    unchanged. Float32 on the wire: the values come back to about 7 digits."""
+    gyro = _from_body((msg.xgyro, msg.ygyro, msg.zgyro), sensors.gyro.axes,
+                      GYRO_RAD_S[sensors.gyro.unit])
+    accel = _from_body((msg.xacc, msg.yacc, msg.zacc), sensors.accel.axes,
+                       ACCEL_M_S2[sensors.accel.unit])
+    return c.ImuSample(seq=seq, t_ns=msg.time_usec * 1000, gyro=gyro, accel=accel,
+                       baro_alt_m=msg.pressure_alt)
+
+
+class SerialLine:
+    """A serial port (pyserial) with a reader thread. Writes never wait longer than
+    ``write_timeout_s``: a flight computer that stops reading costs counted bytes, not a
+    stalled bridge."""
+
+    def __init__(self, device: str, baud: int, on_bytes: Callable[[bytes], None],
+                 write_timeout_s: float = 0.05, name: str = "serial-reader"):
+        import serial
+
+        try:
+            self.port = serial.Serial(device, baudrate=baud, timeout=0,
+                                      write_timeout=write_timeout_s)
+        except (serial.SerialException, ValueError, OSError) as exc:
+            raise HilError(f"cannot open serial device {device} at {baud} baud: {exc}") \
+                from None
+        self.device, self.baud = device, baud
+        self.on_bytes = on_bytes
+        self.bytes_in = self.bytes_out = self.write_timeouts = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True, name=name)
+        self._thread.start()
+
+    def write(self, data: bytes) -> bool:
+        import serial
+
+        try:
+            self.port.write(data)
+        except serial.SerialTimeoutException:
+            self.write_timeouts += 1
+            return False
+        except (serial.SerialException, OSError):
+            self.write_timeouts += 1
+            return False
+        self.bytes_out += len(data)
+        return True
+
+    def _run(self) -> None:
+        fd = self.port.fileno()
+        while not self._stop.is_set():
+            try:
+                ready, _, _ = select.select([fd], [], [], 0.1)
+                if not ready:
+                    continue
+                data = self.port.read(self.port.in_waiting or 1)
+            except (OSError, ValueError, TypeError):
+                if self._stop.wait(0.1):
+                    return
+                continue
+            except Exception:  # pyserial: device gone (a pty whose other end closed)
+                if self._stop.wait(0.1):
+                    return
+                continue
+            if data:
+                self.bytes_in += len(data)
+                self.on_bytes(data)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.port.close()
+
+
+def _quantiles(xs: list[float]) -> dict[str, float]:
+    xs = sorted(xs)
+    if not xs:
+        return {}
+    return {"median_s": statistics.median(xs), "p99_s": xs[int(0.99 * (len(xs) - 1))],
+            "max_s": xs[-1]}
+
+
+class HilLink:
+    """The bridge's end of the HIL serial line (see the module docstring).
+
+    ``publish(payload, t_ns)`` puts frames on ``arc/fsw/mavlink`` (called from the reader
+    thread and from the main loop). The main loop calls ``send_sample`` for every IMU sample
+    and ``check`` often; everything else happens on the reader thread.
+    """
+
+    def __init__(self, device: str, baud: int, sensors, control_period_ns: int,
+                 n_fins: int, max_fin_rad: float, heartbeat_timeout_s: float,
+                 publish: Callable[[bytes, int], None]):
+        self.sensors = sensors
+        self.control_period_ns = control_period_ns
+        self.n_fins, self.max_fin_rad = n_fins, max_fin_rad
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        self.publish = publish
+        self.encoder = Encoder(component_id=BRIDGE_COMPONENT)  # what goes down the line
+        self.inbound = Inbound(HIL_FROM_FLIGHT_COMPUTER, sources=[(1, 1)])
+        self._lock = threading.Lock()
+        self.sent_at: dict[int, float] = {}  # time_usec of unanswered control samples
+        self.latencies: list[float] = []
+        self.last_heartbeat: float | None = None
+        self.failsafe = False
+        self.last_t_ns = 0
+        self.peer: dict[str, int] = {}
+        self.peer_done = threading.Event()
+        self.counters = {"hil_samples_sent": 0, "hil_commands": 0, "hil_heartbeats": 0,
+                         "hil_unmatched_commands": 0, "hil_duplicate_commands": 0,
+                         "hil_commands_ignored": 0, "hil_heartbeat_losses": 0,
+                         "hil_neutral_commands": 0}
+        self._answered: set[int] = set()
+        self.line = SerialLine(device, baud, self._on_bytes, name="hil-reader")
+
+    # --- main loop ------------------------------------------------------------------------
+
+    def send_sample(self, sample: c.ImuSample) -> bytes:
+        """Write one sample as HIL_SENSOR; returns the frame (for the log)."""
+        accel, gyro, p_hpa, alt, temp = imu_to_hil(sample, self.sensors)
+        t_us = sample.t_ns // 1000
+        frame = self.encoder.hil_sensor(t_us, accel, gyro, p_hpa, alt, temp)
+        control = sample.t_ns % self.control_period_ns == 0
+        if control:
+            with self._lock:
+                self.sent_at[t_us] = time.perf_counter()
+        self.line.write(frame)
+        self.counters["hil_samples_sent"] += 1
+        self.last_t_ns = sample.t_ns
+        if control and self.failsafe:
+            self._neutral(sample.t_ns)
+        return frame
+
+    def write(self, frames: bytes) -> None:
+        """Other frames for the flight computer (ground-station commands)."""
+        self.line.write(frames)
+
+    def _neutral(self, t_ns: int) -> None:
+        cmd = self.encoder.fin_command(t_ns // 1000, [0.0] * self.n_fins, self.max_fin_rad)
+        self.publish(cmd, t_ns)
+        self.counters["hil_neutral_commands"] += 1
+
+    def check(self, now: float | None = None) -> tuple[str, bytes] | None:
+        """Heartbeat watch; returns (LinkEvent kind, STATUSTEXT frame) on a change."""
+        now = time.monotonic() if now is None else now
+        hb = self.last_heartbeat
+        lost = hb is None or now - hb > self.heartbeat_timeout_s
+        if lost and not self.failsafe:
+            self.failsafe = True
+            self.counters["hil_heartbeat_losses"] += 1
+            self._neutral(self.last_t_ns)
+            text = f"HIL heartbeat lost {self.heartbeat_timeout_s:g} s: fins neutral"
+            return "heartbeat_lost", self.encoder.statustext(text[:50])
+        if not lost and self.failsafe:
+            self.failsafe = False
+            return "heartbeat_back", self.encoder.statustext(
+                "HIL heartbeat back: commands resumed", mavlink2.MAV_SEVERITY_INFO)
+        return None
+
+    def wait_for_heartbeat(self, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while self.last_heartbeat is None:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.02)
+        return True
+
+    def end(self, grace_s: float = 1.0) -> bytes:
+        """Tell the flight computer the flight is over and wait (at most ``grace_s``) for its
+        counters; returns the frame sent."""
+        frame = self.encoder.statustext(END_TEXT, mavlink2.MAV_SEVERITY_NOTICE)
+        self.line.write(frame)
+        deadline = time.monotonic() + grace_s
+        while time.monotonic() < deadline and (self.sent_at or not self.peer_done.is_set()):
+            time.sleep(0.01)
+            if self.peer_done.is_set() and not self.sent_at:
+                break
+        return frame
+
+    # --- reader thread ----------------------------------------------------------------------
+
+    def _on_bytes(self, data: bytes) -> None:
+        now = time.perf_counter()
+        groups: list[tuple[int, list[bytes]]] = []
+        with self._lock:
+            accepted = self.inbound.feed(data)
+        for msg, frame in accepted:
+            kind = msg.get_type()
+            t_ns = self.last_t_ns
+            if kind == "HEARTBEAT":
+                self.last_heartbeat = time.monotonic()
+                self.counters["hil_heartbeats"] += 1
+            elif kind == "NAMED_VALUE_INT":
+                name = msg.name if isinstance(msg.name, str) else msg.name.decode()
+                name = name.split("\x00", 1)[0]
+                if name == PEER_DONE:
+                    self.peer_done.set()
+                else:
+                    self.peer[name] = msg.value
+            cmd = fin_command_of(msg)
+            if cmd is not None:
+                t_us = cmd[0]
+                t_ns = t_us * 1000
+                with self._lock:
+                    sent = self.sent_at.pop(t_us, None)
+                if sent is not None:
+                    self.latencies.append(now - sent)
+                    self.counters["hil_commands"] += 1
+                    self._answered.add(t_us)
+                elif t_us in self._answered:
+                    self.counters["hil_duplicate_commands"] += 1
+                else:
+                    self.counters["hil_unmatched_commands"] += 1
+            if kind in ("ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW") and self.failsafe:
+                self.counters["hil_commands_ignored"] += kind == "ACTUATOR_OUTPUT_STATUS"
+                continue
+            if cmd is not None or not groups:  # a command starts a payload of its own
+                groups.append((t_ns, []))
+            groups[-1][1].append(frame)
+        for t_ns, frames in groups:
+            self.publish(b"".join(frames), t_ns)
+
+    # --- the end ------------------------------------------------------------------------------
+
+    def report(self) -> tuple[dict[str, int], dict[str, float]]:
+        with self._lock:
+            k = self.inbound.counters
+            missing = len(self.sent_at)
+        counters = dict(self.counters)
+        counters.update(
+            hil_frames=k["accepted"], dropped_hil_missing_commands=missing,
+            dropped_hil_seq_gaps=k["dropped_seq_gaps"],
+            dropped_hil_bad_frames=k["dropped_bad_frames"],
+            dropped_hil_wrong_source=k["dropped_wrong_source"],
+            dropped_hil_not_accepted_type=k["dropped_not_accepted_type"],
+            hil_bytes_out=self.line.bytes_out, hil_bytes_in=self.line.bytes_in,
+            dropped_hil_write_timeouts=self.line.write_timeouts)
+        for name, v in self.peer.items():
+            drop = name in PEER_LOSSES
+            counters[f"dropped_hil_peer_{name}" if drop else f"hil_peer_{name}"] = v
+        stats = {f"hil_latency_{k}": v for k, v in _quantiles(self.latencies).items()}
+        stats["hil_baud"] = float(self.line.baud)
+        return counters, stats
+
+    def close(self) -> None:
+        self.line.close()

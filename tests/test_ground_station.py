@@ -1,0 +1,186 @@
+"""A ground station on the other end of a real UDP link: a pymavlink process that listens for
+the vehicle, reads its telemetry, lists its parameters and changes a gain in flight, against a
+real three-process real-time flight; then the log is read back and replayed."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from bridge import contract as c
+
+from sitl_helpers import ROOT, arc_sitl, free_ports, read_messages
+
+pytestmark = pytest.mark.integration
+
+NEW_KP = 3.0  # pi-ksp flies Kp 1.11
+
+PEER = textwrap.dedent("""
+    import json, os, socket, sys, time
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+    conn = mavutil.mavlink_connection(sys.argv[1], source_system=255, source_component=190)
+    new_kp = float(sys.argv[2])
+    conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * 1024 * 1024)
+    print("ready", flush=True)
+    mav = conn.mav
+    t0 = None
+    arrivals = {}          # "TYPE sys/comp" -> [wall times]
+    last_seq, gaps = {}, {}
+    params, answers, texts = {}, [], []
+    state, sent_at = "wait", None
+    last = time.time()
+    deadline = time.time() + 90
+    next_hb = 0.0
+    while time.time() < deadline and (t0 is None or time.time() - last < 2.5):
+        now = time.time()
+        if t0 is not None and now >= next_hb:  # a ground station announces itself too
+            mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS,
+                               mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            next_hb = now + 1.0
+        m = conn.recv_match(blocking=True, timeout=0.1)
+        if state == "listed" and time.time() - t0 > 2.0:
+            mav.param_set_send(1, 1, b"RR_KP", new_kp, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+            state, sent_at = "set", time.time()
+        if m is None or m.get_type() == "BAD_DATA":
+            continue
+        last = time.time()
+        kind = m.get_type()
+        key = f"{kind} {m.get_srcSystem()}/{m.get_srcComponent()}"
+        arrivals.setdefault(key, []).append(last - (t0 or last))
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        seq = m.get_seq()
+        if src in last_seq and (seq - last_seq[src] - 1) % 256:
+            gaps[f"{src}"] = gaps.get(f"{src}", 0) + (seq - last_seq[src] - 1) % 256
+        last_seq[src] = seq
+        if t0 is None and kind == "HEARTBEAT" and src == (1, 1):
+            t0 = time.time()
+            mav.param_request_list_send(1, 1)
+            state = "listing"
+        if kind == "PARAM_VALUE":
+            params[m.param_id] = [m.param_value, m.param_index, m.param_count, m.param_type]
+            if state == "listing" and len(params) == m.param_count:
+                mav.param_request_read_send(1, 1, b"RR_KI", -1)
+                state = "listed"
+            elif state in ("set", "refused") and m.param_id == "RR_KP":
+                answers.append([m.param_value, time.time() - sent_at])
+                if state == "set":  # now one the flight software must refuse
+                    mav.param_set_send(1, 1, b"RR_KP", -1.0,
+                                       mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+                    state = "refused"
+                else:
+                    state = "done"
+        if kind == "STATUSTEXT":
+            texts.append(m.text)
+    print(json.dumps({"arrivals": arrivals, "gaps": gaps, "params": params,
+                      "answers": answers, "texts": texts, "state": state}))
+""")
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    out = tmp_path_factory.mktemp("gcs")
+    (udp,) = free_ports(1)
+    peer = subprocess.Popen([sys.executable, "-c", PEER, f"udpin:127.0.0.1:{udp}", str(NEW_KP)],
+                            stdout=subprocess.PIPE, text=True, cwd=ROOT)
+    assert peer.stdout.readline().strip() == "ready"
+    base = free_ports(1)[0]
+    run = arc_sitl("run", "--scenario", "ksp", "--mode", "realtime", "--max-time", "5",
+                   "--out", str(out), "--no-plot", "--port", str(base),
+                   "--gcs", f"udpout:127.0.0.1:{udp}")
+    seen, _ = peer.communicate(timeout=60)
+    assert run.returncode == 0, run.stderr
+    assert peer.returncode == 0
+    return out, json.loads(seen), json.loads((out / "summary.json").read_text())
+
+
+def _rate(arrivals: list[float]) -> float:
+    return (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
+
+
+def test_ground_station_gets_telemetry_at_ground_station_rates(session):
+    _, seen, _ = session
+    a = seen["arrivals"]
+    hb = a["HEARTBEAT 1/1"]
+    assert len(hb) >= 4
+    assert seen["params"] and seen["state"] == "done"
+    # by the flight's clock, which in real time is the wall clock; loose: a loaded machine
+    # delays, and bunches, what it sends
+    assert 15 <= _rate(a["ATTITUDE 1/1"]) <= 35
+    assert 6 <= _rate(a["ACTUATOR_OUTPUT_STATUS 1/1"]) <= 14
+    assert 6 <= _rate(a["SERVO_OUTPUT_RAW 1/1"]) <= 14
+    assert 0.6 <= _rate(hb) <= 1.5
+    status = a["SYS_STATUS 1/240"]  # the bridge's, with the links' drop counts
+    assert len(status) >= 4 and 0.6 <= _rate(status) <= 1.5
+    assert "HEARTBEAT 1/240" in a
+    assert seen["gaps"] == {}  # thinned, and renumbered: no false link loss
+
+
+def test_parameters_are_listed_with_their_mavlink_names_and_indices(session):
+    _, seen, _ = session
+    params = seen["params"]
+    names = {"RR_KP", "RR_KI", "RR_KD", "RR_TF", "RR_REF_RAD_S", "RR_OUT_LIM_DEG",
+             "RR_SLEW_DEG_S", "RR_STALE_PER", "RR_MAX_RAD_S"}
+    assert set(params) == names
+    count = len(names)
+    assert sorted(p[1] for p in params.values()) == list(range(count))
+    assert all(p[2] == count and p[3] == 9 for p in params.values())  # 9: REAL32
+    assert params["RR_KI"][0] == pytest.approx(0.666, rel=1e-6)
+    assert params["RR_OUT_LIM_DEG"][0] == pytest.approx(10.0, rel=1e-6)
+
+
+def test_param_set_is_answered_with_the_value_in_force(session):
+    _, seen, _ = session
+    (ok, t_ok), (refused, _t) = seen["answers"]
+    assert ok == NEW_KP
+    assert refused == NEW_KP  # -1 is refused: the answer is the value still in force
+    assert t_ok < 1.0
+    assert any("PARAM_SET refused" in t and "RR_KP" in t for t in seen["texts"])
+
+
+def test_every_change_is_recorded_and_the_fin_command_does_not_jump(session):
+    out, _, s = session
+    msgs = read_messages(out / "flight.mcap")
+    changes = [json.loads(d) for _, d in msgs[c.KEY_FSW_PARAM]]
+    assert [(ch["name"], ch["accepted"]) for ch in changes] == [("RR_KP", True),
+                                                               ("RR_KP", False)]
+    ch = changes[0]
+    assert ch["old"] == 1.11 and ch["new"] == NEW_KP and ch["source"] == "mavlink 255/190"
+    assert changes[1]["new"] == NEW_KP and "outside" in changes[1]["reason"]
+    rows = sorted((json.loads(d) for _, d in msgs[c.KEY_FSW_CONTROL]), key=lambda r: r["seq"])
+    fresh = [r for r in rows if r["sample_seq"] >= 0]
+    k = next(i for i, r in enumerate(fresh) if r["seq"] >= ch["step"])
+    before, at = fresh[k - 1], fresh[k]
+    assert next(r for r in rows if r["seq"] == ch["step"] - 1)["t_ns"] == ch["t_ns"]
+    assert not before["saturated"] and not at["saturated"]
+    dt = min(max((at["t_ns"] - before["t_ns"]) * 1e-9, 0.005), 0.02)
+    u = [r["p"] + r["i"] + r["d"] for r in (before, at)]
+    # bumpless: the command moves only by what the new gains make of the new error ...
+    expected = NEW_KP * (at["error_rad_s"] - before["error_rad_s"]) + 0.666 * at["error_rad_s"] * dt
+    assert u[1] - u[0] == pytest.approx(expected, abs=1e-9)
+    # ... where a plain gain switch would have jumped by the change of Kp times the error
+    assert abs((NEW_KP - 1.11) * before["error_rad_s"]) > 1e-3
+    assert s["param_changes"][0]["name"] == "RR_KP"
+
+
+def test_replay_verifies_a_log_with_an_in_flight_gain_change(session):
+    out, _, _ = session
+    proc = arc_sitl("replay", str(out / "flight.mcap"), "--verify")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "identical" in proc.stdout
+    info = arc_sitl("info", str(out / "flight.mcap"))
+    assert info.returncode == 0
+    assert "RR_KP 1.11 -> 3" in info.stdout
+
+
+def test_sys_status_carries_the_ground_station_links_drop_counts(session):
+    out, _, s = session
+    assert s["dropped_messages"] == 0, s["drops"]
+    drops = [json.loads(d)["errors_comm"] for _, d in
+             read_messages(out / "flight.mcap")["mavlink/bridge/SYS_STATUS"]]
+    assert drops and all(x == 0 for x in drops)  # a clean link: nothing dropped
+    assert s["gcs"]["accepted"] >= 4  # heartbeats and the parameter protocol
