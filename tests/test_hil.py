@@ -1,0 +1,185 @@
+"""Hardware in the loop over a serial line, with real pseudo-terminals: ``arc-sitl pty-link``
+joins two ptys at a baud rate, ``arc-sitl run --hil`` runs plant and bridge on one side, and on
+the other the flight software (``flightsw --serial``) or a scripted MAVLink flight computer
+flies, reachable by nothing but serial MAVLink."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bridge import contract as c
+from bridge.mavlink_codec import Decoder
+
+from sitl_helpers import ROOT, arc_sitl, free_port_pair, read_messages
+
+pytestmark = pytest.mark.integration
+
+BAUD = 230400
+FLIGHT_S = "4"
+# HIL against the same flight over Zenoh in real time: the RMS roll rate over the flight
+# within this fraction of the Zenoh run's (the Vanguard limit-cycles between its fin stops
+# in the first seconds, so the two real-time runs differ step by step, not in size)
+RMS_TOLERANCE = 0.25
+
+
+def _pty_link(*extra: str) -> tuple[subprocess.Popen, str, str]:
+    proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "pty-link", "--baud",
+                             str(BAUD), "--idle-exit", "3", *extra], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    a, b = proc.stdout.readline().split()
+    return proc, a, b
+
+
+def _roll_rates(path: Path) -> np.ndarray:
+    rows = sorted((json.loads(d) for _, d in read_messages(path)[c.KEY_TRUTH]),
+                  key=lambda r: r["seq"])
+    return np.array([r["roll_rate_rad_s"] for r in rows])
+
+
+def _fly_hil(out: Path, peer_cmd: list[str], *extra: str):
+    link, a, b = _pty_link()
+    peer = subprocess.Popen([*peer_cmd, b], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    run = arc_sitl("run", "--hil", f"{a}:{BAUD}", "--out", str(out), "--no-plot",
+                   "--port", str(free_port_pair()), *extra, timeout=120)
+    peer_out, peer_err = peer.communicate(timeout=30)
+    _, link_err = link.communicate(timeout=30)  # idle: it stops on its own
+    assert run.returncode == 0, run.stderr
+    assert link.returncode == 0, link_err
+    return run, peer, peer_out, peer_err, link_err
+
+
+@pytest.fixture(scope="module")
+def hil(tmp_path_factory):
+    out = tmp_path_factory.mktemp("hil")
+    run, fc, fc_out, fc_err, link_err = _fly_hil(
+        out, [sys.executable, "-m", "flightsw.node", "--serial"], "--max-time", FLIGHT_S)
+    assert fc.returncode == 0, fc_err
+    return out, json.loads((out / "summary.json").read_text()), json.loads(fc_out), link_err
+
+
+@pytest.fixture(scope="module")
+def zenoh_realtime(tmp_path_factory):
+    out = tmp_path_factory.mktemp("zenoh-rt")
+    proc = arc_sitl("run", "--mode", "realtime", "--max-time", FLIGHT_S, "--out", str(out),
+                    "--no-plot", "--port", str(free_port_pair()))
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def test_the_flight_software_is_reached_only_over_the_serial_line(hil):
+    out, s, fc, link_err = hil
+    assert set(s["processes"]) == {c.NODE_PLANT, c.NODE_BRIDGE}  # no flightsw on Zenoh
+    assert s["mode"] == "realtime hil" and s["end_reason"] == "max_time"
+    msgs = read_messages(out / "flight.mcap")
+    assert c.KEY_FSW_CONTROL not in msgs
+    sources = set()
+    for _t, raw in msgs[c.KEY_FSW_MAVLINK]:
+        for m in Decoder().feed(raw):
+            if m.get_type() == "ACTUATOR_OUTPUT_STATUS":
+                sources.add((m.get_srcSystem(), m.get_srcComponent()))
+    assert sources == {(1, 1)}  # the flight computer's commands, as read off the line
+    assert len(msgs[c.KEY_HIL_MAVLINK]) == s["hil"]["samples_sent"] + 1  # and the end
+    assert fc["reason"] == "flight_over"
+    assert fc["counters"]["steps"] == s["hil"]["commands"]
+    assert "relayed" in link_err
+
+
+def test_hil_keeps_the_roll_rate_as_the_zenoh_flight_does(hil, zenoh_realtime):
+    out, _, _, _ = hil
+    p_hil = _roll_rates(out / "flight.mcap")
+    p_zenoh = _roll_rates(zenoh_realtime / "flight.mcap")
+    rms_hil, rms_zenoh = (float(np.sqrt(np.mean(p ** 2))) for p in (p_hil, p_zenoh))
+    assert rms_hil == pytest.approx(rms_zenoh, rel=RMS_TOLERANCE)
+    uncontrolled = 4.0  # open loop, the spin passes this within the first seconds
+    assert np.max(np.abs(p_hil)) < 3 * uncontrolled
+
+
+def test_the_link_reports_latency_and_losses(hil):
+    _, s, fc, _ = hil
+    h = s["hil"]
+    # a HIL_SENSOR frame and the answering commands cannot cross a 230400 baud line faster
+    # than their bits do: 74 + 52 bytes at 10 bits each
+    wire_s = (74 + 52) * 10 / BAUD
+    assert wire_s <= h["latency_median_s"] <= h["latency_p99_s"] <= h["latency_max_s"] < 0.5
+    assert h["samples_sent"] == 400 and h["commands"] > 390
+    assert h["dropped_missing_commands"] == h["samples_sent"] - h["commands"]
+    assert h["dropped_seq_gaps"] == 0 and h["dropped_bad_frames"] == 0  # up the line
+    assert h["dropped_peer_seq_gaps"] == fc["counters"]["seq_gaps"] == 0  # down the line
+    assert h["peer_samples"] == fc["counters"]["samples"] == h["samples_sent"]
+    assert h["heartbeat_losses"] == 0
+
+
+# A flight computer that commands +5 deg to every sample and sends its heartbeat at 4 Hz of
+# the flight's time, except from 1 s to 3 s.
+SILENT_PEER = textwrap.dedent("""
+    import os, sys, time, math, select
+    os.environ["MAVLINK20"] = "1"
+    import serial
+    from pymavlink.dialects.v20 import common as mavlink2
+    port = serial.Serial(sys.argv[1], 230400, timeout=0)
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    parse = mavlink2.MAVLink(None); parse.robust_parsing = True
+    fin = math.radians(5.0)
+    def send(msg):
+        port.write(msg.pack(mav)); mav.seq = (mav.seq + 1) % 256
+    def heartbeat():
+        send(mav.heartbeat_encode(mavlink2.MAV_TYPE_ROCKET, 0, 0, 0, 4))
+    t_sim, slot, start = None, -1, time.time()
+    last = start
+    while time.time() - last < 3 if t_sim is not None else time.time() - start < 60:
+        if t_sim is None and time.time() * 4 // 1 != slot:  # before the flight: wall clock
+            slot = time.time() * 4 // 1; heartbeat()
+        if not select.select([port.fileno()], [], [], 0.05)[0]:
+            continue
+        data = port.read(port.in_waiting or 1)
+        last = time.time()
+        for m in parse.parse_buffer(data) or ():
+            if m.get_type() == "STATUSTEXT" and "flight over" in m.text:
+                sys.exit(0)
+            if m.get_type() != "HIL_SENSOR":
+                continue
+            t_sim = m.time_usec * 1e-6
+            send(mav.actuator_output_status_encode(m.time_usec, 3, [fin, fin] + [0.0] * 30))
+            s = int(t_sim * 4)
+            if s != slot:
+                slot = s
+                if not 1.0 <= t_sim < 3.0:
+                    heartbeat()
+    sys.exit(1)
+""")
+
+
+def test_heartbeat_loss_puts_the_fins_to_neutral_until_it_is_back(tmp_path):
+    _run, peer, _out, peer_err, _ = _fly_hil(
+        tmp_path, [sys.executable, "-c", SILENT_PEER], "--max-time", "4.5",
+        "--hil-heartbeat-timeout", "0.8")
+    assert peer.returncode == 0, peer_err
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["hil"]["heartbeat_losses"] == 1
+    assert s["hil"]["commands_ignored"] > 50
+    kinds = [(e["kind"], e["t_s"]) for e in s["link_events"]]
+    assert [k for k, _ in kinds] == ["heartbeat_lost", "heartbeat_back"]
+    (_, t_lost), (_, t_back) = kinds
+    assert 1.5 <= t_lost <= 2.4 and 2.9 <= t_back <= 3.5  # last beat at 0.75 s, +0.8 s
+    truth = sorted((json.loads(d) for _, d in read_messages(tmp_path / "flight.mcap")
+                    [c.KEY_TRUTH]), key=lambda r: r["seq"])
+    five = float(np.float32(np.radians(5.0)))
+
+    def fins(a, b):
+        return {r["fin_cmd_rad"] for r in truth if a <= r["t_ns"] * 1e-9 < b}
+
+    assert fins(0.2, 1.4) == {five}
+    assert fins(t_lost + 0.05, t_back) == {0.0}  # held neutral, the peer's +5 deg ignored
+    assert fins(t_back + 0.1, 4.4) == {five}
+    texts = [m.text for _, raw in read_messages(tmp_path / "flight.mcap")[c.KEY_BRIDGE_MAVLINK]
+             for m in Decoder().feed(raw) if m.get_type() == "STATUSTEXT"]
+    assert texts == ["HIL heartbeat lost 0.8 s: fins neutral",
+                     "HIL heartbeat back: commands resumed"]
