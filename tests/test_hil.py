@@ -183,3 +183,27 @@ def test_heartbeat_loss_puts_the_fins_to_neutral_until_it_is_back(tmp_path):
              for m in Decoder().feed(raw) if m.get_type() == "STATUSTEXT"]
     assert texts == ["HIL heartbeat lost 0.8 s: fins neutral",
                      "HIL heartbeat back: commands resumed"]
+
+
+@pytest.mark.slow
+def test_whole_default_flight_in_hil_settles_the_roll_as_over_zenoh(tmp_path):
+    """The default flight to apogee, twice in real time: over serial MAVLink and over Zenoh."""
+    _run, fc, fc_out, fc_err, _ = _fly_hil(
+        tmp_path / "hil", [sys.executable, "-m", "flightsw.node", "--serial"])
+    assert fc.returncode == 0, fc_err
+    proc = arc_sitl("run", "--mode", "realtime", "--out", str(tmp_path / "zenoh"), "--no-plot",
+                    "--port", str(free_port_pair()))
+    assert proc.returncode == 0, proc.stderr
+    s_hil = json.loads((tmp_path / "hil" / "summary.json").read_text())
+    s_zenoh = json.loads((tmp_path / "zenoh" / "summary.json").read_text())
+    assert s_hil["end_reason"] == s_zenoh["end_reason"] == "apogee"
+    p_hil = _roll_rates(tmp_path / "hil" / "flight.mcap")
+    p_zenoh = _roll_rates(tmp_path / "zenoh" / "flight.mcap")
+    rms = [float(np.sqrt(np.mean(p ** 2))) for p in (p_hil, p_zenoh)]
+    assert rms[0] == pytest.approx(rms[1], rel=RMS_TOLERANCE)
+    assert s_hil["final_abs_roll_rate_rad_s"] < 0.05 and s_zenoh["final_abs_roll_rate_rad_s"] < 0.05
+    h = s_hil["hil"]
+    assert h["dropped_missing_commands"] <= 0.01 * h["samples_sent"]
+    print(json.dumps({"rms_hil": rms[0], "rms_zenoh": rms[1], "hil": h,
+                      "final": [s_hil["final_abs_roll_rate_rad_s"],
+                                s_zenoh["final_abs_roll_rate_rad_s"]]}))
