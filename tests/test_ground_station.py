@@ -184,3 +184,68 @@ def test_sys_status_carries_the_ground_station_links_drop_counts(session):
              read_messages(out / "flight.mcap")["mavlink/bridge/SYS_STATUS"]]
     assert drops and all(x == 0 for x in drops)  # a clean link: nothing dropped
     assert s["gcs"]["accepted"] >= 4  # heartbeats and the parameter protocol
+
+
+HOSTILE = textwrap.dedent("""
+    import json, os, socket, struct, sys, time
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink.dialects.v20 import common as mavlink2
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", int(sys.argv[1])))
+    sock.settimeout(0.2)
+    print("ready", flush=True)
+    mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    parse = mavlink2.MAVLink(None); parse.robust_parsing = True
+    def frame(msg):
+        out = msg.pack(mav); mav.seq = (mav.seq + 1) % 256; return out
+    bridge, sent, answers, status, last = None, False, [], [], time.time()
+    deadline = time.time() + 60
+    while time.time() < deadline and (bridge is None or time.time() - last < 2.5):
+        try:
+            data, addr = sock.recvfrom(65536)
+        except socket.timeout:
+            continue
+        last = time.time()
+        bridge = addr
+        for m in parse.parse_buffer(data) or ():
+            if m.get_type() == "PARAM_VALUE":
+                answers.append([m.param_id, m.param_value])
+            if m.get_type() == "SYS_STATUS":
+                status.append(m.errors_comm)
+        if not sent:
+            sent = True
+            bad_crc = bytearray(frame(mav.param_set_encode(1, 1, b"RR_KP", 9.0, 9)))
+            bad_crc[-1] ^= 0x55
+            unknown = bytearray(frame(mav.heartbeat_encode(6, 8, 0, 0, 4)))
+            unknown[7:10] = b"\\x10\\x27\\x00"  # message id 10000: not in the dialect
+            for junk in (b"\\xfd\\x00\\xff garbage \\x00" * 3, bytes(bad_crc), bytes(unknown),
+                         frame(mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)),
+                         bytes(bad_crc) + frame(mav.param_set_encode(1, 1, b"RR_KI", 0.5, 9))):
+                sock.sendto(junk, bridge)
+    print(json.dumps({"answers": answers, "errors_comm": status}))
+""")
+
+
+def test_hostile_input_from_the_ground_station_is_counted_and_dropped(tmp_path):
+    (udp,) = free_ports(1)
+    peer = subprocess.Popen([sys.executable, "-c", HOSTILE, str(udp)], stdout=subprocess.PIPE,
+                            text=True, cwd=ROOT)
+    assert peer.stdout.readline().strip() == "ready"
+    run = arc_sitl("run", "--scenario", "ksp", "--mode", "realtime", "--max-time", "3",
+                   "--out", str(tmp_path), "--no-plot", "--port", str(free_ports(1)[0]),
+                   "--gcs", f"udpout:127.0.0.1:{udp}")
+    seen, _ = peer.communicate(timeout=60)
+    assert run.returncode == 0, run.stderr
+    seen = json.loads(seen)
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["end_reason"] == "max_time"  # the flight went on
+    assert seen["answers"] == [["RR_KI", 0.5]]  # the valid frame behind the bad one got through
+    assert [(ch["name"], ch["new"]) for ch in s["param_changes"]] == [("RR_KI", 0.5)]
+    g = s["gcs"]
+    assert g["accepted"] == 1
+    assert g["dropped_not_accepted_type"] >= 1  # COMMAND_LONG: not taken from a ground station
+    dropped = sum(v for k, v in g.items() if k.startswith("dropped_") and k != "dropped_seq_gaps")
+    assert dropped >= 5  # garbage, two bad CRCs, an unknown id, COMMAND_LONG
+    assert s["drops"]["arc-bridge.dropped_gcs_not_accepted_type"] >= 1
+    assert max(seen["errors_comm"]) >= 4  # SYS_STATUS says so too
+    assert seen["errors_comm"] == sorted(seen["errors_comm"])
