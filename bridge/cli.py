@@ -58,6 +58,31 @@ def _run_parser(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
+def _identify_fixed(args) -> int:
+    import json
+
+    from . import scenario as scn
+    from .fixed_runs import average, identify_points, table
+    from .launcher import default_out_dir
+
+    try:
+        sc = scn.load(args.scenario)
+        out_dir = args.out_dir or default_out_dir(f"{sc.name}-fixed-points")
+        results = identify_points(sc, out_dir)
+    except (scn.ScenarioError, ValueError, OSError) as exc:
+        print(f"arc-sitl: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        a, tau = average(results)
+        print(json.dumps({"points": [r.to_json() for r in results],
+                          "average": {"gain": a, "tau_s": tau,
+                                      "unit_deg": results[0].model.unit_deg}}, indent=2))
+    else:
+        print(table(results))
+        print(f"logs in {out_dir}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         return _main(argv)
@@ -110,7 +135,14 @@ def _main(argv: list[str] | None = None) -> int:
     ep.add_argument("--mat", type=Path, default=None, metavar="OUT.mat")
     ep.add_argument("--csv", type=Path, default=None, metavar="DIR")
     idp = sub.add_parser("identify", help="fit the roll response to fin deflection in a log")
-    idp.add_argument("log", type=Path)
+    idp.add_argument("log", type=Path, nargs="?", default=None,
+                     help="the log (or --fixed-points)")
+    idp.add_argument("--fixed-points", action="store_true",
+                     help="instead of a log: fly the plant frozen at the thesis's six table "
+                          "points (table 4.1), step the fins and identify each run (table 4.2)")
+    idp.add_argument("--scenario", default="vanguard", help="with --fixed-points")
+    idp.add_argument("--out-dir", type=Path, default=None,
+                     help="with --fixed-points: where the runs' logs go (default: runs/...)")
     form = idp.add_mutually_exclusive_group()
     form.add_argument("--lag", action="store_true", help="A / ((tau s + 1)(lag s + 1))")
     form.add_argument("--delay", action="store_true", help="A exp(-delay s) / (tau s + 1)")
@@ -154,6 +186,11 @@ def _main(argv: list[str] | None = None) -> int:
 
         from .identify import fit, plot_fit, series
 
+        if args.fixed_points:
+            return _identify_fixed(args)
+        if args.log is None:
+            print("arc-sitl: identify needs a log (or --fixed-points)", file=sys.stderr)
+            return 2
         kind = "lag" if args.lag else "delay" if args.delay else "first"
         try:
             t, u, y = series(args.log)

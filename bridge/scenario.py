@@ -111,6 +111,17 @@ class RollTransferFunction:
 
 
 @dataclass(frozen=True)
+class FixedCondition:
+    """Hold the vehicle at one flight condition: mass, speed and dynamic pressure fixed, the
+    flight path frozen, only roll and the fins moving (the thesis's identification runs,
+    its table 4.1). Needs the physics roll model ([roll])."""
+
+    mass_kg: float
+    speed_m_s: float
+    qbar_pa: float
+
+
+@dataclass(frozen=True)
 class Atmosphere:
     model: str = "isa"  # "isa" (ISO 2533) or "exponential" (rho0 exp(-h / H), KSP's)
     rho0_kg_m3: float = 1.225
@@ -217,6 +228,7 @@ class Scenario:
     controller: ControllerConfig
     roll: Roll | None = None  # exactly one of roll and roll_tf
     roll_tf: RollTransferFunction | None = None
+    fixed_condition: FixedCondition | None = None
     atmosphere: Atmosphere = Atmosphere()
     sensors: Sensors = Sensors()
     servo: Servo = Servo()
@@ -234,6 +246,7 @@ _SECTIONS: dict[str, type] = {
 _OPTIONAL: dict[str, type] = {
     "roll": Roll,
     "roll_tf": RollTransferFunction,
+    "fixed_condition": FixedCondition,
     "atmosphere": Atmosphere,
     "servo": Servo,
 }
@@ -412,6 +425,11 @@ def _validate(sc: Scenario) -> None:
         _check(p, len(tf.num) < len(tf.den), "[roll_tf] num",
                "must be of lower order than den (strictly proper)")
         _check(p, tf.input_unit_deg > 0, "[roll_tf] input_unit_deg", "must be positive")
+    fc = sc.fixed_condition
+    if fc is not None:
+        _check(p, sc.roll is not None, "[fixed_condition]", "needs the physics roll model [roll]")
+        _check(p, fc.mass_kg > 0 and fc.speed_m_s > 0 and fc.qbar_pa > 0, "[fixed_condition]",
+               "mass_kg, speed_m_s and qbar_pa must be positive")
     a = sc.atmosphere
     _check(p, a.model in ("isa", "exponential"), "[atmosphere] model",
            f"must be 'isa' or 'exponential', got {a.model!r}")

@@ -75,6 +75,13 @@ class Plant:
             self._set_transfer_function(k, sc.roll_tf)
         self._set_servo(k, sc)
         k[kn.K_N_ACTIVE] = kn.Y_Z0 + (len(sc.roll_tf.den) - 1 if sc.roll_tf else 0)
+        fc = sc.fixed_condition
+        if fc is not None:
+            k[kn.K_FIXED] = 1.0
+            k[kn.K_FIX_MASS], k[kn.K_FIX_SPEED], k[kn.K_FIX_QBAR] = (
+                fc.mass_kg, fc.speed_m_s, fc.qbar_pa)
+            self.y[kn.Y_V] = fc.speed_m_s
+            self.y[kn.Y_RAIL] = v.launch_rail_m  # off the rail: nothing holds the vehicle
         self.k = k
         self.curve_t = np.array(self.curve.times_s)
         self.curve_f = np.array(self.curve.thrusts_n)

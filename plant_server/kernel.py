@@ -21,6 +21,10 @@ from fin deflection to roll rate (``K_ROLL_TF`` = 1), ``z' = A z + B u``, ``p = 
 ``u = (fin + disturbance) / input_unit``. Two atmospheres: the ISA (layers table) or an
 exponential one (``K_ATM_EXP`` = 1), as Kerbal Space Program's ``rho0 exp(-h / H)``.
 
+A fixed flight condition (``K_FIXED`` = 1, scenario ``[fixed_condition]``) holds mass, speed and
+dynamic pressure and freezes the flight path: only the roll channel and the servo move. That
+is how the thesis identified its roll model at six points of the flight (its table 4.1).
+
 The fin servo is advanced once per step before the RK4 stages and held through them: first-order
 lag toward the target, rate limit, dead band, and a jam flag for fault injection.
 """
@@ -39,8 +43,9 @@ N_STATE = Y_Z0 + TF_MAX_ORDER
 
 (K_WET, K_DRY, K_BURN, K_EXIT_AREA, K_REF_AREA, K_RAIL, K_RADIUS, K_DAMPING, K_CONTROL,
  K_MISALIGN, K_ATM_EXP, K_RHO0, K_SCALE_H, K_P0, K_SOUND, K_ROLL_TF, K_TF_D, K_TF_INPUT,
- K_TF_DIST, K_SERVO_ALPHA, K_SERVO_RATE, K_SERVO_DEADBAND, K_SERVO_JAM, K_N_ACTIVE) = range(24)
-N_PARAM = 24
+ K_TF_DIST, K_SERVO_ALPHA, K_SERVO_RATE, K_SERVO_DEADBAND, K_SERVO_JAM, K_N_ACTIVE,
+ K_FIXED, K_FIX_MASS, K_FIX_SPEED, K_FIX_QBAR) = range(28)
+N_PARAM = 28
 
 O_DV, O_DGAMMA, O_MASS, O_THRUST, O_DRAG, O_QBAR, O_MACH, O_APOGEE = range(8)
 N_OUT = 8
@@ -116,20 +121,28 @@ def tf_output(y, u, tfc, d):
 @_jit
 def derivs(t, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, tfa, tfb, tfc, dy, out):
     """Fill dy with dy/dt at time t; fill out with the forces behind it."""
+    fixed = k[K_FIXED] != 0.0
     frac = min(max(t / k[K_BURN], 0.0), 1.0)
-    m = k[K_WET] - (k[K_WET] - k[K_DRY]) * frac
+    m = k[K_FIX_MASS] if fixed else k[K_WET] - (k[K_WET] - k[K_DRY]) * frac
     h, vel, gamma, p = y[Y_H], y[Y_V], y[Y_GAMMA], y[Y_P]
     pres, rho, a = atmosphere(h, k, layers)
     t_sl = 0.0
-    if curve_t[0] < t < curve_t[curve_t.shape[0] - 1]:
+    if not fixed and curve_t[0] < t < curve_t[curve_t.shape[0] - 1]:
         t_sl = interp(curve_t, curve_f, t)
     thrust = t_sl + (P_SL - pres) * k[K_EXIT_AREA] if t_sl > 0.0 else 0.0
-    qbar = 0.5 * rho * vel * vel
+    if fixed:  # the condition decides qbar; the density is what makes it at this speed
+        vel = k[K_FIX_SPEED]
+        qbar = k[K_FIX_QBAR]
+        rho = 2.0 * qbar / (vel * vel)
+    else:
+        qbar = 0.5 * rho * vel * vel
     mach = vel / a
     drag = qbar * k[K_REF_AREA] * interp(mach_tab, cd_tab, mach)
     sg, cg = math.sin(gamma), math.cos(gamma)
     dv = (thrust - drag) / m - G * sg
-    if y[Y_RAIL] < k[K_RAIL]:
+    if fixed:
+        dv = dgamma = 0.0
+    elif y[Y_RAIL] < k[K_RAIL]:
         dgamma = 0.0
         if vel <= 0.0 and dv < 0.0:
             dv = 0.0  # on the pad, the rail carries the weight
@@ -137,11 +150,12 @@ def derivs(t, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, tfa, tfb, t
         dgamma = -(G / vel) * cg
     else:
         dgamma = 0.0
-    dy[Y_X] = vel * cg
-    dy[Y_H] = vel * sg
+    moving = 0.0 if fixed else 1.0
+    dy[Y_X] = moving * vel * cg
+    dy[Y_H] = moving * vel * sg
     dy[Y_V] = dv
     dy[Y_GAMMA] = dgamma
-    dy[Y_RAIL] = vel if y[Y_RAIL] < k[K_RAIL] else 0.0
+    dy[Y_RAIL] = vel if not fixed and y[Y_RAIL] < k[K_RAIL] else 0.0
     dy[Y_FIN] = 0.0  # the servo moves between steps, not within one
     if k[K_ROLL_TF] != 0.0:
         u = (fin + k[K_TF_DIST]) * k[K_TF_INPUT]

@@ -1,0 +1,164 @@
+"""Fixed-condition identification runs: the thesis's table 4.2, made again through the plant.
+
+The thesis froze its simulation at six points of the Vanguard's flight (table 4.1: mass,
+speed, dynamic pressure), stepped the fins by 5 deg and fitted ``A / (tau s + 1)`` to each roll
+response (table 4.2). ``arc-sitl identify --fixed-points`` does the same: for each point it
+flies the plant (``plant_server.dynamics.Plant``, the same physics, servo and kernel as every
+flight) with the scenario's ``[fixed_condition]`` set to the point, the misalignment moment
+off and the fins stepped at ``STEP_AT_S``; it records the plant's truth to an MCAP log, which
+``arc-sitl identify`` can read like any other, and fits it with ``bridge.identify.fit``.
+
+Each run lasts ``DURATION_TAUS`` time constants of the point, as the roll model of the
+scenario predicts them (``roll_first_order``); that only sets how long to record, the fit
+does not see it. The roll time constants are long (about 100 s to 1,150 s: the roll damping is
+weak), so the runs integrate at ``RATE_HZ`` rather than the flight's 1 kHz: the time
+constants are four orders of magnitude longer than the step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import contract as c
+from . import scenario as scn
+from .identify import RollModel, fit, series
+from .recorder import Recorder
+
+# thesis table 4.1: (mass kg, speed m/s, qbar Pa)
+TABLE_4_1 = (
+    (5.669, 69.94, 2983.0),
+    (5.0, 198.4, 23372.0),
+    (5.0, 160.0, 14517.0),
+    (5.0, 99.7, 5319.0),
+    (5.0, 70.0, 2561.0),
+    (5.0, 19.47, 194.0),
+)
+# thesis table 4.2, the same points: (A for a 5 deg step [rad/s], tau [s])
+TABLE_4_2 = ((3150.0, 305.0), (8960.0, 97.0), (7230.0, 127.0), (4500.0, 216.0),
+             (3157.0, 314.0), (870.0, 1150.0))
+THESIS_AVERAGE = (811.5, 368.2)  # the model the thesis designed on
+
+STEP_DEG = 5.0
+STEP_AT_S = 1.0
+DURATION_TAUS = 5.0
+RATE_HZ = 100
+TRUTH_EVERY_S = 0.1
+
+
+@dataclass(frozen=True)
+class PointResult:
+    mass_kg: float
+    speed_m_s: float
+    qbar_pa: float
+    model: RollModel  # identified from the run's log
+    predicted_gain: float  # the scenario's roll model at this point, per step unit
+    predicted_tau_s: float
+    thesis_gain: float | None  # table 4.2 (magnitude: the thesis tabulates |A|)
+    thesis_tau_s: float | None
+    log: Path
+
+    def to_json(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["model"] = self.model.to_json()
+        d["log"] = str(self.log)
+        return d
+
+
+def fixed_scenario(sc: scn.Scenario, mass_kg: float, speed_m_s: float, qbar_pa: float,
+                   rate_hz: int = RATE_HZ) -> scn.Scenario:
+    """The scenario frozen at one condition, no misalignment, no initial spin."""
+    if sc.roll is None:
+        raise ValueError(f"scenario {sc.name}: fixed-condition runs need the physics roll "
+                         "model ([roll]), not a transfer function")
+    t = sc.timing
+    timing = dataclasses.replace(t, physics_rate_hz=rate_hz, imu_rate_hz=rate_hz,
+                                 control_rate_hz=rate_hz)
+    out = dataclasses.replace(
+        sc, timing=timing,
+        fixed_condition=scn.FixedCondition(mass_kg, speed_m_s, qbar_pa),
+        roll=dataclasses.replace(sc.roll, misalignment=0.0, initial_roll_rate_rad_s=0.0),
+        faults=())
+    scn._validate(out)
+    return out
+
+
+def fly_point(sc: scn.Scenario, out: Path, duration_s: float, step_deg: float = STEP_DEG,
+              step_at_s: float = STEP_AT_S) -> Path:
+    """Fly one fixed-condition step and record the plant's truth (and faults, none) to
+    ``out``. ``sc`` must already be fixed (``fixed_scenario``)."""
+    from plant_server.dynamics import Plant
+
+    plant = Plant(sc)
+    step_ns = sc.timing.physics_step_ns
+    every = max(1, round(TRUTH_EVERY_S * 1e9 / step_ns))
+    n_total = math.ceil(duration_s * 1e9 / (step_ns * every)) * every  # equal spacing
+    step_at = round(step_at_s * 1e9 / step_ns)
+    fin = math.radians(step_deg)
+    rec = Recorder(out, metadata={"kind": "fixed-condition step",
+                                  "condition": f"{sc.fixed_condition}",
+                                  "step_deg": f"{step_deg}"})
+    try:
+        rec.attach_scenario(sc.source)
+        done = 0
+        while done < n_total:
+            truth = plant.truth()
+            rec.write_contract(c.KEY_TRUTH, truth.t_ns, truth.encode())
+            plant.advance(fin if done >= step_at else 0.0, every)
+            done += every
+        truth = plant.truth()
+        rec.write_contract(c.KEY_TRUTH, truth.t_ns, truth.encode())
+    finally:
+        rec.close()
+    return out
+
+
+def identify_points(sc: scn.Scenario, out_dir: Path, points=TABLE_4_1,
+                    step_deg: float = STEP_DEG, rate_hz: int = RATE_HZ,
+                    duration_taus: float = DURATION_TAUS) -> list[PointResult]:
+    """Fly and identify every point; the gains are per ``step_deg`` of fin."""
+    from plant_server.dynamics import roll_first_order
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    unit = math.radians(step_deg)
+    results = []
+    for i, (m, v, q) in enumerate(points):
+        fsc = fixed_scenario(sc, m, v, q, rate_hz)
+        gain_rad, tau = roll_first_order(fsc, m, v, q)
+        log = fly_point(fsc, out_dir / f"point{i + 1}-q{q:.0f}.mcap",
+                        STEP_AT_S + duration_taus * tau, step_deg)
+        t, u, y = series(log)
+        model = fit(t, u, y, "first", step_deg, offset=False)
+        thesis = TABLE_4_2[TABLE_4_1.index((m, v, q))] if (m, v, q) in TABLE_4_1 else None
+        results.append(PointResult(
+            mass_kg=m, speed_m_s=v, qbar_pa=q, model=model,
+            predicted_gain=gain_rad * unit, predicted_tau_s=tau,
+            thesis_gain=thesis[0] if thesis else None,
+            thesis_tau_s=thesis[1] if thesis else None, log=log))
+    return results
+
+
+def average(results: list[PointResult]) -> tuple[float, float]:
+    """The mean gain and time constant over the points, as the thesis averaged its table."""
+    n = len(results)
+    return (sum(r.model.gain for r in results) / n, sum(r.model.tau_s for r in results) / n)
+
+
+def table(results: list[PointResult]) -> str:
+    unit = results[0].model.unit_deg if results else STEP_DEG
+    lines = [f"roll response to a {unit:g} deg fin step at fixed conditions "
+             f"(A in rad/s per {unit:g} deg)",
+             f"{'mass kg':>8} {'V m/s':>7} {'qbar Pa':>8} | {'A fit':>9} {'tau fit s':>9} "
+             f"{'R^2':>8} | {'A model':>9} {'tau model':>9} | {'A thesis':>8} {'tau thesis':>10}"]
+    for r in results:
+        th = (f"{r.thesis_gain:>8.0f} {r.thesis_tau_s:>10.0f}" if r.thesis_gain is not None
+              else f"{'-':>8} {'-':>10}")
+        lines.append(f"{r.mass_kg:>8.3f} {r.speed_m_s:>7.2f} {r.qbar_pa:>8.0f} | "
+                     f"{r.model.gain:>9.1f} {r.model.tau_s:>9.1f} {r.model.fit_r2:>8.6f} | "
+                     f"{r.predicted_gain:>9.1f} {r.predicted_tau_s:>9.1f} | {th}")
+    a, tau = average(results)
+    lines.append(f"average: A = {a:.1f}, tau = {tau:.1f} s   (the thesis designed on "
+                 f"{THESIS_AVERAGE[0]:g} / ({THESIS_AVERAGE[1]:g} s + 1))")
+    return "\n".join(lines)
