@@ -205,6 +205,8 @@ class ImuSample(Message, frozen=True):
     accel: Annotated[Vec3, _doc("specific force, sensor axes, in the accelerometer's unit "
                                 "(m/s^2 or g)")]
     baro_alt_m: Annotated[float, _doc("barometric altitude above the launch site [m]")]
+    diff_pressure_pa: Annotated[float, _doc("pitot-static differential (impact) pressure "
+                                            "[Pa]")] = 0.0
 
 
 class VehicleTruth(Message, frozen=True):

@@ -156,11 +156,23 @@ class Barometer:
 
 
 @dataclass(frozen=True)
+class Pitot:
+    """A pitot-static probe's differential pressure: the impact pressure
+    ``q_c = p ((1 + 0.2 M^2)^3.5 - 1)``, which is qbar at low Mach and about 9 % more at
+    Mach 0.6. A scheduled controller reads its dynamic pressure from it."""
+
+    noise_std_pa: float = 0.0
+    bias_pa: float = 0.0
+    resolution_pa: float = 0.0
+
+
+@dataclass(frozen=True)
 class Sensors:
     seed: int = 1  # every noise source draws from generators seeded from this
     gyro: InertialSensor = InertialSensor(unit="rad/s")
     accel: InertialSensor = InertialSensor(unit="m/s^2")
     baro: Barometer = Barometer()
+    pitot: Pitot = Pitot()
 
 
 @dataclass(frozen=True)
@@ -343,7 +355,7 @@ def _sensors(path: Path, data: dict[str, Any]) -> Sensors:
     raw = data.get("sensors", {})
     if not isinstance(raw, dict):
         raise ScenarioError(f"{path.name}: [sensors] must be a table")
-    unknown = sorted(set(raw) - {"seed", "gyro", "accel", "baro"})
+    unknown = sorted(set(raw) - {"seed", "gyro", "accel", "baro", "pitot"})
     if unknown:
         raise ScenarioError(f"{path.name}: [sensors] unknown field '{unknown[0]}'")
     out: dict[str, Any] = {}
@@ -351,7 +363,8 @@ def _sensors(path: Path, data: dict[str, Any]) -> Sensors:
         out["seed"] = _convert(path, "sensors", "seed", int, raw["seed"])
     for name, cls, default_unit in (("gyro", InertialSensor, "rad/s"),
                                     ("accel", InertialSensor, "m/s^2"),
-                                    ("baro", Barometer, None)):
+                                    ("baro", Barometer, None),
+                                    ("pitot", Pitot, None)):
         if name in raw:
             sub = dict(raw[name]) if isinstance(raw[name], dict) else raw[name]
             if default_unit and isinstance(sub, dict):
@@ -451,6 +464,9 @@ def _validate(sc: Scenario) -> None:
     b = sc.sensors.baro
     _check(p, _whole(b.delay_s / imu_period), "[sensors.baro] delay_s",
            f"must be a whole number of IMU periods ({imu_period:g} s)")
+    pt = sc.sensors.pitot
+    _check(p, pt.noise_std_pa >= 0 and pt.resolution_pa >= 0, "[sensors.pitot]",
+           "noise_std_pa and resolution_pa must not be negative")
     sv = sc.servo
     _check(p, sv.model in ("ideal", "ST3215"), "[servo] model",
            f"must be 'ideal' or 'ST3215', got {sv.model!r}")

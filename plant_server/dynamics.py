@@ -213,6 +213,7 @@ class Plant:
             gyro=gyro,
             accel=self.sensors.accel.read(accel_body),
             baro_alt_m=self.sensors.baro.read(y[kn.Y_H]),
+            diff_pressure_pa=self.sensors.pitot.read(o[kn.O_QBAR], o[kn.O_MACH]),
         )
         if f.active and f.get("imu:drop"):
             return None

@@ -1,6 +1,6 @@
-"""The vehicle's sensors as the flight computer sees them: gyroscope, accelerometer and
-barometer, each with the mounting, unit, noise, bias, scale error, quantisation, range and
-delay of its scenario section, and the gyro faults of fault injection.
+"""The vehicle's sensors as the flight computer sees them: gyroscope, accelerometer,
+barometer and pitot probe, each with the mounting, unit, noise, bias, scale error,
+quantisation, range and delay of its scenario section, and the gyro faults of fault injection.
 
 All randomness comes from generators seeded by ``[sensors] seed``, one stream per sensor, so a
 flight is reproducible sample for sample and one sensor's settings never change another's noise.
@@ -15,7 +15,7 @@ from collections import deque
 
 import numpy as np
 
-from bridge.scenario import AXES, Barometer, InertialSensor, Scenario
+from bridge.scenario import AXES, Barometer, InertialSensor, Pitot, Scenario
 
 G0 = 9.80665
 UNIT_SCALE = {"rad/s": 1.0, "deg/s": 180.0 / math.pi, "m/s^2": 1.0, "g": 1.0 / G0}
@@ -118,11 +118,37 @@ class Baro:
         return self.history[0]  # delay_s old once the flight is that long
 
 
+def impact_pressure(qbar_pa: float, mach: float) -> float:
+    """What a pitot-static probe measures, subsonic: ``p ((1 + 0.2 M^2)^3.5 - 1)`` with the
+    static pressure ``p = qbar / (0.7 M^2)``; tends to qbar as M goes to 0."""
+    m2 = mach * mach
+    if m2 < 1e-6:
+        return qbar_pa * (1.0 + m2 / 4.0)
+    return qbar_pa / (0.7 * m2) * ((1.0 + 0.2 * m2) ** 3.5 - 1.0)
+
+
+class PitotProbe:
+    def __init__(self, m: Pitot, rng: np.random.Generator):
+        self.m = m
+        self.noise = Noise(rng)
+
+    def read(self, qbar_pa: float, mach: float) -> float:
+        m = self.m
+        v = impact_pressure(qbar_pa, mach) + m.bias_pa
+        if m.noise_std_pa:
+            v += self.noise.take() * m.noise_std_pa
+        if m.resolution_pa:
+            v = round(v / m.resolution_pa) * m.resolution_pa
+        return v
+
+
 class Sensors:
     def __init__(self, sc: Scenario):
+        # one stream per sensor; adding a sensor at the end leaves the others' noise as it was
         streams = [np.random.default_rng(s)
-                   for s in np.random.SeedSequence(sc.sensors.seed).spawn(3)]
+                   for s in np.random.SeedSequence(sc.sensors.seed).spawn(4)]
         period = 1.0 / sc.timing.imu_rate_hz
         self.gyro = Inertial(sc.sensors.gyro, streams[0], period)
         self.accel = Inertial(sc.sensors.accel, streams[1], period)
         self.baro = Baro(sc.sensors.baro, streams[2], period)
+        self.pitot = PitotProbe(sc.sensors.pitot, streams[3])

@@ -222,7 +222,11 @@ def imu_obj() -> dict[str, Any]:
     return json.loads(imu().encode())
 
 
-@pytest.mark.parametrize("field", ImuSample.__struct_fields__)
+REQUIRED = ImuSample.__struct_fields__[:len(ImuSample.__struct_fields__)
+                                        - len(ImuSample.__struct_defaults__)]
+
+
+@pytest.mark.parametrize("field", REQUIRED)
 def test_missing_field_raises_contract_error_naming_it(field):
     obj = imu_obj()
     del obj[field]

@@ -145,3 +145,22 @@ def test_plant_applies_the_servo_position_not_the_command(vanguard):
     pl.advance(math.radians(10), 3)
     assert pl.truth().fin_pos_rad < math.radians(2)
     assert pl.y[kn.Y_FIN] == pl.truth().fin_pos_rad
+
+
+def test_the_pitot_probe_reads_impact_pressure():
+    from plant_server.sensors import impact_pressure
+
+    assert impact_pressure(1000.0, 0.0) == 1000.0
+    assert impact_pressure(1000.0, 0.01) == pytest.approx(1000.0 * (1 + 0.01**2 / 4), rel=1e-6)
+    # Mach 0.6: q_c / qbar = ((1 + 0.2 M^2)^3.5 - 1) / (0.7 M^2) = 1.0932
+    assert impact_pressure(1000.0, 0.6) / 1000.0 == pytest.approx(1.0932, abs=1e-4)
+
+
+def test_a_flight_s_samples_carry_the_pitot_reading():
+    from bridge import scenario as scn
+    from plant_server.dynamics import Plant
+
+    plant = Plant(scn.load("vanguard"))
+    plant.advance(0.0, 3000)  # 3 s: near burnout, Mach about 0.55
+    truth, sample = plant.truth(), plant.imu_sample()
+    assert 1.05 < sample.diff_pressure_pa / truth.qbar_pa < 1.10
