@@ -58,6 +58,42 @@ def _run_parser(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
+def _design_schedule(args) -> int:
+    import json
+    import tempfile
+
+    from . import scenario as scn
+    from .fixed_runs import identify_points
+    from .schedule import (
+        design_schedule,
+        load_points,
+        points_from_identification,
+        table,
+        toml_lines,
+    )
+
+    try:
+        if args.points is not None:
+            points = load_points(args.points)
+        else:
+            with tempfile.TemporaryDirectory() as tmp:
+                found = identify_points(scn.load(args.scenario), Path(tmp))
+            points = points_from_identification({"points": [r.to_json() for r in found]})
+        rows = design_schedule(points, args.overshoot, args.settling, args.formulas)
+    except (scn.ScenarioError, ValueError, OSError) as exc:
+        print(f"arc-sitl: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        from dataclasses import asdict
+
+        print(json.dumps({"points": [asdict(r) for r in rows], "overshoot_pct": args.overshoot,
+                          "settling_s": args.settling}, indent=2))
+    else:
+        print(table(rows, args.overshoot, args.settling))
+        print("\n[controller] fields for a scenario:\n" + toml_lines(rows))
+    return 0
+
+
 def _identify_fixed(args) -> int:
     import json
 
@@ -161,6 +197,18 @@ def _main(argv: list[str] | None = None) -> int:
     dpi.add_argument("--overshoot", type=float, required=True, help="OS [%%]")
     dpi.add_argument("--settling", type=float, required=True, help="Ts, 2 %% band [s]")
     dpi.add_argument("--json", action="store_true")
+    dsc = dsub.add_parser("schedule", help="a PI gain schedule over dynamic pressure, one "
+                                           "design per identified fixed-condition point")
+    dsc.add_argument("--points", type=Path, default=None, metavar="FILE.json",
+                     help="the output of 'arc-sitl identify --fixed-points --json' (default: "
+                          "fly and identify the points now)")
+    dsc.add_argument("--scenario", default="vanguard", help="without --points: whose points")
+    dsc.add_argument("--overshoot", type=float, required=True, help="OS [%%] at every point")
+    dsc.add_argument("--settling", type=float, required=True, help="Ts [s] at every point")
+    dsc.add_argument("--formulas", action="store_true",
+                     help="the thesis's formulas as they are (default: gains that meet the "
+                          "overshoot with the closed-loop zero included)")
+    dsc.add_argument("--json", action="store_true")
     b = sub.add_parser("bench", help="measure the speed figures quoted in the README")
     b.add_argument("--runs", type=int, default=5, help="flights per configuration")
     b.add_argument("--json", action="store_true")
@@ -203,6 +251,8 @@ def _main(argv: list[str] | None = None) -> int:
         print(json.dumps(model.to_json(), indent=2) if args.json else
               f"{model.describe()}\nwrote {png}")
         return 0
+    if args.command == "design" and args.design_kind == "schedule":
+        return _design_schedule(args)
     if args.command == "design":
         import json
 

@@ -10,7 +10,14 @@ disturbance and the same seeded sensor noise for each), and reports per controll
 - ``saturated_fraction``: of control steps whose command was limited;
 - ``chatter``: the fin command's total variation per second of flight,
   ``sum |fin_k - fin_k-1| / T`` [deg/s]. A smooth loop moves its fins a few deg/s; one that
-  amplifies sensor noise, hundreds.
+  amplifies sensor noise, hundreds;
+- ``peak_abs_roll_rate_rad_s`` and ``rms_roll_rate_rad_s``: of the true roll rate's error
+  from the reference, over the whole flight;
+- ``settling_time_s``: the last time the roll rate was more than ``SETTLE_BAND_RAD_S`` from
+  the reference;
+- ``reverse_overshoot_pct``: the largest error of the opposite sign to the first excursion
+  (the first beyond the band), in percent of the largest error of the first excursion's sign.
+  Above 100 %, the loop overshoots the other way by more than it first let the roll go.
 """
 
 from __future__ import annotations
@@ -26,10 +33,14 @@ from .summary import read_log
 
 STUDIES: dict[str, tuple[str, ...]] = {
     "ksp": ("p-ksp", "pd-ksp", "pi-ksp", "pid-ksp", "pid-ksp-thesis"),
-    "vanguard": ("pi-vanguard", "pi-vanguard-slow", "pi-vanguard-strong"),
+    "vanguard": ("pi-vanguard", "pi-vanguard-slow", "pi-vanguard-strong",
+                 "pi-vanguard-scheduled", "pi-vanguard-slow-scheduled",
+                 "pi-vanguard-strong-scheduled"),
 }
 METRICS = ("final_abs_roll_rate_rad_s", "steady_state_error_rad_s", "peak_abs_fin_deg",
-           "rms_fin_deg", "saturated_fraction", "chatter")
+           "rms_fin_deg", "saturated_fraction", "chatter", "peak_abs_roll_rate_rad_s",
+           "rms_roll_rate_rad_s", "settling_time_s", "reverse_overshoot_pct")
+SETTLE_BAND_RAD_S = 0.05
 
 
 def metrics(mcap: Path) -> tuple[dict[str, float], dict[str, list[float]]]:
@@ -42,6 +53,12 @@ def metrics(mcap: Path) -> tuple[dict[str, float], dict[str, list[float]]]:
     ref = control[-1]["reference_rad_s"]
     fins = [math.degrees(r["output_rad"]) for r in control]
     duration = (control[-1]["t_ns"] - control[0]["t_ns"]) * 1e-9 or 1.0
+    err = [r["roll_rate_rad_s"] - ref for r in truth]
+    times = [r["t_ns"] * 1e-9 for r in truth]
+    outside = [t for t, e in zip(times, err, strict=True) if abs(e) > SETTLE_BAND_RAD_S]
+    first = next((e for e in err if abs(e) > SETTLE_BAND_RAD_S), 0.0)
+    same = max((e * math.copysign(1.0, first) for e in err), default=0.0)
+    other = max((-e * math.copysign(1.0, first) for e in err), default=0.0)
     figures = {
         "final_abs_roll_rate_rad_s": abs(truth[-1]["roll_rate_rad_s"]),
         "steady_state_error_rad_s": abs(sum(ref - r["roll_rate_rad_s"] for r in tail)
@@ -50,6 +67,10 @@ def metrics(mcap: Path) -> tuple[dict[str, float], dict[str, list[float]]]:
         "rms_fin_deg": math.sqrt(sum(f * f for f in fins) / len(fins)),
         "saturated_fraction": sum(r["saturated"] for r in control) / len(control),
         "chatter": sum(abs(b - a) for a, b in zip(fins, fins[1:], strict=False)) / duration,
+        "peak_abs_roll_rate_rad_s": max(abs(e) for e in err),
+        "rms_roll_rate_rad_s": math.sqrt(sum(e * e for e in err) / len(err)),
+        "settling_time_s": outside[-1] if outside else 0.0,
+        "reverse_overshoot_pct": 100.0 * other / same if first and same > 0 else 0.0,
     }
     series = {"t_s": [r["t_ns"] * 1e-9 for r in truth],
               "roll_rate_rad_s": [r["roll_rate_rad_s"] for r in truth],
@@ -100,9 +121,18 @@ def plot(series: dict[str, dict[str, list[float]]], png: Path, title: str) -> No
     plt.close(fig)
 
 
+SHORT = {"final_abs_roll_rate_rad_s": "final |p|", "steady_state_error_rad_s": "ss error",
+         "peak_abs_fin_deg": "peak fin", "rms_fin_deg": "rms fin", "saturated_fraction": "sat",
+         "chatter": "chatter", "peak_abs_roll_rate_rad_s": "peak |p|",
+         "rms_roll_rate_rad_s": "rms p", "settling_time_s": "settle s",
+         "reverse_overshoot_pct": "reverse %"}
+
+
 def table(results: dict[str, dict[str, float]]) -> str:
-    head = f"{'controller':20s}" + "".join(f"{m:>27s}" for m in METRICS)
+    """One row per controller; the columns are METRICS (units: rad/s, deg, deg/s, s, %)."""
+    width = max([len(n) for n in results] + [10]) + 1
+    head = f"{'controller':{width}s}" + "".join(f"{SHORT[m]:>10s}" for m in METRICS)
     rows = [head]
     for name, r in results.items():
-        rows.append(f"{name:20s}" + "".join(f"{r[m]:27.4g}" for m in METRICS))
+        rows.append(f"{name:{width}s}" + "".join(f"{r[m]:10.4g}" for m in METRICS))
     return "\n".join(rows)

@@ -225,6 +225,11 @@ class ControllerConfig:
     ki: float | None = None
     kd: float | None = None
     tf: float | None = None
+    # a gain schedule (all three lists, the same length, qbar increasing): Kp and Ki over the
+    # pitot's dynamic pressure, in place of the preset's gains or schedule
+    schedule_qbar_pa: list[float] = ()
+    schedule_kp: list[float] = ()
+    schedule_ki: list[float] = ()
 
 
 @dataclass(frozen=True)
@@ -464,6 +469,17 @@ def _validate(sc: Scenario) -> None:
     b = sc.sensors.baro
     _check(p, _whole(b.delay_s / imu_period), "[sensors.baro] delay_s",
            f"must be a whole number of IMU periods ({imu_period:g} s)")
+    ct = sc.controller
+    qs = list(ct.schedule_qbar_pa)
+    if qs or ct.schedule_kp or ct.schedule_ki:
+        _check(p, len(qs) >= 2 and len(ct.schedule_kp) == len(qs) == len(ct.schedule_ki),
+               "[controller] schedule_qbar_pa", "schedule_qbar_pa, schedule_kp and schedule_ki "
+               "must be given together, of the same length, two points or more")
+        _check(p, qs[0] > 0 and all(b > a for a, b in zip(qs, qs[1:], strict=False)),
+               "[controller] schedule_qbar_pa", "must be positive and increasing")
+        _check(p, all(g >= 0 for g in (*ct.schedule_kp, *ct.schedule_ki)),
+               "[controller] schedule_kp", "gains must not be negative (the sign is [controller] "
+               "sign)")
     pt = sc.sensors.pitot
     _check(p, pt.noise_std_pa >= 0 and pt.resolution_pa >= 0, "[sensors.pitot]",
            "noise_std_pa and resolution_pa must not be negative")

@@ -136,3 +136,40 @@ def retune(old: PidGains, new: PidGains, limits: PidLimits, state: PidState) -> 
     if not math.isfinite(i_new):
         return state
     return state._replace(integrator=i_new, derivative=d_new)
+
+
+class GainSchedule(NamedTuple):
+    """PI gains over dynamic pressure: at ``qbar_pa[i]`` the gains are ``kp[i]``, ``ki[i]``.
+
+    The roll plant's gain over its time constant grows with qbar (control moment) and falls
+    with the roll inertia, so a design that keeps the closed loop the same needs gains that go
+    as ``1 / qbar``: between points the gains are interpolated on log-log axes, exact for such
+    a power law (a straight line in qbar would be wrong by a factor of 2 between 194 Pa and
+    2,561 Pa). Beyond the ends they are held; a non-finite or non-positive qbar takes the
+    lowest point's gains."""
+
+    qbar_pa: tuple[float, ...]  # increasing, positive
+    kp: tuple[float, ...]
+    ki: tuple[float, ...]
+
+
+def scheduled_gains(schedule: GainSchedule, qbar_pa: float) -> tuple[float, float]:
+    """(Kp, Ki) at a dynamic pressure."""
+    qs = schedule.qbar_pa
+    if not (qbar_pa > qs[0]):  # also NaN
+        return schedule.kp[0], schedule.ki[0]
+    n = len(qs)
+    if qbar_pa >= qs[n - 1]:
+        return schedule.kp[n - 1], schedule.ki[n - 1]
+    i = 0
+    while qs[i + 1] < qbar_pa:
+        i += 1
+    f = math.log(qbar_pa / qs[i]) / math.log(qs[i + 1] / qs[i])
+    return _log_lerp(schedule.kp[i], schedule.kp[i + 1], f), \
+        _log_lerp(schedule.ki[i], schedule.ki[i + 1], f)
+
+
+def _log_lerp(a: float, b: float, f: float) -> float:
+    if a > 0.0 and b > 0.0:
+        return a * (b / a) ** f
+    return a + (b - a) * f  # a zero gain: no logarithm, a straight line

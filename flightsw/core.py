@@ -15,7 +15,15 @@ from bridge.contract import ControlInfo, ImuSample, float32
 from bridge.scenario import Scenario
 
 from . import presets
-from .controller import PidGains, PidLimits, PidState, pid_step
+from .controller import (
+    GainSchedule,
+    PidGains,
+    PidLimits,
+    PidState,
+    pid_step,
+    retune,
+    scheduled_gains,
+)
 
 DT_BAND = (0.5, 2.0)  # dt from timestamps is clamped to this band around the nominal period
 
@@ -38,6 +46,7 @@ class LoopConfig(NamedTuple):
     max_valid_rate_rad_s: float  # failsafe on a reading beyond this (a saturated gyro)
     output_rate_rad_s: float  # fin command slew limit, rad/s; 0: none
     fixed_fin_rad: float | None = None  # open loop: this deflection, whatever the gyro says
+    schedule: GainSchedule | None = None  # Kp, Ki over the pitot's dynamic pressure
 
 
 class LoopState(NamedTuple):
@@ -48,6 +57,7 @@ class LoopState(NamedTuple):
     stale_periods: int = 0  # control periods in a row without a new sample
     failsafe: str = ""  # why the fins are held neutral; "" in normal control
     fin_rad: float = 0.0  # last command sent
+    gains: PidGains | None = None  # the gains in force when scheduled (None: cfg.gains)
 
 
 def make_config(sc: Scenario, controller: str | None = None,
@@ -83,7 +93,18 @@ def make_config(sc: Scenario, controller: str | None = None,
         output_rate_rad_s=math.radians(sc.controller.output_rate_limit_deg_s),
         fixed_fin_rad=None if fin_deg is None else
         max(-limit_rad, min(limit_rad, math.radians(fin_deg))),
+        schedule=_schedule(sc, name, preset.schedule),
     )
+
+
+def _schedule(sc: Scenario, name: str, preset: GainSchedule | None) -> GainSchedule | None:
+    """The scenario's [controller] schedule if it gives one, else the preset's."""
+    c = sc.controller
+    if not c.schedule_qbar_pa:
+        return preset
+    if name == presets.OPEN_LOOP:
+        raise ValueError("a gain schedule needs a controller, not open-loop")
+    return GainSchedule(tuple(c.schedule_qbar_pa), tuple(c.schedule_kp), tuple(c.schedule_ki))
 
 
 def _gains(sc: Scenario, preset: PidGains) -> PidGains:
@@ -147,13 +168,20 @@ def control_step(cfg: LoopConfig, state: LoopState, sample: ImuSample | None,
         status = "FAILSAFE cleared: control resumed"
         state = state._replace(pid=state.pid._replace(started=False), last_t_ns=-1,
                                failsafe="")
+    gains = state.gains or cfg.gains
+    if cfg.schedule is not None:
+        kp, ki = scheduled_gains(cfg.schedule, sample.diff_pressure_pa)
+        new = gains._replace(kp=kp, ki=ki)
+        if new != gains:  # bumpless: the integrator takes up the change of the P term
+            state = state._replace(pid=retune(gains, new, cfg.limits, state.pid))
+            gains = new
     nominal = cfg.nominal_dt_s
     if state.last_t_ns < 0:
         dt = nominal
     else:
         dt = (sample.t_ns - state.last_t_ns) * 1e-9
         dt = min(max(dt, DT_BAND[0] * nominal), DT_BAND[1] * nominal)
-    pid, info = pid_step(cfg.gains, cfg.limits, state.pid, cfg.reference_rad_s, measurement, dt)
+    pid, info = pid_step(gains, cfg.limits, state.pid, cfg.reference_rad_s, measurement, dt)
     if cfg.fixed_fin_rad is not None:
         fin = cfg.fixed_fin_rad
     else:
@@ -162,7 +190,8 @@ def control_step(cfg: LoopConfig, state: LoopState, sample: ImuSample | None,
             step = cfg.output_rate_rad_s * dt
             fin = min(max(fin, state.fin_rad - step), state.fin_rad + step)
     fin = float32(fin)
-    new_state = LoopState(pid, sample.t_ns, state.steps + 1, state.invalid_samples, 0, "", fin)
+    new_state = LoopState(pid, sample.t_ns, state.steps + 1, state.invalid_samples, 0, "", fin,
+                          None if cfg.schedule is None else gains)
     return new_state, fin, _info(cfg, state, t, sample.seq, measurement, info, fin), status
 
 

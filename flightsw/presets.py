@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from .controller import PidGains
+from .controller import GainSchedule, PidGains
 
 KSP_UNIT_RAD = math.radians(10.0)
 OPEN_LOOP = "open-loop"
@@ -19,6 +19,7 @@ class Preset(NamedTuple):
     gains: PidGains
     output_scale_rad: float  # fin deflection [rad] per controller output unit
     note: str
+    schedule: GainSchedule | None = None  # Kp and Ki over dynamic pressure instead of fixed
 
 
 PRESETS: dict[str, Preset] = {
@@ -36,6 +37,28 @@ PRESETS: dict[str, Preset] = {
                                "Vanguard PI, Ts = 2 s, 5 % OS: underpowered"),
     "pi-vanguard-strong": Preset(PidGains(kp=1.576, ki=1.714), 1.0,
                                  "Vanguard PI, Ts = 2.2 s, 15 % OS: integral too strong"),
+    # The same three requests designed again at each of the six fixed-condition points the
+    # plant identifies (``arc-sitl identify --fixed-points``, then ``arc-sitl design schedule
+    # --overshoot OS --settling TS``; gains that meet the overshoot with the closed-loop
+    # zero included), scheduled over the pitot's dynamic pressure.
+    "pi-vanguard-scheduled": Preset(
+        PidGains(kp=0.756552, ki=0.508292), 1.0,
+        "Vanguard PI scheduled over qbar, 7 % OS, Ts = 1.2 s at every point",
+        GainSchedule((194.0, 2561.0, 2983.0, 5319.0, 14517.0, 23372.0),
+                     (0.756552, 0.0574581, 0.0559409, 0.027709, 0.0101096, 0.00628597),
+                     (0.508292, 0.0387887, 0.0377714, 0.0187617, 0.00689141, 0.0043055))),
+    "pi-vanguard-slow-scheduled": Preset(
+        PidGains(kp=0.453892, ki=0.120448), 1.0,
+        "Vanguard PI scheduled over qbar, 5 % OS, Ts = 2 s at every point",
+        GainSchedule((194.0, 2561.0, 2983.0, 5319.0, 14517.0, 23372.0),
+                     (0.453892, 0.0344638, 0.0335535, 0.0166176, 0.00606093, 0.00376769),
+                     (0.120448, 0.00924854, 0.00900812, 0.00449053, 0.00166349, 0.00104549))),
+    "pi-vanguard-strong-scheduled": Preset(
+        PidGains(kp=0.41262, ki=0.439451), 1.0,
+        "Vanguard PI scheduled over qbar, 15 % OS, Ts = 2.2 s at every point",
+        GainSchedule((194.0, 2561.0, 2983.0, 5319.0, 14517.0, 23372.0),
+                     (0.41262, 0.0313282, 0.0305007, 0.0151052, 0.00550883, 0.00342428),
+                     (0.439451, 0.0334997, 0.0326198, 0.0161928, 0.00593896, 0.00370654))),
     OPEN_LOOP: Preset(PidGains(kp=0.0), 1.0,
                       "no control: fins held at neutral, or at --fin-deg"),
 }

@@ -72,10 +72,30 @@ def test_compare_command_prints_one_object_keyed_by_preset(tmp_path):
     assert list(r) == list(STUDIES["vanguard"])
     for v in r.values():
         assert set(v) == set(METRICS)
-    # On a plant that matches the thesis's table 4.2, every one of its Vanguard PI designs
-    # limit-cycles at high dynamic pressure in a 100 Hz loop (README, controller study).
-    assert all(v["saturated_fraction"] > 0.3 for v in r.values())
+    fixed = [r[n] for n in ("pi-vanguard", "pi-vanguard-slow", "pi-vanguard-strong")]
+    chosen, slow, strong = (r[n] for n in ("pi-vanguard-scheduled",
+                                           "pi-vanguard-slow-scheduled",
+                                           "pi-vanguard-strong-scheduled"))
+    # On a plant that matches the thesis's table 4.2, every one of its fixed-gain Vanguard PI
+    # designs limit-cycles between the fin stops at high dynamic pressure (README, controller
+    # study); all settle once qbar falls.
+    assert all(v["saturated_fraction"] > 0.3 for v in fixed)
+    assert all(v["peak_abs_roll_rate_rad_s"] > 2.0 for v in fixed)
     assert all(v["final_abs_roll_rate_rad_s"] < 0.01 for v in r.values())
+    # The same three requests, scheduled over qbar, never saturate, and the thesis's findings
+    # show: the chosen design is the calmest and settles by about 10 s ...
+    for v in (chosen, slow, strong):
+        assert v["saturated_fraction"] == 0.0
+    assert chosen["rms_roll_rate_rad_s"] < fixed[0]["rms_roll_rate_rad_s"] / 5
+    assert chosen["settling_time_s"] < 12.0
+    assert chosen["rms_roll_rate_rad_s"] < 0.7 * min(slow["rms_roll_rate_rad_s"],
+                                                     strong["rms_roll_rate_rad_s"])
+    # ... the slow one is underpowered: the disturbance takes the roll rate twice as far ...
+    assert slow["peak_abs_roll_rate_rad_s"] > 1.5 * chosen["peak_abs_roll_rate_rad_s"]
+    assert slow["reverse_overshoot_pct"] < 100.0
+    # ... and the strong integral overshoots the other way, by more than the first excursion
+    assert strong["reverse_overshoot_pct"] > 140.0
+    assert strong["reverse_overshoot_pct"] > chosen["reverse_overshoot_pct"] + 25.0
 
 
 def test_unknown_study_is_named():
