@@ -123,11 +123,43 @@ def _main(argv: list[str] | None = None) -> int:
     idp.add_argument("--json", action="store_true")
     dp = sub.add_parser("design", help="controller design for an identified plant")
     dsub = dp.add_subparsers(dest="design_kind", required=True)
-    dpi = dsub.add_parser("pi", help="the thesis's analytical PI design for A / (tau s + 1)")
-    dpi.add_argument("--gain", type=float, required=True, help="A")
-    dpi.add_argument("--tau", type=float, required=True, help="tau [s]")
+    dpi = dsub.add_parser("pi", help="the thesis's analytical PI design for A / (tau s + 1)",
+                          description="The thesis's PI design on A / (tau s + 1), given or "
+                                      "identified from a log; --fly flies it as a reference "
+                                      "step in SITL and measures it.")
+    plant = dpi.add_mutually_exclusive_group(required=True)
+    plant.add_argument("--gain", type=float, help="A: roll rate [rad/s] per --unit-deg of fin")
+    plant.add_argument("--from-log", type=Path, metavar="LOG.mcap",
+                       help="identify A and tau from this flight (as arc-sitl identify)")
+    dpi.add_argument("--tau", type=float, help="tau [s] (with --gain)")
     dpi.add_argument("--overshoot", type=float, required=True, help="OS [%%]")
     dpi.add_argument("--settling", type=float, required=True, help="Ts, 2 %% band [s]")
+    dpi.add_argument("--unit-deg", type=float, default=None, metavar="D",
+                     help="A is per D deg of fin (default: the unit the scenario's controller "
+                          "preset commands, 10 deg for ksp, 1 rad for vanguard)")
+    form = dpi.add_mutually_exclusive_group()
+    form.add_argument("--lag", action="store_true", help="with --from-log: fit a lag too")
+    form.add_argument("--delay", action="store_true", help="with --from-log: fit a dead time")
+    dpi.add_argument("--no-offset", dest="offset", action="store_false",
+                     help="with --from-log: take the disturbance as zero (a fin held at one "
+                          "deflection from the start)")
+    dpi.add_argument("--fly", action="store_true",
+                     help="fly the designed gains as a roll-rate reference step in a lockstep "
+                          "SITL run and measure overshoot and settling")
+    dpi.add_argument("--scenario", default=None, metavar="NAME|FILE",
+                     help="with --fly: the scenario to fly (default: the log's)")
+    dpi.add_argument("--meeting", action="store_true",
+                     help="with --fly: fly the gains that meet the request when the formulas' "
+                          "miss it")
+    dpi.add_argument("--step", type=float, default=None, metavar="RAD_S",
+                     help="with --fly: the reference step (default: sized so the fins reach "
+                          "half their limit)")
+    dpi.add_argument("--in-process", action="store_true",
+                     help="with --fly: one process, no Zenoh")
+    dpi.add_argument("--out", type=Path, default=None, metavar="DIR",
+                     help="with --fly: output folder (default: a new folder under runs/)")
+    dpi.add_argument("--no-plot", dest="plot", action="store_false",
+                     help="with --fly: skip flight.png")
     dpi.add_argument("--json", action="store_true")
     b = sub.add_parser("bench", help="measure the speed figures quoted in the README")
     b.add_argument("--runs", type=int, default=5, help="flights per configuration")
@@ -169,24 +201,38 @@ def _main(argv: list[str] | None = None) -> int:
     if args.command == "design":
         import json
 
-        from .design import evaluate, format_design, meeting
+        from .verify import design_pi, format_run
 
+        def usage(msg: str) -> int:
+            dpi.print_usage(sys.stderr)
+            print(f"arc-sitl design pi: error: {msg}", file=sys.stderr)
+            return 2
+
+        if args.gain is not None and args.tau is None:
+            return usage("--gain needs --tau")
+        if args.from_log is not None and args.tau is not None:
+            return usage("--tau goes with --gain; with --from-log the log gives tau")
+        if args.from_log is None and (args.lag or args.delay or not args.offset):
+            return usage("--lag, --delay and --no-offset go with --from-log")
+        if not args.fly:
+            given = [f for f, v in (("--scenario", args.scenario), ("--meeting", args.meeting),
+                                    ("--step", args.step), ("--in-process", args.in_process),
+                                    ("--out", args.out)) if v]
+            if given:
+                return usage(f"{', '.join(given)} go with --fly")
+        elif args.from_log is None and args.scenario is None:
+            return usage("--fly with --gain/--tau needs --scenario (the plant to fly on)")
+        if args.step is not None and not args.step > 0:
+            return usage(f"--step must be positive, got {args.step}")
         try:
-            d = evaluate(args.gain, args.tau, args.overshoot, args.settling)
-            alt = None if d.meets() else meeting(args.gain, args.tau, args.overshoot,
-                                                 args.settling)
-        except ValueError as exc:
+            r = design_pi(args.gain, args.tau, args.overshoot, args.settling, args.unit_deg,
+                          args.from_log, "lag" if args.lag else "delay" if args.delay else
+                          "first", args.offset, args.scenario, args.fly, args.meeting,
+                          args.step, args.out, args.in_process, args.plot)
+        except (LaunchError, LogError, ValueError, OSError) as exc:
             print(f"arc-sitl: {exc}", file=sys.stderr)
             return 2
-        if args.json:
-            out = d.to_json()
-            out["meets_request"] = d.meets()
-            out["meeting_gains"] = None if alt is None else {
-                "kp": alt.kp, "ki": alt.ki, "achieved_overshoot_pct": alt.achieved_overshoot_pct,
-                "achieved_settling_s": alt.achieved_settling_s}
-            print(json.dumps(out, indent=2))
-        else:
-            print(format_design(d, alt))
+        print(json.dumps(r.to_json(), indent=2) if args.json else format_run(r))
         return 0
     if args.command == "info":
         import json

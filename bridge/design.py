@@ -83,7 +83,8 @@ def evaluate(gain: float, tau_s: float, overshoot_pct: float, settling_s: float,
     ki = ki0 if ki is None else ki
     open_loop, closed = loops(gain, tau_s, kp, ki)
     gm, pm, _w_phase, w_gain = control.margin(open_loop)  # w_gain: where |L| = 1
-    t_end = max(10 * settling_s, 10.0 / max(abs(p.real) for p in closed.poles()))
+    slowest = min(abs(p.real) for p in closed.poles())  # the response must have settled
+    t_end = max(10 * settling_s, 10.0 / slowest)
     t = np.linspace(0.0, t_end, 20001)
     info = control.step_info(closed, T=t, SettlingTimeThreshold=0.02)
     return PiDesign(
@@ -108,7 +109,7 @@ def meeting(gain: float, tau_s: float, overshoot_pct: float, settling_s: float) 
     def miss(ki: float) -> float:
         return evaluate(gain, tau_s, overshoot_pct, settling_s, kp, ki).achieved_overshoot_pct \
             - overshoot_pct
-    lo = ki_formula * 1e-4
+    lo = ki_formula * 1e-2
     if miss(lo) > 0:
         raise ValueError("no PI with this Kp reaches so little overshoot")
     ki = brentq(miss, lo, ki_formula, xtol=1e-9 * ki_formula)
