@@ -499,8 +499,9 @@ def format_run(run: DesignRun) -> str:
            else "never saturated")
     lines += [
         f"flown       the {which} gains as Kp = {f.kp:.4f}, Ki = {f.ki:.4f} per "
-        f"{f.output_unit_deg:g} deg of fin; reference step {f.reference_rad_s:g} rad/s from "
-        f"rest, no disturbance, noise or faults, {f.duration_s:.1f} s ({f.end_reason})",
+        f"{f.output_unit_deg:g} deg of fin",
+        f"step        {f.reference_rad_s:g} rad/s reference from rest; no disturbance, noise "
+        f"or faults; {f.duration_s:.1f} s ({f.end_reason})",
         f"fins        peak {f.peak_fin_deg:.2f} deg of +-{f.fin_limit_deg:g}, {sat}",
         f"{'':12s}{'design model':>16s}{'scenario plant':>16s}{'flown':>16s}",
     ]
