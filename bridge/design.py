@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass
 
 import control
 import numpy as np
+from scipy import signal
 from scipy.optimize import brentq
 
 
@@ -100,6 +101,26 @@ def evaluate(gain: float, tau_s: float, overshoot_pct: float, settling_s: float,
     )
 
 
+def _overshoot_pct(gain: float, tau_s: float, kp: float, ki: float, settling_s: float) -> float:
+    """The closed loop's step overshoot on ``evaluate``'s time grid, from the response's
+    closed form ``y = 1 + sum N(p)/(p D'(p)) exp(p t)`` over the two poles: the same figure
+    as python-control's step_info at a thousandth of its cost, for the root search."""
+    num = np.array([gain * kp, gain * ki])
+    den = np.array([tau_s, 1.0 + gain * kp, gain * ki])
+    poles = np.roots(den)
+    slowest = min(abs(r.real) for r in poles)
+    t = np.linspace(0.0, max(10 * settling_s, 10.0 / slowest), 20001)
+    if abs(poles[0] - poles[1]) < 1e-9 * abs(poles[0]):  # a double pole: no closed form here
+        _, y = signal.step((num, den), T=t)
+    else:
+        dden = np.polyder(den)
+        y = np.ones_like(t, dtype=complex)
+        for p in poles:
+            y += np.polyval(num, p) / (p * np.polyval(dden, p)) * np.exp(p * t)
+        y = y.real
+    return max(0.0, (float(np.max(y)) - 1.0) * 100.0)  # a PI loop settles at 1
+
+
 def meeting(gain: float, tau_s: float, overshoot_pct: float, settling_s: float) -> PiDesign:
     """Gains whose closed loop, zero included, achieves the requested overshoot: Kp as the
     formulas give it (it sets the speed), Ki lowered until the overshoot is the one asked for.
@@ -107,8 +128,7 @@ def meeting(gain: float, tau_s: float, overshoot_pct: float, settling_s: float) 
     kp, ki_formula, _, _ = gains(gain, tau_s, overshoot_pct, settling_s)
 
     def miss(ki: float) -> float:
-        return evaluate(gain, tau_s, overshoot_pct, settling_s, kp, ki).achieved_overshoot_pct \
-            - overshoot_pct
+        return _overshoot_pct(gain, tau_s, kp, ki, settling_s) - overshoot_pct
     lo = ki_formula * 1e-2
     if miss(lo) > 0:
         raise ValueError("no PI with this Kp reaches so little overshoot")

@@ -11,3 +11,19 @@ from sitl_helpers import free_port_pair
 def port() -> int:
     """A base port P with P and P+1 free, so no two tests share a Zenoh endpoint."""
     return free_port_pair()
+
+
+@pytest.fixture(scope="session")
+def fixed_points(tmp_path_factory):
+    """``arc-sitl identify --fixed-points --json``, run once: (its output, the file it is in).
+    The six runs take several seconds; the identification and the schedule tests share them."""
+    import json
+
+    from sitl_helpers import arc_sitl
+
+    out = tmp_path_factory.mktemp("fixed-points")
+    r = arc_sitl("identify", "--fixed-points", "--out-dir", str(out), "--json")
+    assert r.returncode == 0, r.stderr
+    path = out / "points.json"
+    path.write_text(r.stdout)
+    return json.loads(r.stdout), path

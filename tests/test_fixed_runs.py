@@ -14,31 +14,32 @@ from plant_server.dynamics import Plant
 from sitl_helpers import arc_sitl, scenario_copy
 
 
-@pytest.fixture(scope="module")
-def points(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fixed")
-    return identify_points(scn.load("vanguard"), out)
+@pytest.fixture
+def points(fixed_points):
+    return fixed_points[0]["points"]
 
 
 def test_each_point_identifies_as_the_thesis_table_4_2(points):
-    assert len(points) == 6
+    assert [(p["mass_kg"], p["speed_m_s"], p["qbar_pa"]) for p in points] == list(TABLE_4_1)
     for r, (a_thesis, tau_thesis) in zip(points, TABLE_4_2, strict=True):
-        m = r.model
-        assert m.fit_r2 > 0.9999
-        assert m.unit_deg == 5.0
+        m = r["model"]
+        assert m["fit_r2"] > 0.9999
+        assert m["unit_deg"] == 5.0
         # the run recovers the scenario's own roll model ...
-        assert m.gain == pytest.approx(r.predicted_gain, rel=0.01)
-        assert m.tau_s == pytest.approx(r.predicted_tau_s, rel=0.01)
+        assert m["gain"] == pytest.approx(r["predicted_gain"], rel=0.01)
+        assert m["tau_s"] == pytest.approx(r["predicted_tau_s"], rel=0.01)
         # ... which is the thesis's table (the sign is the fins' sense, which it leaves out)
-        assert m.gain < 0
-        assert abs(m.gain) == pytest.approx(a_thesis, rel=0.015)
-        assert m.tau_s == pytest.approx(tau_thesis, rel=0.015)
+        assert m["gain"] < 0
+        assert abs(m["gain"]) == pytest.approx(a_thesis, rel=0.015)
+        assert m["tau_s"] == pytest.approx(tau_thesis, rel=0.015)
+        assert r["thesis_gain"] == a_thesis
 
 
-def test_the_average_time_constant_is_the_thesis_s_but_not_its_gain(points):
-    gain, tau = average(points)
-    assert tau == pytest.approx(368.2, rel=0.01)
-    assert abs(gain) / 811.5 > 5.0  # the thesis's averaged gain is far below its own table
+def test_the_average_time_constant_is_the_thesis_s_but_not_its_gain(fixed_points):
+    avg = fixed_points[0]["average"]
+    assert avg["tau_s"] == pytest.approx(368.2, rel=0.01)
+    assert abs(avg["gain"]) / 811.5 > 5.0  # the thesis's averaged gain is far below its table
+    assert len(list(fixed_points[1].parent.glob("*.mcap"))) == 6
 
 
 def test_a_fixed_condition_holds_speed_height_and_qbar():
@@ -52,20 +53,17 @@ def test_a_fixed_condition_holds_speed_height_and_qbar():
 
 
 def test_a_point_log_reads_like_any_other(points):
-    r = arc_sitl("identify", str(points[1].log), "--unit-deg", "5", "--no-offset", "--json")
+    r = arc_sitl("identify", points[1]["log"], "--unit-deg", "5", "--no-offset", "--json")
     assert r.returncode == 0, r.stderr
     model = json.loads(r.stdout)
-    assert model["gain"] == pytest.approx(points[1].predicted_gain, rel=0.01)
-    assert model["tau_s"] == pytest.approx(points[1].predicted_tau_s, rel=0.01)
+    assert model["gain"] == pytest.approx(points[1]["predicted_gain"], rel=0.01)
+    assert model["tau_s"] == pytest.approx(points[1]["predicted_tau_s"], rel=0.01)
 
 
-def test_the_command_prints_the_table(tmp_path):
-    r = arc_sitl("identify", "--fixed-points", "--out-dir", str(tmp_path), "--json")
-    assert r.returncode == 0, r.stderr
-    out = json.loads(r.stdout)
-    assert [p["qbar_pa"] for p in out["points"]] == [q for _, _, q in TABLE_4_1]
-    assert out["average"]["tau_s"] == pytest.approx(368.2, rel=0.01)
-    assert len(list(tmp_path.glob("*.mcap"))) == 6
+def test_one_point_in_process_is_the_command_s(points, tmp_path):
+    r = identify_points(scn.load("vanguard"), tmp_path, points=[TABLE_4_1[1]])[0]
+    assert r.model.gain == pytest.approx(points[1]["model"]["gain"], rel=1e-9)
+    assert average([r]) == (r.model.gain, r.model.tau_s)
 
 
 def test_bad_fixed_conditions_name_the_field(tmp_path):

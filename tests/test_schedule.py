@@ -84,14 +84,9 @@ def test_a_bad_schedule_names_the_field(tmp_path, fields, match):
         scn.load(str(path))
 
 
-@pytest.fixture(scope="module")
-def identified(tmp_path_factory):
-    out = tmp_path_factory.mktemp("points")
-    r = arc_sitl("identify", "--fixed-points", "--out-dir", str(out), "--json")
-    assert r.returncode == 0, r.stderr
-    path = out / "points.json"
-    path.write_text(r.stdout)
-    return path
+@pytest.fixture
+def identified(fixed_points):
+    return fixed_points[1]
 
 
 @pytest.mark.parametrize(("preset", "overshoot", "settling"), [
