@@ -9,12 +9,39 @@ The flight software's fin command is the pair PX4 and ArduPilot use for outputs:
   1500 us at neutral and 1500 +- 500 us at the deflection limit.
 
 plus ``HEARTBEAT`` at 1 Hz with ``MAV_TYPE_ROCKET``.
+
+Inbound bytes from outside (a ground station over UDP, a flight computer on a serial line) go
+through ``Ingress``: it finds frames itself and hands only whole, CRC-checked (and, with signing
+configured, authenticated) frames of accepted types and sources to pymavlink for decoding.
+pymavlink's own parser (``parse_buffer``, even with ``robust_parsing``) takes a frame's length
+byte on trust: a corrupted length or a frame cut short makes it swallow the valid frames that
+follow, and it returns frames of unknown message ids without checking their CRC. The scanner
+here never consumes a valid frame as part of a bad one:
+
+- bytes that cannot start a frame (not STX 0xFD/0xFE, or 0xFD with incompatibility flags other
+  than "signed") are garbage, counted in bytes and in runs;
+- a candidate frame is taken whole when its CRC (with the message's CRC_EXTRA) is right;
+- otherwise the bytes it claims are searched for the start of a valid frame: if one starts
+  inside, the candidate was cut short (``truncated``) and ends there; if none does, it is
+  dropped whole as ``bad_crc`` (or ``unknown_msgid`` when its id is not in the dialect, whose
+  CRC cannot be checked);
+- a candidate still incomplete when the stream ends (``end()``, or every datagram with
+  ``datagrams=True``) is ``truncated``.
+
+A bad candidate's bytes may thus need up to one more maximum frame (280 bytes) before the
+decision; the result does not depend on how the bytes were split into reads.
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+import struct
+from collections.abc import Iterable
+from dataclasses import dataclass, field, fields
+
+import fastcrc
+
+from bridge.mavlink_signing import Signing, signature_fields, signature_ok, timestamp_now
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
@@ -25,6 +52,19 @@ N_ACTUATORS = 32  # ACTUATOR_OUTPUT_STATUS.actuator length
 PWM_NEUTRAL_US = 1500
 PWM_SPAN_US = 500
 
+STX_V2 = mavlink2.PROTOCOL_MARKER_V2  # 0xFD
+STX_V1 = mavlink2.PROTOCOL_MARKER_V1  # 0xFE
+IFLAG_SIGNED = mavlink2.MAVLINK_IFLAG_SIGNED
+HEADER_V2 = 10  # with STX
+HEADER_V1 = 6
+SIG_LEN = mavlink2.MAVLINK_SIGNATURE_BLOCK_LEN  # 13
+MAX_FRAME = HEADER_V2 + 255 + 2 + SIG_LEN  # 280
+
+_CRC_EXTRA: dict[int, int] = {mid: cls.crc_extra for mid, cls in mavlink2.mavlink_map.items()}
+_TYPE_IDS: dict[str, int] = {cls.msgname: mid for mid, cls in mavlink2.mavlink_map.items()}
+_TYPE_NAMES: dict[int, str] = {mid: name for name, mid in _TYPE_IDS.items()}
+_crc16 = fastcrc.crc16.mcrf4xx
+
 
 def pwm_us(fin_rad: float, max_rad: float) -> int:
     x = max(-1.0, min(1.0, fin_rad / max_rad))
@@ -32,11 +72,25 @@ def pwm_us(fin_rad: float, max_rad: float) -> int:
 
 
 class Encoder:
-    """Encodes the flight software's messages; keeps the MAVLink sequence counter."""
+    """Encodes the flight software's messages; keeps the MAVLink sequence counter.
 
-    def __init__(self, system_id: int = SYSTEM_ID, component_id: int = COMPONENT_ID):
+    With ``signing_key`` every frame is signed on ``link_id`` with a timestamp from ``clock``
+    (10 us units since 2015-01-01), strictly increasing from frame to frame even if the clock
+    stands still or steps back."""
+
+    def __init__(self, system_id: int = SYSTEM_ID, component_id: int = COMPONENT_ID,
+                 signing_key: bytes | None = None, link_id: int = 0, clock=timestamp_now):
         self.mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._pad = [0.0] * N_ACTUATORS
+        self._clock = clock
+        if signing_key is not None:
+            if len(signing_key) != 32:
+                raise ValueError("signing key must be 32 bytes")
+            sg = self.mav.signing
+            sg.secret_key = bytes(signing_key)
+            sg.link_id = link_id
+            sg.sign_outgoing = True
+            sg.timestamp = clock()
 
     def fin_command(self, time_usec: int, fins_rad: list[float], max_rad: float) -> bytes:
         n = len(fins_rad)
@@ -51,9 +105,16 @@ class Encoder:
         # pack() stamps the current sequence number; MAVLink.send() would advance it, but we
         # hand the bytes to Zenoh ourselves, so advance it here.
         mav = self.mav
+        sg = mav.signing
+        if sg.sign_outgoing:  # pack() signs with this timestamp and then adds one
+            sg.timestamp = max(sg.timestamp, self._clock())
         frame = msg.pack(mav)
         mav.seq = (mav.seq + 1) % 256
         return frame
+
+    def encode(self, msg) -> bytes:
+        """Any pymavlink message (``enc.mav.param_set_encode(...)``) as one frame."""
+        return self._pack(msg)
 
     def statustext(self, text: str, severity: int = mavlink2.MAV_SEVERITY_CRITICAL) -> bytes:
         """STATUSTEXT, the text cut to the field's 50 characters."""
@@ -70,59 +131,387 @@ class Encoder:
         ))
 
 
+def pack_frame(msgid: int, payload: bytes, *, seq: int = 0, system_id: int = SYSTEM_ID,
+               component_id: int = COMPONENT_ID, crc_extra: int | None = None,
+               signing_key: bytes | None = None, link_id: int = 0, timestamp: int = 0) -> bytes:
+    """One MAVLink 2 frame from raw parts, without pymavlink: for test peers and fuzzing,
+    including frames pymavlink would refuse to make (unknown ids: give ``crc_extra``)."""
+    from bridge.mavlink_signing import sign
+
+    if crc_extra is None:
+        crc_extra = _CRC_EXTRA[msgid]
+    flags = IFLAG_SIGNED if signing_key is not None else 0
+    hdr = struct.pack("<BBBBBBBHB", STX_V2, len(payload), flags, 0, seq & 0xFF, system_id,
+                      component_id, msgid & 0xFFFF, msgid >> 16)
+    body = hdr + bytes(payload)
+    frame = body + struct.pack("<H", _crc16(bytes((crc_extra,)), _crc16(body[1:])))
+    if signing_key is not None:
+        frame = sign(signing_key, frame, link_id, timestamp)
+    return frame
+
+
+# --- the frame scanner -------------------------------------------------------------------------
+
+_VALID, _BAD_CRC, _UNKNOWN, _INCOMPLETE, _NOT_A_FRAME = range(5)
+
+
+def _candidate(buf: bytearray, i: int, end: int) -> tuple[int, int]:
+    """(status, claimed length) of the frame that would start at ``buf[i]`` (an STX)."""
+    avail = end - i
+    if buf[i] == STX_V2:
+        if avail < 3:
+            return _INCOMPLETE, 0
+        flags = buf[i + 2]
+        if flags & ~IFLAG_SIGNED:
+            return _NOT_A_FRAME, 0  # a flag we cannot handle: the spec says drop; no length
+        plen = buf[i + 1]
+        body = HEADER_V2 + plen
+        n = body + 2 + (SIG_LEN if flags else 0)
+        if avail < n:
+            return _INCOMPLETE, n
+        msgid = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
+    else:  # MAVLink 1
+        if avail < 2:
+            return _INCOMPLETE, 0
+        plen = buf[i + 1]
+        body = HEADER_V1 + plen
+        n = body + 2
+        if avail < n:
+            return _INCOMPLETE, n
+        msgid = buf[i + 5]
+    extra = _CRC_EXTRA.get(msgid)
+    if extra is None:
+        return _UNKNOWN, n
+    crc = _crc16(bytes((extra,)), _crc16(bytes(buf[i + 1:i + body])))
+    if crc != buf[i + body] | buf[i + body + 1] << 8:
+        return _BAD_CRC, n
+    return _VALID, n
+
+
+@dataclass
+class IngressStats:
+    """Counters of one inbound link; every name is present, at 0, from the start.
+
+    Every byte fed ends in exactly one of: an accepted frame, a dropped frame (one of
+    ``FRAME_DROPS``), a garbage run, or the scanner's buffer (``Ingress.pending``). So
+    ``bytes_in == frame_bytes + garbage_bytes + pending`` and
+    ``frames == accepted + sum(FRAME_DROPS)`` always hold.
+    """
+
+    bytes_in: int = 0
+    frames: int = 0  # delimited frames, accepted or dropped
+    frame_bytes: int = 0
+    accepted: int = 0
+    garbage_bytes: int = 0  # bytes that are part of no frame
+    garbage_runs: int = 0  # runs of such bytes between frames
+    truncated: int = 0  # cut short by the start of a valid frame, or by the end of the stream
+    bad_crc: int = 0
+    unknown_msgid: int = 0  # a message id not in the dialect (its CRC cannot be checked)
+    unsigned: int = 0  # signing configured, frame not signed (and not of unsigned_types)
+    bad_signature: int = 0
+    replayed: int = 0  # timestamp not newer than the stream's last, or out of the clock's window
+    wrong_source: int = 0  # (system id, component id) not among the accepted sources
+    not_accepted_type: int = 0  # a valid message of a type this link does not take
+    undecodable: int = 0  # CRC right but pymavlink could not build the message
+    seq_gaps: int = 0  # frames lost, from the per-source sequence numbers
+    duplicates: int = 0  # the same sequence number twice in a row
+    lost_by_source: dict[tuple[int, int], int] = field(default_factory=dict)
+
+    def dropped(self) -> int:
+        """Frames dropped plus garbage runs: SYS_STATUS's errors_comm before saturation."""
+        return sum(getattr(self, k) for k in FRAME_DROPS) + self.garbage_runs
+
+    def as_dict(self) -> dict[str, int]:
+        """The counters, flat, for a NodeReport or summary (``lost_by_source`` as
+        ``lost_<sys>_<comp>``)."""
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "lost_by_source"}
+        d.update({f"lost_{s}_{c}": n for (s, c), n in sorted(self.lost_by_source.items())})
+        return d
+
+
+FRAME_DROPS = ("truncated", "bad_crc", "unknown_msgid", "unsigned", "bad_signature", "replayed",
+               "wrong_source", "not_accepted_type", "undecodable")
+
+
+def type_ids(names: Iterable[str]) -> frozenset[int]:
+    """Message ids of type names; an unknown name is an error that names it."""
+    out = set()
+    for name in names:
+        mid = _TYPE_IDS.get(name)
+        if mid is None:
+            raise ValueError(f"unknown MAVLink message type {name!r} (common dialect)")
+        out.add(mid)
+    return frozenset(out)
+
+
+class Ingress:
+    """The filter for one inbound MAVLink byte stream (a UDP socket or a serial line).
+
+    - ``accept``: message type names this link takes (``None``: every type of the dialect).
+    - ``sources``: accepted (system id, component id) pairs, component ``None`` meaning any
+      component of that system (``None``: any source).
+    - ``signing``: a ``Signing`` config, or ``None`` (signatures are then not checked).
+    - ``datagrams``: each ``feed()`` is a whole unit (a UDP datagram): a frame it leaves
+      incomplete is counted truncated, nothing carries over. Otherwise bytes may arrive split
+      anywhere (a serial line) and ``end()`` closes the stream.
+    - ``track_seq``: watch the per-source sequence numbers of authenticated frames.
+
+    Checks run in this order and a dropped frame is counted once, by the first it fails:
+    framing (garbage, truncated, bad CRC, unknown id), signing (unsigned, bad signature,
+    replayed), source, type. With signing, a stream's timestamp and the local signing clock
+    advance only when a frame is accepted.
+    """
+
+    def __init__(self, accept: Iterable[str] | None = None,
+                 sources: Iterable[tuple[int, int | None]] | None = None,
+                 signing: Signing | None = None, datagrams: bool = False,
+                 track_seq: bool = True):
+        self.accept_ids = None if accept is None else type_ids(accept)
+        self.any_component: frozenset[int] | None = None
+        self.exact_sources: frozenset[tuple[int, int]] | None = None
+        if sources is not None:
+            sources = list(sources)
+            self.any_component = frozenset(s for s, c in sources if c is None)
+            self.exact_sources = frozenset((s, c) for s, c in sources if c is not None)
+        self.signing = signing
+        self._unsigned_ids = type_ids(signing.unsigned_types) if signing else frozenset()
+        self.datagrams = datagrams
+        self.track_seq = track_seq
+        self.stats = IngressStats()
+        self.stream_timestamps: dict[tuple[int, int, int], int] = {}  # (sys, comp, link)
+        self.signing_timestamp = 0  # newest timestamp accepted
+        self._mav = mavlink2.MAVLink(None)  # decodes only; no key, no callbacks
+        self._buf = bytearray()
+        self._in_garbage = False
+        self._last_seq: dict[tuple[int, int], int] = {}
+
+    @property
+    def pending(self) -> int:
+        """Bytes held back, waiting for the rest of a frame."""
+        return len(self._buf)
+
+    def feed(self, data: bytes) -> list:
+        """Bytes in, the accepted messages out, in order."""
+        self.stats.bytes_in += len(data)
+        self._buf += data
+        return self._scan(final=self.datagrams)
+
+    def end(self) -> list:
+        """The stream has ended: what is still buffered is decided (a frame left incomplete
+        is truncated)."""
+        return self._scan(final=True)
+
+    def sys_status_comm(self) -> tuple[int, int]:
+        """(errors_comm, drop_rate_comm) for SYS_STATUS: dropped frames and garbage runs,
+        saturated to uint16, and their share of everything received in centi-percent
+        (10000 = all). Lost frames (sequence gaps) are not in either: a frame that arrived
+        corrupted is already counted as dropped and would show as a gap too."""
+        st = self.stats
+        dropped = st.dropped()
+        total = dropped + st.accepted
+        rate = 0 if total == 0 else round(10_000 * dropped / total)
+        return min(dropped, 0xFFFF), rate
+
+    # -- scanning --
+
+    def _scan(self, final: bool) -> list:
+        buf = self._buf
+        end = len(buf)
+        pos = 0
+        out: list = []
+        while pos < end:
+            b = buf[pos]
+            if b != STX_V2 and b != STX_V1:
+                k = _next_stx(buf, pos + 1, end)
+                self._garbage(k - pos)
+                pos = k
+                continue
+            status, n = _candidate(buf, pos, end)
+            if status == _VALID:
+                self._frame(bytes(buf[pos:pos + n]), out)
+                pos += n
+                continue
+            if status == _NOT_A_FRAME:
+                self._garbage(1)
+                pos += 1
+                continue
+            if status == _INCOMPLETE:
+                if not final:
+                    break
+                j = self._hunt(pos + 1, end, end, final)
+                stop = end if j is None else j
+                self._drop("truncated", stop - pos)
+                pos = stop
+                continue
+            j = self._hunt(pos + 1, pos + n, end, final)
+            if j == -1:  # a frame that may start inside is not complete yet
+                break
+            if j is not None:
+                self._drop("truncated", j - pos)
+                pos = j
+            else:
+                self._drop("bad_crc" if status == _BAD_CRC else "unknown_msgid", n)
+                pos += n
+        del buf[:pos]
+        return out
+
+    def _hunt(self, lo: int, hi: int, end: int, final: bool) -> int | None:
+        """Where in ``buf[lo:hi]`` the first valid frame starts; None if none does, -1 if
+        that cannot be decided before more bytes arrive."""
+        buf = self._buf
+        j = lo
+        while j < hi:
+            j = _next_stx(buf, j, hi)
+            if j >= hi:
+                return None
+            status, _ = _candidate(buf, j, end)
+            if status == _VALID:
+                return j
+            if status == _INCOMPLETE and not final:
+                return -1
+            j += 1
+        return None
+
+    def _garbage(self, n: int) -> None:
+        st = self.stats
+        st.garbage_bytes += n
+        if not self._in_garbage:
+            st.garbage_runs += 1
+            self._in_garbage = True
+
+    def _drop(self, counter: str, n: int) -> None:
+        st = self.stats
+        st.frames += 1
+        st.frame_bytes += n
+        setattr(st, counter, getattr(st, counter) + 1)
+        self._in_garbage = False
+
+    # -- one CRC-checked frame --
+
+    def _frame(self, frame: bytes, out: list) -> None:
+        st = self.stats
+        n = len(frame)
+        if frame[0] == STX_V2:
+            signed = frame[2] & IFLAG_SIGNED
+            seq, sysid, compid = frame[4], frame[5], frame[6]
+            msgid = frame[7] | frame[8] << 8 | frame[9] << 16
+        else:
+            signed = 0
+            seq, sysid, compid, msgid = frame[2], frame[3], frame[4], frame[5]
+        sg = self.signing
+        stream = None
+        if sg is not None:
+            if not signed:
+                if msgid not in self._unsigned_ids:
+                    return self._drop("unsigned", n)
+            else:
+                if not signature_ok(sg.key, frame):
+                    return self._drop("bad_signature", n)
+                link_id, ts = signature_fields(frame)
+                stream = (sysid, compid, link_id)
+                last = self.stream_timestamps.get(stream)
+                local = max(sg.clock(), self.signing_timestamp)
+                if (last is not None and ts <= last) or ts + sg.max_behind < local or (
+                        sg.max_ahead is not None and ts > local + sg.max_ahead):
+                    return self._drop("replayed", n)
+        if self.exact_sources is not None and sysid not in self.any_component and (
+                (sysid, compid) not in self.exact_sources):
+            return self._drop("wrong_source", n)
+        if self.track_seq:
+            self._watch_seq((sysid, compid), seq)
+        if self.accept_ids is not None and msgid not in self.accept_ids:
+            return self._drop("not_accepted_type", n)
+        try:
+            msg = self._mav.decode(bytearray(frame))
+        except mavlink2.MAVError:
+            return self._drop("undecodable", n)
+        if stream is not None:  # only now: a frame not accepted must not move the clocks
+            self.stream_timestamps[stream] = ts
+            if ts > self.signing_timestamp:
+                self.signing_timestamp = ts
+            msg._signed = True
+            msg._link_id = link_id
+        st.frames += 1
+        st.frame_bytes += n
+        st.accepted += 1
+        self._in_garbage = False
+        out.append(msg)
+
+    def _watch_seq(self, key: tuple[int, int], seq: int) -> None:
+        last = self._last_seq.get(key)
+        if last is not None:
+            gap = (seq - last - 1) & 0xFF
+            if gap == 0xFF:
+                self.stats.duplicates += 1
+            elif gap:
+                self.stats.seq_gaps += gap
+                lost = self.stats.lost_by_source
+                lost[key] = lost.get(key, 0) + gap
+        self._last_seq[key] = seq
+
+
+def _next_stx(buf: bytearray, lo: int, hi: int) -> int:
+    """Index of the first STX (0xFD or 0xFE) in ``buf[lo:hi]``, or ``hi``."""
+    a = buf.find(STX_V2, lo, hi)
+    b = buf.find(STX_V1, lo, a if a >= 0 else hi)
+    if b >= 0:
+        return b
+    return a if a >= 0 else hi
+
+
+# --- the recorder's and the plant's decoder ----------------------------------------------------
+
+
 @dataclass
 class LinkStats:
     frames: int = 0
-    bad_frames: int = 0  # bad CRC, garbage, truncated: counted and dropped
+    bad_frames: int = 0  # garbage runs, truncated, bad CRC, unknown ids: counted and dropped
     seq_gaps: int = 0  # frames lost, from the MAVLink sequence numbers
     duplicates: int = 0
 
 
 class Decoder:
-    """Parses a byte stream of MAVLink 2 frames, counting and dropping what is bad and
-    watching the per-sender sequence number for lost or repeated frames."""
+    """Parses a byte stream of MAVLink 2 frames of any type and source, counting and dropping
+    what is bad and watching the per-sender sequence number for lost or repeated frames: an
+    ``Ingress`` that accepts everything the dialect knows, with the counters folded into
+    ``LinkStats``."""
 
     def __init__(self, track_seq: bool = True) -> None:
         self.track_seq = track_seq
-        self.mav = mavlink2.MAVLink(None)
-        self.mav.robust_parsing = True
+        self.ingress = Ingress(track_seq=track_seq)
         self.stats = LinkStats()
-        self._last_seq: dict[tuple[int, int], int] = {}
 
-    def feed(self, data: bytes) -> list:
-        out = []
-        for msg in self.mav.parse_buffer(data) or ():
-            if msg.get_type() == "BAD_DATA":
-                self.stats.bad_frames += 1
-                continue
-            self.stats.frames += 1
-            if not self.track_seq:
-                out.append(msg)
-                continue
-            hdr = msg.get_header()
-            key = (hdr.srcSystem, hdr.srcComponent)
-            last = self._last_seq.get(key)
-            if last is not None:
-                gap = (hdr.seq - last - 1) & 0xFF
-                if gap == 0xFF:
-                    self.stats.duplicates += 1
-                elif gap:
-                    self.stats.seq_gaps += gap
-            self._last_seq[key] = hdr.seq
-            out.append(msg)
+    def _update(self, out: list) -> list:
+        s, st = self.ingress.stats, self.stats
+        st.frames = s.accepted
+        st.bad_frames = (s.garbage_runs + s.truncated + s.bad_crc + s.unknown_msgid
+                         + s.undecodable)
+        st.seq_gaps = s.seq_gaps
+        st.duplicates = s.duplicates
         return out
 
+    def feed(self, data: bytes) -> list:
+        return self._update(self.ingress.feed(data))
 
     def feed_first(self, data: bytes) -> list:
         """Parse only the first frame of a payload: the hot path of the plant, which needs
         the fin command (always the first frame) and leaves link statistics of the rest to
-        the bridge, which parses every frame."""
-        if len(data) >= 3 and data[0] == mavlink2.PROTOCOL_MARKER_V2:
-            n = mavlink2.HEADER_LEN_V2 + data[1] + 2  # header (with STX), payload, CRC
-            if data[2] & mavlink2.MAVLINK_IFLAG_SIGNED:
-                n += mavlink2.MAVLINK_SIGNATURE_BLOCK_LEN
+        the bridge, which parses every frame. The payload is a whole unit: a first frame cut
+        short is counted, not kept for the next payload."""
+        if len(data) >= 3 and data[0] == STX_V2:
+            n = HEADER_V2 + data[1] + 2  # header (with STX), payload, CRC
+            if data[2] & IFLAG_SIGNED:
+                n += SIG_LEN
             data = data[:n]
-        return self.feed(data)
+        ing = self.ingress
+        ing.stats.bytes_in += len(data)
+        ing._buf += data
+        return self._update(ing._scan(final=True))
+
+
+def type_name(msgid: int) -> str | None:
+    """The dialect's name of a message id, None if it has none."""
+    return _TYPE_NAMES.get(msgid)
 
 
 def fin_command_of(msg) -> tuple[int, list[float]] | None:
