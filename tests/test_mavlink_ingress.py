@@ -1,0 +1,354 @@
+"""Unit tests of the inbound MAVLink filter (bridge/mavlink_codec.py, ``Ingress``): each kind of
+bad input counted once and dropped, the valid frames around it delivered, whatever the read
+boundaries. Real pymavlink frames; no sockets (the parser layer is pure logic)."""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as hs
+
+from bridge.mavlink_codec import (
+    FRAME_DROPS,
+    Decoder,
+    Encoder,
+    Ingress,
+    IngressStats,
+    mavlink2,
+    pack_frame,
+)
+
+GCS_TYPES = {"HEARTBEAT", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"}
+GCS = [(255, None)]  # any component of system 255
+COUNTERS = ("accepted", "garbage_bytes", "garbage_runs", "truncated", "bad_crc",
+            "unknown_msgid", "wrong_source", "not_accepted_type", "unsigned", "bad_signature",
+            "replayed", "seq_gaps", "duplicates", "undecodable")
+
+
+def gcs() -> Encoder:
+    return Encoder(system_id=255, component_id=190)
+
+
+def param_set(enc: Encoder, value: float = 3.0) -> bytes:
+    return enc.encode(enc.mav.param_set_encode(1, 1, b"KP", value,
+                                               mavlink2.MAV_PARAM_TYPE_REAL32))
+
+
+def check_books(ing: Ingress) -> None:
+    """The invariant: every byte and every delimited frame is accounted for exactly once."""
+    st = ing.stats
+    assert st.frames == st.accepted + sum(getattr(st, k) for k in FRAME_DROPS)
+    assert st.bytes_in == st.frame_bytes + st.garbage_bytes + ing.pending
+
+
+def nonzero_drops(st: IngressStats) -> dict[str, int]:
+    return {k: getattr(st, k) for k in (*FRAME_DROPS, "garbage_runs") if getattr(st, k)}
+
+
+def raw(msgs) -> list[bytes]:
+    return [bytes(m.get_msgbuf()) for m in msgs]
+
+
+def feed_whole(ing: Ingress, data: bytes) -> list:
+    return ing.feed(data) + ing.end()
+
+
+def feed_bytewise(ing: Ingress, data: bytes) -> list:
+    out = []
+    for k in range(len(data)):
+        out += ing.feed(data[k:k + 1])
+    return out + ing.end()
+
+
+# --- the counters ------------------------------------------------------------------------------
+
+
+def test_every_counter_is_there_at_zero_from_the_start():
+    ing = Ingress(accept=GCS_TYPES, sources=GCS)
+    d = ing.stats.as_dict()
+    for name in COUNTERS:
+        assert d[name] == 0
+    assert ing.sys_status_comm() == (0, 0)
+    check_books(ing)
+
+
+def test_an_unknown_type_name_is_an_error_naming_it():
+    with pytest.raises(ValueError, match="PARAM_SETT"):
+        Ingress(accept={"HEARTBEAT", "PARAM_SETT"})
+
+
+# --- each kind of bad input, between valid frames ----------------------------------------------
+
+
+def _flip(frame: bytes, k: int, mask: int = 0x5A) -> bytes:
+    b = bytearray(frame)
+    b[k] ^= mask
+    return bytes(b)
+
+
+def _with_len(frame: bytes, n: int) -> bytes:
+    b = bytearray(frame)
+    b[1] = n
+    return bytes(b)
+
+
+def junk_cases():
+    """(name, junk bytes, expected non-zero drop counters), from a ground station's encoder
+    whose other frames come before and after."""
+    enc = gcs()
+    hb = enc.heartbeat()
+    ps = param_set(enc)
+    fc = Encoder()  # the flight computer's types, from system 1: not a ground station
+    return [
+        ("text", b"this is not mavlink at all", {"garbage_runs": 1}),
+        ("stx with unknown incompat flags", b"\xfd\x05\x80\x00\x00\x00\x00", {"garbage_runs": 1}),
+        ("payload byte flipped", _flip(ps, 14), {"bad_crc": 1}),
+        ("crc byte flipped", _flip(hb, len(hb) - 1), {"bad_crc": 1}),
+        ("msgid byte flipped to another known id", _flip(hb, 7, 0x01), {"bad_crc": 1}),
+        ("length made longer", _with_len(hb, 200), {"truncated": 1}),
+        ("cut short", ps[:15], {"truncated": 1}),
+        ("header only", ps[:10], {"truncated": 1}),
+        ("three bytes of a frame", ps[:3], {"truncated": 1}),
+        ("unknown message id", pack_frame(40_000, b"\x01\x02\x03", system_id=255,
+                                          crc_extra=0), {"unknown_msgid": 1}),
+        ("wrong source", Encoder(system_id=7, component_id=190).heartbeat(),
+         {"wrong_source": 1}),
+        ("type not accepted", gcs().encode(gcs().mav.command_long_encode(
+            1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)),
+         {"not_accepted_type": 1}),
+        ("flight computer's frame", fc.heartbeat(), {"wrong_source": 1}),
+    ]
+
+
+CASES = junk_cases()
+
+
+@pytest.mark.parametrize(("name", "junk", "expected"), CASES, ids=[c[0] for c in CASES])
+@pytest.mark.parametrize("feed", [feed_whole, feed_bytewise], ids=["whole", "bytewise"])
+def test_bad_input_is_counted_once_and_neighbours_get_through(name, junk, expected, feed):
+    enc = gcs()
+    before = [enc.heartbeat(), param_set(enc, 1.0)]
+    after = [param_set(enc, 2.0), enc.heartbeat(), enc.encode(
+        enc.mav.param_request_read_encode(1, 1, b"KI", -1))]
+    ing = Ingress(accept=GCS_TYPES, sources=GCS)
+    msgs = feed(ing, b"".join(before) + junk + b"".join(after))
+    assert raw(msgs) == before + after
+    assert nonzero_drops(ing.stats) == expected
+    assert ing.stats.accepted == 5
+    check_books(ing)
+
+
+@pytest.mark.parametrize(("name", "junk", "expected"), CASES, ids=[c[0] for c in CASES])
+def test_bad_input_in_its_own_datagram_is_counted_and_leaves_nothing_behind(name, junk,
+                                                                             expected):
+    enc = gcs()
+    ing = Ingress(accept=GCS_TYPES, sources=GCS, datagrams=True)
+    hb = enc.heartbeat()
+    assert raw(ing.feed(hb)) == [hb]
+    assert ing.feed(junk) == []
+    assert ing.pending == 0
+    assert nonzero_drops(ing.stats) == expected
+    good = param_set(enc)
+    assert raw(ing.feed(good)) == [good]
+    check_books(ing)
+
+
+def test_a_shortened_length_drops_the_frame_and_its_tail_is_garbage():
+    enc = gcs()
+    hb, ps = enc.heartbeat(), param_set(enc)
+    ing = Ingress(accept=GCS_TYPES, sources=GCS)
+    msgs = feed_whole(ing, hb + _with_len(ps, 3) + hb)
+    assert len(msgs) == 2
+    assert nonzero_drops(ing.stats) == {"bad_crc": 1, "garbage_runs": 1}
+    check_books(ing)
+
+
+def test_two_bytes_of_a_frame_before_another_are_garbage():
+    """STX, length, and then the next frame's STX where the flags belong: no frame can start
+    so, which is what the scanner needs to know to call it truncated."""
+    enc = gcs()
+    hb = enc.heartbeat()
+    ing = Ingress()
+    assert raw(feed_whole(ing, hb[:2] + hb)) == [hb]
+    assert nonzero_drops(ing.stats) == {"garbage_runs": 1} and ing.stats.garbage_bytes == 2
+
+
+def test_a_frame_cut_short_by_the_end_of_a_datagram_is_truncated_at_once():
+    enc = gcs()
+    ing = Ingress(accept=GCS_TYPES, datagrams=True)
+    hb = enc.heartbeat()
+    assert len(ing.feed(hb + hb[:-4])) == 1
+    assert ing.stats.truncated == 1 and ing.pending == 0
+
+
+def test_on_a_stream_an_incomplete_frame_waits_for_its_bytes():
+    enc = gcs()
+    ing = Ingress(accept=GCS_TYPES)
+    hb = enc.heartbeat()
+    assert ing.feed(hb[:7]) == []
+    assert ing.pending == 7 and ing.stats.truncated == 0
+    assert raw(ing.feed(hb[7:])) == [hb]
+    assert ing.end() == [] and ing.stats.truncated == 0
+
+
+def test_end_of_stream_truncates_what_is_left():
+    ing = Ingress()
+    ing.feed(gcs().heartbeat()[:9])
+    assert ing.end() == []
+    assert ing.stats.truncated == 1 and ing.pending == 0
+    check_books(ing)
+
+
+def test_mavlink1_frames_are_frames():
+    enc = gcs()
+    v1 = enc.mav.heartbeat_encode(6, 8, 0, 0, 4).pack(enc.mav, force_mavlink1=True)
+    assert v1[0] == mavlink2.PROTOCOL_MARKER_V1
+    ing = Ingress(accept=GCS_TYPES, sources=GCS)
+    msgs = feed_bytewise(ing, v1 + enc.heartbeat())
+    assert [m.get_type() for m in msgs] == ["HEARTBEAT", "HEARTBEAT"]
+    bad = _flip(v1, 7)
+    assert feed_whole(ing, bad) == [] and ing.stats.bad_crc == 1
+
+
+def test_any_component_of_a_system_or_one_exact_source():
+    frames = {(s, c): Encoder(system_id=s, component_id=c).heartbeat()
+              for s, c in [(255, 0), (255, 190), (1, 1), (1, 2), (9, 9)]}
+    ing = Ingress(sources=[(255, None), (1, 1)])
+    got = [(m.get_srcSystem(), m.get_srcComponent()) for m in
+           feed_whole(ing, b"".join(frames.values()))]
+    assert got == [(255, 0), (255, 190), (1, 1)]
+    assert ing.stats.wrong_source == 2
+
+
+def test_a_valid_frame_hidden_in_a_bad_ones_claimed_length_is_found():
+    """An STX inside a corrupted frame's bytes that starts a valid frame ends the bad one."""
+    enc = gcs()
+    hb = enc.heartbeat()
+    inner = enc.heartbeat()
+    outer = bytearray(param_set(enc))
+    outer[1] = 255  # claims far more than it has
+    ing = Ingress(accept=GCS_TYPES)
+    msgs = feed_whole(ing, hb + bytes(outer) + inner + b"\x00" * 300 + hb)
+    assert raw(msgs) == [hb, inner, hb]
+    assert ing.stats.truncated == 1 and ing.stats.garbage_runs == 1
+
+
+# --- sequence numbers --------------------------------------------------------------------------
+
+
+def test_lost_frames_are_counted_per_source():
+    a, b = Encoder(system_id=255, component_id=190), Encoder(system_id=255, component_id=1)
+    fa = [a.heartbeat() for _ in range(10)]
+    fb = [b.heartbeat() for _ in range(10)]
+    ing = Ingress(accept=GCS_TYPES, sources=GCS)
+    for k in range(10):
+        if k not in (3, 4):
+            ing.feed(fa[k])
+        if k != 6:
+            ing.feed(fb[k])
+    assert ing.stats.seq_gaps == 3
+    assert ing.stats.lost_by_source == {(255, 190): 2, (255, 1): 1}
+    assert ing.stats.as_dict()["lost_255_190"] == 2
+
+
+def test_a_corrupted_frame_also_shows_as_a_lost_one_and_a_duplicate_is_counted():
+    enc = gcs()
+    f = [enc.heartbeat() for _ in range(4)]
+    ing = Ingress(accept=GCS_TYPES)
+    feed_whole(ing, f[0] + _flip(f[1], 12) + f[2] + f[2] + f[3])
+    assert (ing.stats.bad_crc, ing.stats.seq_gaps, ing.stats.duplicates) == (1, 1, 1)
+
+
+def test_frames_of_other_types_from_the_sender_are_not_gaps():
+    enc = gcs()
+    cmd = enc.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+    stream = enc.heartbeat() + enc.encode(cmd) + enc.heartbeat()
+    ing = Ingress(accept=GCS_TYPES)
+    assert len(feed_whole(ing, stream)) == 2
+    assert ing.stats.seq_gaps == 0 and ing.stats.not_accepted_type == 1
+
+
+# --- SYS_STATUS --------------------------------------------------------------------------------
+
+
+def test_sys_status_errors_and_drop_rate_in_centi_percent():
+    enc = gcs()
+    ing = Ingress(accept=GCS_TYPES, sources=GCS)
+    feed_whole(ing, enc.heartbeat() * 1 + b"junk" + enc.heartbeat() + _flip(enc.heartbeat(), 12)
+               + enc.heartbeat())
+    assert ing.stats.accepted == 3 and ing.stats.dropped() == 2
+    errors, rate = ing.sys_status_comm()
+    assert (errors, rate) == (2, 4000)  # 2 of 5, 40.00 %
+    msg = enc.mav.sys_status_encode(0, 0, 0, 0, 0, -1, -1, rate, errors, 0, 0, 0, 0)
+    (back,) = Decoder().feed(msg.pack(enc.mav))
+    assert (back.errors_comm, back.drop_rate_comm) == (2, 4000)
+
+
+def test_sys_status_saturates_at_uint16():
+    ing = Ingress(datagrams=True)
+    for _ in range(70_000):
+        ing.stats.bad_crc += 1
+    assert ing.sys_status_comm() == (65535, 10000)
+
+
+# --- read boundaries ---------------------------------------------------------------------------
+
+
+def _mixed_stream(seed: int) -> bytes:
+    rng = random.Random(seed)
+    parts = [c[1] for c in CASES]
+    enc = gcs()
+    out = []
+    for _ in range(30):
+        out.append(rng.choice([enc.heartbeat(), param_set(enc, rng.random())]))
+        if rng.random() < 0.5:
+            out.append(rng.choice(parts))
+    return b"".join(out)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=hs.integers(0, 10_000), cuts=hs.lists(hs.integers(0, 4000), max_size=40))
+def test_read_boundaries_do_not_change_the_result(seed, cuts):
+    data = _mixed_stream(seed)
+    whole = Ingress(accept=GCS_TYPES, sources=GCS)
+    expected = raw(feed_whole(whole, data))
+    split = Ingress(accept=GCS_TYPES, sources=GCS)
+    got = []
+    last = 0
+    for c in sorted({c % (len(data) + 1) for c in cuts}) + [len(data)]:
+        got += split.feed(data[last:c])
+        last = c
+    got += split.end()
+    assert raw(got) == expected
+    assert split.stats == whole.stats
+    check_books(split)
+
+
+def test_one_byte_at_a_time_equals_one_read():
+    data = _mixed_stream(7)
+    a, b = Ingress(accept=GCS_TYPES, sources=GCS), Ingress(accept=GCS_TYPES, sources=GCS)
+    assert raw(feed_bytewise(a, data)) == raw(feed_whole(b, data))
+    assert a.stats == b.stats
+
+
+# --- Decoder on the same scanner ---------------------------------------------------------------
+
+
+def test_decoder_drops_unknown_ids_as_bad_frames():
+    enc = Encoder()
+    dec = Decoder()
+    msgs = dec.feed(enc.heartbeat() + pack_frame(40_000, b"\x01", crc_extra=0) + enc.heartbeat())
+    assert [m.get_type() for m in msgs] == ["HEARTBEAT", "HEARTBEAT"]
+    assert dec.stats.bad_frames == 1 and dec.stats.frames == 2
+
+
+def test_decoder_feed_first_counts_a_cut_first_frame_and_keeps_nothing():
+    enc = Encoder()
+    dec = Decoder(track_seq=False)
+    cut = enc.fin_command(1, [0.0], 0.17)[:20]
+    assert dec.feed_first(cut) == []
+    assert dec.stats.bad_frames == 1
+    (msg,) = dec.feed_first(enc.fin_command(2, [0.0], 0.17))
+    assert msg.time_usec == 2
