@@ -18,9 +18,16 @@ byte on trust: a corrupted length or a frame cut short makes it swallow the vali
 follow, and it returns frames of unknown message ids without checking their CRC. The scanner
 here never consumes a valid frame as part of a bad one:
 
-- bytes that cannot start a frame (not STX 0xFD/0xFE, or 0xFD with incompatibility flags other
-  than "signed") are garbage, counted in bytes and in runs;
-- a candidate frame is taken whole when its CRC (with the message's CRC_EXTRA) is right;
+- bytes that cannot start a frame (not STX 0xFD, or 0xFD with incompatibility flags other
+  than "signed") are garbage, counted in bytes and in runs. MAVLink 1 frames (STX 0xFE) are
+  garbage too: every peer of these links speaks MAVLink 2, a MAVLink 1 frame cannot be
+  signed, and its one-byte ids, mostly known, with no length rule pymavlink could check, make
+  a stray 0xFE inside a bad frame pass for a frame start (and swallow what follows) about
+  once in 10^5 bad frames;
+- a candidate frame is taken whole when its CRC (with the message's CRC_EXTRA) is right and,
+  if it is signed, no valid frame starts inside its signature block (which the CRC does not
+  cover: a signed frame cut short there would otherwise take the next frame's first 13 bytes
+  as its signature);
 - otherwise the bytes it claims are searched for the start of a valid frame: if one starts
   inside, the candidate was cut short (``truncated``) and ends there; if none does, it is
   dropped whole as ``bad_crc`` (or ``unknown_msgid`` when its id is not in the dialect, whose
@@ -53,10 +60,8 @@ PWM_NEUTRAL_US = 1500
 PWM_SPAN_US = 500
 
 STX_V2 = mavlink2.PROTOCOL_MARKER_V2  # 0xFD
-STX_V1 = mavlink2.PROTOCOL_MARKER_V1  # 0xFE
 IFLAG_SIGNED = mavlink2.MAVLINK_IFLAG_SIGNED
 HEADER_V2 = 10  # with STX
-HEADER_V1 = 6
 SIG_LEN = mavlink2.MAVLINK_SIGNATURE_BLOCK_LEN  # 13
 MAX_FRAME = HEADER_V2 + 255 + 2 + SIG_LEN  # 280
 
@@ -155,30 +160,22 @@ def pack_frame(msgid: int, payload: bytes, *, seq: int = 0, system_id: int = SYS
 _VALID, _BAD_CRC, _UNKNOWN, _INCOMPLETE, _NOT_A_FRAME = range(5)
 
 
-def _candidate(buf: bytearray, i: int, end: int) -> tuple[int, int]:
-    """(status, claimed length) of the frame that would start at ``buf[i]`` (an STX)."""
+def _candidate(buf: bytearray, i: int, end: int, whole: bool = True) -> tuple[int, int]:
+    """(status, claimed length) of the frame that would start at ``buf[i]`` (an STX). With
+    ``whole=False`` the CRC-covered part is enough to call it valid (its signature block may
+    still be on its way)."""
     avail = end - i
-    if buf[i] == STX_V2:
-        if avail < 3:
-            return _INCOMPLETE, 0
-        flags = buf[i + 2]
-        if flags & ~IFLAG_SIGNED:
-            return _NOT_A_FRAME, 0  # a flag we cannot handle: the spec says drop; no length
-        plen = buf[i + 1]
-        body = HEADER_V2 + plen
-        n = body + 2 + (SIG_LEN if flags else 0)
-        if avail < n:
-            return _INCOMPLETE, n
-        msgid = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
-    else:  # MAVLink 1
-        if avail < 2:
-            return _INCOMPLETE, 0
-        plen = buf[i + 1]
-        body = HEADER_V1 + plen
-        n = body + 2
-        if avail < n:
-            return _INCOMPLETE, n
-        msgid = buf[i + 5]
+    if avail < 3:
+        return _INCOMPLETE, 0
+    flags = buf[i + 2]
+    if flags & ~IFLAG_SIGNED:
+        return _NOT_A_FRAME, 0  # a flag we cannot handle: the spec says drop; no length
+    plen = buf[i + 1]
+    body = HEADER_V2 + plen
+    n = body + 2 + (SIG_LEN if flags else 0)
+    if avail < (n if whole else body + 2):
+        return _INCOMPLETE, n
+    msgid = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
     extra = _CRC_EXTRA.get(msgid)
     if extra is None:
         return _UNKNOWN, n
@@ -320,15 +317,32 @@ class Ingress:
         pos = 0
         out: list = []
         while pos < end:
-            b = buf[pos]
-            if b != STX_V2 and b != STX_V1:
+            if buf[pos] != STX_V2:
                 k = _next_stx(buf, pos + 1, end)
                 self._garbage(k - pos)
                 pos = k
                 continue
             status, n = _candidate(buf, pos, end)
             if status == _VALID:
-                self._frame(bytes(buf[pos:pos + n]), out)
+                frame = bytes(buf[pos:pos + n])
+                sig_ok = False
+                if frame[2] & IFLAG_SIGNED:
+                    # The CRC does not cover the signature block: a frame cut short inside it
+                    # would take the first bytes of the next frame as its signature. A right
+                    # signature proves it whole; otherwise look there for a frame's start, and
+                    # with a key anywhere in it: a wrong signature also catches a corrupted
+                    # frame that passed the 16-bit CRC by chance.
+                    sig_ok = self.signing is not None and signature_ok(self.signing.key, frame)
+                    if not sig_ok:
+                        lo = pos + 1 if self.signing is not None else pos + n - SIG_LEN
+                        j = self._hunt(lo, pos + n, end, final)
+                        if j == -1:
+                            break
+                        if j is not None:
+                            self._drop("truncated", j - pos)
+                            pos = j
+                            continue
+                self._frame(frame, sig_ok, out)
                 pos += n
                 continue
             if status == _NOT_A_FRAME:
@@ -364,7 +378,7 @@ class Ingress:
             j = _next_stx(buf, j, hi)
             if j >= hi:
                 return None
-            status, _ = _candidate(buf, j, end)
+            status, _ = _candidate(buf, j, end, whole=False)
             if status == _VALID:
                 return j
             if status == _INCOMPLETE and not final:
@@ -388,16 +402,12 @@ class Ingress:
 
     # -- one CRC-checked frame --
 
-    def _frame(self, frame: bytes, out: list) -> None:
+    def _frame(self, frame: bytes, sig_ok: bool, out: list) -> None:
         st = self.stats
         n = len(frame)
-        if frame[0] == STX_V2:
-            signed = frame[2] & IFLAG_SIGNED
-            seq, sysid, compid = frame[4], frame[5], frame[6]
-            msgid = frame[7] | frame[8] << 8 | frame[9] << 16
-        else:
-            signed = 0
-            seq, sysid, compid, msgid = frame[2], frame[3], frame[4], frame[5]
+        signed = frame[2] & IFLAG_SIGNED
+        seq, sysid, compid = frame[4], frame[5], frame[6]
+        msgid = frame[7] | frame[8] << 8 | frame[9] << 16
         sg = self.signing
         stream = None
         if sg is not None:
@@ -405,7 +415,7 @@ class Ingress:
                 if msgid not in self._unsigned_ids:
                     return self._drop("unsigned", n)
             else:
-                if not signature_ok(sg.key, frame):
+                if not sig_ok:
                     return self._drop("bad_signature", n)
                 link_id, ts = signature_fields(frame)
                 stream = (sysid, compid, link_id)
@@ -451,11 +461,8 @@ class Ingress:
 
 
 def _next_stx(buf: bytearray, lo: int, hi: int) -> int:
-    """Index of the first STX (0xFD or 0xFE) in ``buf[lo:hi]``, or ``hi``."""
+    """Index of the first STX (0xFD) in ``buf[lo:hi]``, or ``hi``."""
     a = buf.find(STX_V2, lo, hi)
-    b = buf.find(STX_V1, lo, a if a >= 0 else hi)
-    if b >= 0:
-        return b
     return a if a >= 0 else hi
 
 

@@ -201,15 +201,15 @@ def test_end_of_stream_truncates_what_is_left():
     check_books(ing)
 
 
-def test_mavlink1_frames_are_frames():
+def test_mavlink1_frames_are_garbage_and_what_follows_gets_through():
     enc = gcs()
     v1 = enc.mav.heartbeat_encode(6, 8, 0, 0, 4).pack(enc.mav, force_mavlink1=True)
     assert v1[0] == mavlink2.PROTOCOL_MARKER_V1
+    hb = enc.heartbeat()
     ing = Ingress(accept=GCS_TYPES, sources=GCS)
-    msgs = feed_bytewise(ing, v1 + enc.heartbeat())
-    assert [m.get_type() for m in msgs] == ["HEARTBEAT", "HEARTBEAT"]
-    bad = _flip(v1, 7)
-    assert feed_whole(ing, bad) == [] and ing.stats.bad_crc == 1
+    assert raw(feed_bytewise(ing, hb + v1 + hb)) == [hb, hb]
+    assert nonzero_drops(ing.stats) == {"garbage_runs": 1}
+    assert ing.stats.garbage_bytes == len(v1)
 
 
 def test_any_component_of_a_system_or_one_exact_source():
@@ -352,3 +352,18 @@ def test_decoder_feed_first_counts_a_cut_first_frame_and_keeps_nothing():
     assert dec.stats.bad_frames == 1
     (msg,) = dec.feed_first(enc.fin_command(2, [0.0], 0.17))
     assert msg.time_usec == 2
+
+
+@pytest.mark.parametrize("cut", [1, 6, 12])  # bytes of the 13-byte signature block left
+def test_a_signed_frame_cut_in_its_signature_block_does_not_take_the_next_frame(cut):
+    """The CRC does not cover the signature block, so the CRC alone would let a signed frame
+    cut there borrow the next frame's first bytes as its signature."""
+    key = bytes(range(32))
+    signer = Encoder(system_id=255, component_id=190, signing_key=key)
+    cut_frame = signer.heartbeat()[:-(13 - cut)]
+    nxt = [signer.heartbeat(), gcs().heartbeat()]
+    for ing in (Ingress(), Ingress(datagrams=True)):
+        msgs = feed_whole(ing, cut_frame + b"".join(nxt))
+        assert raw(msgs) == nxt
+        assert nonzero_drops(ing.stats) == {"truncated": 1}
+        check_books(ing)

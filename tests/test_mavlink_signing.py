@@ -38,9 +38,10 @@ def sender(t: int = T0, key: bytes = KEY, link_id: int = 0, system_id: int = 255
 
 
 def receiver(**kw) -> Ingress:
+    """A ground station's UDP link: each feed is one datagram."""
     signing = Signing(KEY, clock=clock_at(T0), **kw.pop("signing_kw", {}))
     return Ingress(accept=kw.pop("accept", GCS_TYPES), sources=kw.pop("sources", [(255, None)]),
-                   signing=signing, **kw)
+                   signing=signing, datagrams=kw.pop("datagrams", True), **kw)
 
 
 def param_set(enc: Encoder, value: float = 1.0) -> bytes:
@@ -86,6 +87,19 @@ def test_signed_round_trip_encoder_to_ingress():
     assert ing.stream_timestamps == {(255, 190, 3): T0 + 2}
 
 
+def test_on_a_serial_stream_each_signed_frame_is_delivered_as_its_last_byte_arrives():
+    """A right signature proves a frame whole: no waiting for more bytes, whatever bytes the
+    signature happens to contain."""
+    enc, ing = sender(), receiver(datagrams=False)
+    for k in range(300):
+        frame = param_set(enc, float(k))
+        for i in range(len(frame) - 1):
+            assert ing.feed(frame[i:i + 1]) == []
+        (msg,) = ing.feed(frame[-1:])
+        assert msg.param_value == k
+    assert ing.pending == 0 and ing.stats.accepted == 300
+
+
 def test_encoder_timestamps_increase_while_the_clock_stands_still_or_steps_back():
     now = [T0]
     enc = Encoder(signing_key=KEY, clock=lambda: now[0])
@@ -114,13 +128,6 @@ def test_unsigned_frames_are_rejected():
     assert drops(ing) == {"unsigned": 2}
 
 
-def test_mavlink1_frames_cannot_be_signed_so_are_unsigned():
-    plain = Encoder(system_id=255, component_id=190)
-    v1 = plain.mav.heartbeat_encode(6, 8, 0, 0, 4).pack(plain.mav, force_mavlink1=True)
-    ing = receiver()
-    assert ing.feed(v1) == [] and drops(ing) == {"unsigned": 1}
-
-
 def test_wrong_key_is_a_bad_signature():
     ing = receiver()
     assert ing.feed(sender(key=OTHER_KEY).heartbeat()) == []
@@ -147,7 +154,7 @@ def test_tampered_signature_block_is_a_bad_signature(offset):
 
 def test_a_frame_claiming_a_signature_it_lacks_is_not_accepted():
     plain = Encoder(system_id=255, component_id=190)
-    ing = receiver(datagrams=True)
+    ing = receiver()
     assert ing.feed(with_signed_flag(plain.heartbeat())) == []
     assert ing.stats.accepted == 0
     assert ing.stats.truncated == 1  # 13 bytes short of what it claims
@@ -238,7 +245,7 @@ def test_a_rejected_frame_with_a_far_future_timestamp_does_not_poison_the_stream
 
 
 def test_a_bad_frame_inside_a_datagram_does_not_poison_the_frames_after_it():
-    ing = receiver(datagrams=True)
+    ing = receiver()
     good = sender(t=T0)
     forged = sender(t=FAR_FUTURE, key=OTHER_KEY)
     msgs = ing.feed(good.heartbeat() + forged.heartbeat() + good.heartbeat() + good.heartbeat())
@@ -357,3 +364,11 @@ def test_signing_config_wants_32_bytes():
         Signing(b"short")
     with pytest.raises(ValueError, match="32 bytes"):
         Encoder(signing_key=b"short")
+
+
+def test_a_signed_frame_cut_in_its_signature_block_is_truncated_and_the_next_gets_through():
+    enc, ing = sender(), receiver()
+    cut = enc.heartbeat()[:-5]
+    good = enc.heartbeat()
+    assert [bytes(m.get_msgbuf()) for m in ing.feed(cut + good) + ing.end()] == [good]
+    assert drops(ing) == {"truncated": 1}
