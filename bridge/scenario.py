@@ -111,6 +111,17 @@ class RollTransferFunction:
 
 
 @dataclass(frozen=True)
+class FixedCondition:
+    """Hold the vehicle at one flight condition: mass, speed and dynamic pressure fixed, the
+    flight path frozen, only roll and the fins moving (the thesis's identification runs,
+    its table 4.1). Needs the physics roll model ([roll])."""
+
+    mass_kg: float
+    speed_m_s: float
+    qbar_pa: float
+
+
+@dataclass(frozen=True)
 class Atmosphere:
     model: str = "isa"  # "isa" (ISO 2533) or "exponential" (rho0 exp(-h / H), KSP's)
     rho0_kg_m3: float = 1.225
@@ -145,11 +156,23 @@ class Barometer:
 
 
 @dataclass(frozen=True)
+class Pitot:
+    """A pitot-static probe's differential pressure: the impact pressure
+    ``q_c = p ((1 + 0.2 M^2)^3.5 - 1)``, which is qbar at low Mach and about 9 % more at
+    Mach 0.6. A scheduled controller reads its dynamic pressure from it."""
+
+    noise_std_pa: float = 0.0
+    bias_pa: float = 0.0
+    resolution_pa: float = 0.0
+
+
+@dataclass(frozen=True)
 class Sensors:
     seed: int = 1  # every noise source draws from generators seeded from this
     gyro: InertialSensor = InertialSensor(unit="rad/s")
     accel: InertialSensor = InertialSensor(unit="m/s^2")
     baro: Barometer = Barometer()
+    pitot: Pitot = Pitot()
 
 
 @dataclass(frozen=True)
@@ -202,6 +225,11 @@ class ControllerConfig:
     ki: float | None = None
     kd: float | None = None
     tf: float | None = None
+    # a gain schedule (all three lists, the same length, qbar increasing): Kp and Ki over the
+    # pitot's dynamic pressure, in place of the preset's gains or schedule
+    schedule_qbar_pa: list[float] = ()
+    schedule_kp: list[float] = ()
+    schedule_ki: list[float] = ()
 
 
 @dataclass(frozen=True)
@@ -217,6 +245,7 @@ class Scenario:
     controller: ControllerConfig
     roll: Roll | None = None  # exactly one of roll and roll_tf
     roll_tf: RollTransferFunction | None = None
+    fixed_condition: FixedCondition | None = None
     atmosphere: Atmosphere = Atmosphere()
     sensors: Sensors = Sensors()
     servo: Servo = Servo()
@@ -234,6 +263,7 @@ _SECTIONS: dict[str, type] = {
 _OPTIONAL: dict[str, type] = {
     "roll": Roll,
     "roll_tf": RollTransferFunction,
+    "fixed_condition": FixedCondition,
     "atmosphere": Atmosphere,
     "servo": Servo,
 }
@@ -330,7 +360,7 @@ def _sensors(path: Path, data: dict[str, Any]) -> Sensors:
     raw = data.get("sensors", {})
     if not isinstance(raw, dict):
         raise ScenarioError(f"{path.name}: [sensors] must be a table")
-    unknown = sorted(set(raw) - {"seed", "gyro", "accel", "baro"})
+    unknown = sorted(set(raw) - {"seed", "gyro", "accel", "baro", "pitot"})
     if unknown:
         raise ScenarioError(f"{path.name}: [sensors] unknown field '{unknown[0]}'")
     out: dict[str, Any] = {}
@@ -338,7 +368,8 @@ def _sensors(path: Path, data: dict[str, Any]) -> Sensors:
         out["seed"] = _convert(path, "sensors", "seed", int, raw["seed"])
     for name, cls, default_unit in (("gyro", InertialSensor, "rad/s"),
                                     ("accel", InertialSensor, "m/s^2"),
-                                    ("baro", Barometer, None)):
+                                    ("baro", Barometer, None),
+                                    ("pitot", Pitot, None)):
         if name in raw:
             sub = dict(raw[name]) if isinstance(raw[name], dict) else raw[name]
             if default_unit and isinstance(sub, dict):
@@ -412,6 +443,11 @@ def _validate(sc: Scenario) -> None:
         _check(p, len(tf.num) < len(tf.den), "[roll_tf] num",
                "must be of lower order than den (strictly proper)")
         _check(p, tf.input_unit_deg > 0, "[roll_tf] input_unit_deg", "must be positive")
+    fc = sc.fixed_condition
+    if fc is not None:
+        _check(p, sc.roll is not None, "[fixed_condition]", "needs the physics roll model [roll]")
+        _check(p, fc.mass_kg > 0 and fc.speed_m_s > 0 and fc.qbar_pa > 0, "[fixed_condition]",
+               "mass_kg, speed_m_s and qbar_pa must be positive")
     a = sc.atmosphere
     _check(p, a.model in ("isa", "exponential"), "[atmosphere] model",
            f"must be 'isa' or 'exponential', got {a.model!r}")
@@ -433,6 +469,20 @@ def _validate(sc: Scenario) -> None:
     b = sc.sensors.baro
     _check(p, _whole(b.delay_s / imu_period), "[sensors.baro] delay_s",
            f"must be a whole number of IMU periods ({imu_period:g} s)")
+    ct = sc.controller
+    qs = list(ct.schedule_qbar_pa)
+    if qs or ct.schedule_kp or ct.schedule_ki:
+        _check(p, len(qs) >= 2 and len(ct.schedule_kp) == len(qs) == len(ct.schedule_ki),
+               "[controller] schedule_qbar_pa", "schedule_qbar_pa, schedule_kp and schedule_ki "
+               "must be given together, of the same length, two points or more")
+        _check(p, qs[0] > 0 and all(b > a for a, b in zip(qs, qs[1:], strict=False)),
+               "[controller] schedule_qbar_pa", "must be positive and increasing")
+        _check(p, all(g >= 0 for g in (*ct.schedule_kp, *ct.schedule_ki)),
+               "[controller] schedule_kp", "gains must not be negative (the sign is [controller] "
+               "sign)")
+    pt = sc.sensors.pitot
+    _check(p, pt.noise_std_pa >= 0 and pt.resolution_pa >= 0, "[sensors.pitot]",
+           "noise_std_pa and resolution_pa must not be negative")
     sv = sc.servo
     _check(p, sv.model in ("ideal", "ST3215"), "[servo] model",
            f"must be 'ideal' or 'ST3215', got {sv.model!r}")

@@ -1,0 +1,79 @@
+"""Fixed-condition identification runs (thesis tables 4.1 and 4.2) through the plant."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from bridge import scenario as scn
+from bridge.fixed_runs import TABLE_4_1, TABLE_4_2, average, fixed_scenario, identify_points
+from plant_server.dynamics import Plant
+
+from sitl_helpers import arc_sitl, scenario_copy
+
+
+@pytest.fixture
+def points(fixed_points):
+    return fixed_points[0]["points"]
+
+
+def test_each_point_identifies_as_the_thesis_table_4_2(points):
+    assert [(p["mass_kg"], p["speed_m_s"], p["qbar_pa"]) for p in points] == list(TABLE_4_1)
+    for r, (a_thesis, tau_thesis) in zip(points, TABLE_4_2, strict=True):
+        m = r["model"]
+        assert m["fit_r2"] > 0.9999
+        assert m["unit_deg"] == 5.0
+        # the run recovers the scenario's own roll model ...
+        assert m["gain"] == pytest.approx(r["predicted_gain"], rel=0.01)
+        assert m["tau_s"] == pytest.approx(r["predicted_tau_s"], rel=0.01)
+        # ... which is the thesis's table (the sign is the fins' sense, which it leaves out)
+        assert m["gain"] < 0
+        assert abs(m["gain"]) == pytest.approx(a_thesis, rel=0.015)
+        assert m["tau_s"] == pytest.approx(tau_thesis, rel=0.015)
+        assert r["thesis_gain"] == a_thesis
+
+
+def test_the_average_time_constant_is_the_thesis_s_but_not_its_gain(fixed_points):
+    avg = fixed_points[0]["average"]
+    assert avg["tau_s"] == pytest.approx(368.2, rel=0.01)
+    assert abs(avg["gain"]) / 811.5 > 5.0  # the thesis's averaged gain is far below its table
+    assert len(list(fixed_points[1].parent.glob("*.mcap"))) == 6
+
+
+def test_a_fixed_condition_holds_speed_height_and_qbar():
+    sc = fixed_scenario(scn.load("vanguard"), *TABLE_4_1[1])
+    plant = Plant(sc)
+    plant.advance(math.radians(5), 2000)
+    truth = plant.truth()
+    assert (truth.altitude_m, truth.downrange_m) == (0.0, 0.0)
+    assert truth.speed_m_s == 198.4 and truth.qbar_pa == 23372.0 and truth.mass_kg == 5.0
+    assert truth.roll_rate_rad_s < -100  # and it rolls
+
+
+def test_a_point_log_reads_like_any_other(points):
+    r = arc_sitl("identify", points[1]["log"], "--unit-deg", "5", "--no-offset", "--json")
+    assert r.returncode == 0, r.stderr
+    model = json.loads(r.stdout)
+    assert model["gain"] == pytest.approx(points[1]["predicted_gain"], rel=0.01)
+    assert model["tau_s"] == pytest.approx(points[1]["predicted_tau_s"], rel=0.01)
+
+
+def test_one_point_in_process_is_the_command_s(points, tmp_path):
+    r = identify_points(scn.load("vanguard"), tmp_path, points=[TABLE_4_1[1]])[0]
+    assert r.model.gain == pytest.approx(points[1]["model"]["gain"], rel=1e-9)
+    assert average([r]) == (r.model.gain, r.model.tau_s)
+
+
+def test_bad_fixed_conditions_name_the_field(tmp_path):
+    bad = scenario_copy(tmp_path, lambda t: t + "\n[fixed_condition]\nmass_kg = 5.0\n"
+                        "speed_m_s = 100.0\nqbar_pa = -3.0\n")
+    with pytest.raises(scn.ScenarioError, match=r"\[fixed_condition\]"):
+        scn.load(str(bad))
+    ksp = scn.load("ksp")
+    with pytest.raises(ValueError, match="physics roll model"):
+        fixed_scenario(ksp, 5.0, 100.0, 1000.0)
+    with pytest.raises(scn.ScenarioError, match=r"\[fixed_condition\] missing field 'qbar_pa'"):
+        scn.load(str(scenario_copy(tmp_path, lambda t: t + "\n[fixed_condition]\nmass_kg = 5.0"
+                                   "\nspeed_m_s = 100.0\n", name="b.toml")))
