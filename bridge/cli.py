@@ -61,6 +61,9 @@ def _run_parser(sub) -> None:
     p.add_argument("--hil-heartbeat-timeout", type=float, default=None, metavar="S",
                    help="with --hil: fins neutral when the flight computer's HEARTBEAT is "
                         "missing this long (default 3)")
+    p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
+                   help="MAVLink 2 signing on the ground-station and HIL links, key in FILE "
+                        "(64 hex characters); a missing or empty file is an error")
     p.add_argument("--no-plot", dest="plot", action="store_false", help="skip flight.png")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
@@ -424,12 +427,18 @@ def _main(argv: list[str] | None = None) -> int:
         opts = RunOptions(scenario=args.scenario, controller=args.controller,
                           anti_windup=args.anti_windup, mode=mode, hil=args.hil,
                           hil_heartbeat_timeout=args.hil_heartbeat_timeout,
+                          signing_key=args.signing_key,
                           in_process=args.in_process, until=args.until, imu_rate=args.imu_rate,
                           max_time=args.max_time, fin_deg=args.fin_deg, faults=args.fault,
                           out=args.out, port=args.port, mavlink_out=args.mavlink_out,
                           plot=args.plot)
+        from .mavlink_signing import SigningKeyError
+
         try:
             result, out = run(opts)
+        except SigningKeyError as exc:
+            print(f"arc-sitl: {exc}", file=sys.stderr)
+            return 2
         except (LaunchError, LogError, ValueError, OSError) as exc:
             print(f"arc-sitl: {exc}", file=sys.stderr)
             return 1

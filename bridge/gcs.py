@@ -14,8 +14,9 @@ STATUSTEXT, PARAM_VALUE, everything else     every one
 
 Thinning a stream leaves holes in its sequence numbers, which a ground station reads as link
 loss; so the frames that are kept are renumbered per sender (and their CRC recomputed) to the
-gap-free sequence a ground station expects from a link that loses nothing. Signed frames keep
-their numbers (the signature covers them).
+gap-free sequence a ground station expects from a link that loses nothing. With a signing key
+(``arc-bridge --signing-key``) every frame forwarded is signed by the bridge, after its
+renumbering (the signature covers the number); without one, signed frames keep their numbers.
 
 Inbound bytes go through ``bridge.inbound.Inbound`` (only the parameter protocol and
 heartbeats are accepted from a ground station); what it accepts is handed to a callback, which
@@ -32,6 +33,7 @@ from collections.abc import Callable
 
 from .inbound import Inbound
 from .mavlink_codec import mavlink2
+from .mavlink_signing import sign, timestamp_now
 
 RATE_HZ = {
     mavlink2.MAVLINK_MSG_ID_ATTITUDE: 25,
@@ -64,29 +66,39 @@ def split_frames(data: bytes) -> list[tuple[int, bytes]]:
     return out
 
 
-def resequence(frame: bytes, seq: int) -> bytes:
-    """A MAVLink 2 frame with sequence number ``seq`` and its CRC recomputed; signed frames,
-    MAVLink 1 and unknown message ids come back unchanged."""
-    if len(frame) < 12 or frame[0] != _V2 or frame[2] & 1:
+def resequence(frame: bytes, seq: int, key: bytes | None = None, link_id: int = 0,
+               timestamp: int = 0) -> bytes:
+    """A MAVLink 2 frame with sequence number ``seq`` and its CRC recomputed. With ``key`` the
+    frame goes out signed with it (a signature it had is replaced: the number it covers has
+    changed); without, a signed frame comes back unchanged, as do unknown message ids."""
+    if len(frame) < 12 or frame[0] != _V2:
+        return frame
+    signed = frame[2] & 1
+    if signed and key is None:
         return frame
     entry = mavlink2.mavlink_map.get(frame[7] | frame[8] << 8 | frame[9] << 16)
     n = 10 + frame[1]
-    if entry is None or len(frame) != n + 2:
+    if entry is None or len(frame) != n + 2 + (13 if signed else 0):
         return frame
-    b = bytearray(frame)
+    b = bytearray(frame[:n + 2])
     b[4] = seq & 0xFF
+    b[2] = (b[2] | 1) if key is not None else (b[2] & ~1)
     crc = mavlink2.x25crc(bytes(b[1:n]))
     crc.accumulate(struct.pack("B", entry.crc_extra))
     b[n:n + 2] = struct.pack("<H", crc.crc)
-    return bytes(b)
+    if key is None:
+        return bytes(b)
+    return sign(key, bytes(b), link_id, timestamp)
 
 
 class Decimator:
     """Keeps at most one frame of each rate-limited message id per sender and period of
     simulated time, and renumbers what it keeps per sender."""
 
-    def __init__(self, rates: dict[int, float] = RATE_HZ):
+    def __init__(self, rates: dict[int, float] = RATE_HZ, signing_key: bytes | None = None):
         self.period_ns = {k: int(1e9 / v) for k, v in rates.items()}
+        self.key = signing_key
+        self._ts = 0
         self._slot: dict[tuple, int] = {}
         self._seq: dict[tuple[int, int], int] = {}
         self.kept = self.thinned = 0
@@ -106,7 +118,9 @@ class Decimator:
             if v2:
                 seq = self._seq.get(sender, 0)
                 self._seq[sender] = seq + 1
-                frame = resequence(frame, seq)
+                if self.key is not None:  # strictly increasing, as signing requires
+                    self._ts = max(self._ts + 1, timestamp_now())
+                frame = resequence(frame, seq, self.key, 0, self._ts)
             keep.append(frame)
         self.kept += len(keep)
         return b"".join(keep)

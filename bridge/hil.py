@@ -197,14 +197,16 @@ class HilLink:
 
     def __init__(self, device: str, baud: int, sensors, control_period_ns: int,
                  n_fins: int, max_fin_rad: float, heartbeat_timeout_s: float,
-                 publish: Callable[[bytes, int], None]):
+                 publish: Callable[[bytes, int], None], signing_key: bytes | None = None):
         self.sensors = sensors
         self.control_period_ns = control_period_ns
         self.n_fins, self.max_fin_rad = n_fins, max_fin_rad
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.publish = publish
-        self.encoder = Encoder(component_id=BRIDGE_COMPONENT)  # what goes down the line
-        self.inbound = Inbound(HIL_FROM_FLIGHT_COMPUTER, sources=[(1, 1)])
+        # what goes down the line; with a key, signed, and only signed frames come up
+        self.encoder = Encoder(component_id=BRIDGE_COMPONENT, signing_key=signing_key)
+        self.inbound = Inbound(HIL_FROM_FLIGHT_COMPUTER, sources=[(1, 1)],
+                               signing_key=signing_key)
         self._lock = threading.Lock()
         self.sent_at: dict[int, float] = {}  # time_usec of unanswered control samples
         self.latencies: list[float] = []
@@ -334,12 +336,12 @@ class HilLink:
             k = self.inbound.counters
             missing = len(self.sent_at)
         counters = dict(self.counters)
+        for name, v in k.items():  # what the line brought up, by Ingress's causes
+            counters["hil_frames" if name == "accepted" else
+                     f"dropped_hil_{name[8:]}" if name.startswith("dropped_") else
+                     f"hil_{name}"] = v
         counters.update(
-            hil_frames=k["accepted"], dropped_hil_missing_commands=missing,
-            dropped_hil_seq_gaps=k["dropped_seq_gaps"],
-            dropped_hil_bad_frames=k["dropped_bad_frames"],
-            dropped_hil_wrong_source=k["dropped_wrong_source"],
-            dropped_hil_not_accepted_type=k["dropped_not_accepted_type"],
+            dropped_hil_missing_commands=missing,
             hil_bytes_out=self.line.bytes_out, hil_bytes_in=self.line.bytes_in,
             dropped_hil_write_timeouts=self.line.write_timeouts)
         for name, v in self.peer.items():

@@ -2,7 +2,8 @@
 the ground station's commands on the bridge's UDP link, the flight computer's frames on the
 hardware-in-the-loop serial line, and what the flight software reads from either.
 
-It parses, keeps what this link accepts (by message type and by sender) and counts, then drops,
+It is a thin layer over ``bridge.mavlink_codec.Ingress`` (the frame scanner and signing check):
+it fixes what each link accepts (by message type and by sender), counts, then drops,
 everything else, so one place decides what reaches the flight software and one set of counters
 says what was thrown away. A frame that is kept comes back with its raw bytes, which the bridge
 forwards unchanged.
@@ -12,7 +13,8 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from .mavlink_codec import Decoder
+from .mavlink_codec import FRAME_DROPS, Ingress
+from .mavlink_signing import Signing
 
 # What each link lets through.
 GCS_COMMANDS = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
@@ -25,56 +27,49 @@ HIL_TO_FLIGHT_COMPUTER = frozenset({"HIL_SENSOR", "STATUSTEXT", "PARAM_REQUEST_L
 
 
 class Inbound:
-    """One inbound MAVLink stream: ``feed(bytes)`` returns the accepted ``(message, frame)``
-    pairs. ``sources`` (``(system, component)`` pairs, component 0 meaning any) limits who may
-    send; None accepts any sender.
+    """One inbound MAVLink stream, filtered by ``bridge.mavlink_codec.Ingress``:
+    ``feed(bytes)`` returns the accepted ``(message, frame)`` pairs. ``sources``
+    (``(system, component)`` pairs, component 0 meaning any) limits who may send; None accepts
+    any sender. ``signing_key`` (32 bytes) makes the link accept only frames signed with it;
+    ``datagrams`` says each ``feed`` is one whole UDP datagram.
 
-    Counters (all in ``counters``): ``accepted``; ``dropped_bad_frames`` (bad CRC, garbage,
-    truncated or unknown message ids, which the parser reports alike); ``dropped_wrong_source``;
-    ``dropped_not_accepted_type``; ``dropped_seq_gaps`` (frames the sender's sequence numbers
-    say were lost on the way) and ``duplicates``.
+    ``counters``: ``accepted``, ``garbage_bytes``, ``duplicates``, and one ``dropped_<cause>``
+    per cause Ingress tells apart (``truncated``, ``bad_crc``, ``unknown_msgid``, ``unsigned``,
+    ``bad_signature``, ``replayed``, ``wrong_source``, ``not_accepted_type``,
+    ``undecodable``, ``garbage_runs``; ``seq_gaps``: frames the sender's sequence numbers say
+    were lost on the way).
     """
 
-    def __init__(self, accept: Iterable[str], sources: Iterable[tuple[int, int]] | None = None):
-        self.accept = frozenset(accept)
-        self.sources = None if sources is None else tuple(sources)
-        self._decoder = Decoder()
-        self._accepted = self._wrong_source = self._not_accepted = 0
-
-    def _source_ok(self, sysid: int, compid: int) -> bool:
-        if self.sources is None:
-            return True
-        return any(sysid == s and c in (0, compid) for s, c in self.sources)
+    def __init__(self, accept: Iterable[str], sources: Iterable[tuple[int, int]] | None = None,
+                 signing_key: bytes | None = None, datagrams: bool = False):
+        srcs = None if sources is None else [(s, c or None) for s, c in sources]
+        self.ingress = Ingress(accept=accept, sources=srcs,
+                               signing=Signing(signing_key) if signing_key else None,
+                               datagrams=datagrams)
 
     def feed(self, data: bytes) -> list[tuple[object, bytes]]:
-        out = []
-        for msg in self._decoder.feed(data):
-            if msg.get_type() not in self.accept:
-                self._not_accepted += 1
-                continue
-            if not self._source_ok(msg.get_srcSystem(), msg.get_srcComponent()):
-                self._wrong_source += 1
-                continue
-            self._accepted += 1
-            out.append((msg, bytes(msg.get_msgbuf())))
-        return out
+        return [(m, bytes(m.get_msgbuf())) for m in self.ingress.feed(data)]
 
     @property
     def counters(self) -> dict[str, int]:
-        st = self._decoder.stats
-        return {"accepted": self._accepted, "dropped_bad_frames": st.bad_frames,
-                "dropped_wrong_source": self._wrong_source,
-                "dropped_not_accepted_type": self._not_accepted,
-                "dropped_seq_gaps": st.seq_gaps, "duplicates": st.duplicates}
+        st = self.ingress.stats
+        out = {"accepted": st.accepted, "garbage_bytes": st.garbage_bytes,
+               "duplicates": st.duplicates, "dropped_garbage_runs": st.garbage_runs,
+               "dropped_seq_gaps": st.seq_gaps}
+        out.update({f"dropped_{k}": getattr(st, k) for k in FRAME_DROPS})
+        return out
+
+    @property
+    def bad_frames(self) -> int:
+        """Frames that were not frames: garbage runs, cut, bad CRC, unknown ids."""
+        st = self.ingress.stats
+        return st.garbage_runs + st.truncated + st.bad_crc + st.unknown_msgid + st.undecodable
 
     @property
     def dropped(self) -> int:
-        k = self.counters
-        return (k["dropped_bad_frames"] + k["dropped_wrong_source"]
-                + k["dropped_not_accepted_type"] + k["dropped_seq_gaps"])
+        """Frames dropped and garbage runs (SYS_STATUS errors_comm before saturation)."""
+        return self.ingress.stats.dropped()
 
     def drop_rate_centipercent(self) -> int:
         """SYS_STATUS.drop_rate_comm: dropped over all frames seen, in 0.01 %."""
-        dropped = self.dropped
-        total = self._accepted + dropped
-        return round(10_000 * dropped / total) if total else 0
+        return self.ingress.sys_status_comm()[1]

@@ -50,6 +50,7 @@ class RunOptions:
     mavlink_out: str | None = None
     hil: str | None = None  # DEVICE[:BAUD] of the flight computer's serial line
     hil_heartbeat_timeout: float | None = None
+    signing_key: Path | None = None  # MAVLink 2 signing on the bridge's MAVLink links
     plot: bool = True
     extra: dict[str, list[str]] = field(default_factory=dict)  # more flags per node
 
@@ -122,6 +123,8 @@ def node_commands(sc_path: Path, opts: RunOptions, plant_port: int, fsw_port: in
         bridge += ["--meta", f"{k}={v}"]
     if opts.mavlink_out:
         bridge += ["--mavlink-out", opts.mavlink_out]
+    if opts.signing_key:
+        bridge += ["--signing-key", str(Path(opts.signing_key).resolve())]
     if opts.hil:  # no flightsw; the flight computer on the line may take a while to come
         bridge += ["--hil", opts.hil, "--expect", c.NODE_PLANT, "--startup-timeout", "60"]
         if opts.hil_heartbeat_timeout is not None:
@@ -226,6 +229,10 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
 
     from . import inprocess, summary
 
+    if opts.signing_key:  # a configured key that cannot be read is an error, before any start
+        from .mavlink_signing import load_signing_key
+
+        load_signing_key(opts.signing_key)
     faults = tuple(scn.parse_fault(f) for f in opts.faults)
     sc = scn.with_overrides(scn.load(opts.scenario), faults=faults, until=opts.until,
                             imu_rate_hz=opts.imu_rate, max_time_s=opts.max_time)

@@ -46,7 +46,8 @@ DECODED_PREFIX = {c.KEY_FSW_MAVLINK: c.MAVLINK_DECODED_PREFIX,
 class Bridge:
     def __init__(self, node: Node, recorder: Recorder, expect: list[str],
                  mavlink_out: str | None, flush_every_s: float = 0.25,
-                 hil: str | None = None, scenario=None, hil_heartbeat_timeout_s: float = 3.0):
+                 hil: str | None = None, scenario=None, hil_heartbeat_timeout_s: float = 3.0,
+                 signing_key: bytes | None = None):
         self.node, self.rec = node, recorder
         self.flush_every_ns = int(flush_every_s * 1e9)
         self.next_flush_ns = self.flush_every_ns
@@ -67,7 +68,7 @@ class Bridge:
         self.gcs_seq = itertools.count()
         self.fsw_seq = itertools.count()  # HIL: the flight computer's frames, republished
         self.forward: PeerLink | None = None
-        self.decimator = Decimator()
+        self.decimator = Decimator(signing_key=signing_key)
         self.hil: HilLink | None = None
         self.sc = scenario
         if hil:
@@ -76,15 +77,17 @@ class Bridge:
             sc = scenario
             self.hil = HilLink(device, baud, sc.sensors, sc.timing.control_period_ns,
                                sc.fins.count, sc.fins.max_deflection_rad,
-                               hil_heartbeat_timeout_s, self._publish_fsw)
+                               hil_heartbeat_timeout_s, self._publish_fsw, signing_key)
             down, up = line_load(sc.timing.imu_rate_hz, sc.timing.control_rate_hz, baud)
             if max(down, up) > 0.8:
                 print(f"arc-bridge: warning: at {baud} baud the flight's traffic fills "
                       f"{100 * down:.0f} % of the line down and {100 * up:.0f} % up: expect "
                       f"latency and losses", file=sys.stderr)
         if mavlink_out:
+            udp = mavlink_out.startswith(("udp", "udpin", "udpout", "udpbcast"))
             self.pub_gcs = node.publisher(c.KEY_GCS_MAVLINK)
-            self.forward = PeerLink(mavlink_out, Inbound(GCS_COMMANDS), self._from_gcs)
+            self.forward = PeerLink(mavlink_out, Inbound(GCS_COMMANDS, signing_key=signing_key,
+                                                         datagrams=udp), self._from_gcs)
         node.on_peer_lost(self._peer_lost)
 
     # --- called from the link threads ---------------------------------------------------------
@@ -305,6 +308,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hil-heartbeat-timeout", type=float, default=3.0, metavar="S",
                    help="with --hil: no HEARTBEAT from the flight computer for this long puts "
                         "the fins to neutral until it is back (default 3)")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing on the ground-station and HIL links with the key "
+                        "in FILE (64 hex characters): unsigned, wrongly signed and replayed "
+                        "frames are dropped and counted, what the bridge sends is signed")
     p.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE", type=_key_value,
                    help="run metadata to store in the MCAP file (repeatable)")
     add_link_args(p)
@@ -318,6 +325,15 @@ def main(argv: list[str] | None = None) -> int:
     expect = args.expect or [c.NODE_PLANT, c.NODE_FSW]
     if args.nice:
         os.nice(args.nice)
+    key = None
+    if args.signing_key:
+        from bridge.mavlink_signing import SigningKeyError, load_signing_key
+
+        try:
+            key = load_signing_key(args.signing_key)
+        except SigningKeyError as exc:
+            print(f"arc-bridge: {exc}", file=sys.stderr)
+            return 2
     sc = None
     if args.hil:
         from bridge import scenario as scn
@@ -356,7 +372,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         try:
             bridge = Bridge(node, recorder, expect, args.mavlink_out, args.flush_every,
-                            args.hil, sc, args.hil_heartbeat_timeout)
+                            args.hil, sc, args.hil_heartbeat_timeout, key)
         except Exception as exc:  # a bad connection string or serial device, mostly
             recorder.close()
             print(f"arc-bridge: {exc}", file=sys.stderr)

@@ -247,9 +247,8 @@ class FlightSoftware:
         self.counters["invalid_samples"] = self.state.invalid_samples
         self.counters.update(self.params.counters, attitude_frames=self.attitude.sent)
         # the bridge already filtered these; its sequence gaps are the bridge's filtering
-        k = self.gcs_in.counters
-        self.counters.update(gcs_frames=k["accepted"],
-                             dropped_gcs_bad_frames=k["dropped_bad_frames"])
+        self.counters.update(gcs_frames=self.gcs_in.counters["accepted"],
+                             dropped_gcs_bad_frames=self.gcs_in.bad_frames)
         report = c.NodeReport(
             node=c.NODE_FSW, pid=pid(), reason=reason,
             sim_time_s=max(self.state.last_t_ns, 0) * 1e-9, wall_time_s=wall,
@@ -273,6 +272,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--serial", default=None, metavar="DEVICE[:BAUD]",
                    help="fly as the HIL flight computer: sensors from, commands to, this "
                         "serial MAVLink line only, no Zenoh (baud default 230400)")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="with --serial: accept only frames signed with the key in FILE and "
+                        "sign what it sends (64 hex characters)")
     p.add_argument("--data-timeout", type=float, default=2.0, metavar="S",
                    help="with --serial: stop (as an error) when no sensor data has come for "
                         "this long after the flight started (default 2)")

@@ -41,7 +41,7 @@ STALE_FACTOR = 1.5  # a sample later than this many periods after the last one i
 class SerialFlightComputer:
     def __init__(self, device: str, baud: int, sc: scn.Scenario, controller: str | None,
                  anti_windup: str, fin_deg: float | None, data_timeout_s: float,
-                 startup_timeout_s: float):
+                 startup_timeout_s: float, signing_key: bytes | None = None):
         import serial
 
         self.sc = sc
@@ -49,8 +49,8 @@ class SerialFlightComputer:
         self.state = LoopState()
         self.n_fins, self.max_rad = sc.fins.count, sc.fins.max_deflection_rad
         self.imu_period_ns = sc.timing.imu_period_ns
-        self.encoder = Encoder()
-        self.inbound = Inbound(HIL_TO_FLIGHT_COMPUTER)
+        self.encoder = Encoder(signing_key=signing_key)
+        self.inbound = Inbound(HIL_TO_FLIGHT_COMPUTER, signing_key=signing_key)
         self.params = ParamServer(sc.fins.max_deflection_deg, self.encoder)
         self.attitude = Attitude(self.encoder, self.cfg.control_period_ns)
         self.data_timeout_s, self.startup_timeout_s = data_timeout_s, startup_timeout_s
@@ -177,8 +177,11 @@ class SerialFlightComputer:
     def report(self, reason: str) -> dict:
         k = self.inbound.counters
         counters = dict(self.counters, seq_gaps=k["dropped_seq_gaps"],
-                        bad_frames=k["dropped_bad_frames"],
-                        not_accepted=k["dropped_not_accepted_type"], **self.params.counters)
+                        bad_frames=self.inbound.bad_frames,
+                        not_accepted=k["dropped_not_accepted_type"],
+                        unsigned=k["dropped_unsigned"],
+                        bad_signature=k["dropped_bad_signature"],
+                        replayed=k["dropped_replayed"], **self.params.counters)
         return {"node": "flightsw", "device": self.device, "reason": reason,
                 "sim_time_s": (self.last_cycle_t_ns or 0) * 1e-9, "counters": counters,
                 "param_changes": [ch.to_dict() for ch in self.changes]}
@@ -200,11 +203,18 @@ class SerialFlightComputer:
 
 
 def main(args) -> int:
+    from bridge.mavlink_signing import SigningKeyError, load_signing_key
+
+    try:
+        key = load_signing_key(args.signing_key) if args.signing_key else None
+    except SigningKeyError as exc:
+        print(f"flightsw: {exc}", file=sys.stderr)
+        return 2
     try:
         device, baud = parse_device(args.serial)
         sc = scn.with_overrides(scn.load(args.scenario), imu_rate_hz=args.imu_rate)
         fc = SerialFlightComputer(device, baud, sc, args.controller, args.anti_windup,
-                                  args.fin_deg, args.data_timeout, args.startup_timeout)
+                                  args.fin_deg, args.data_timeout, args.startup_timeout, key)
     except (scn.ScenarioError, ValueError) as exc:  # HilError is a ValueError
         print(f"flightsw: {exc}", file=sys.stderr)
         return 2

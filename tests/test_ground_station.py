@@ -243,9 +243,91 @@ def test_hostile_input_from_the_ground_station_is_counted_and_dropped(tmp_path):
     assert [(ch["name"], ch["new"]) for ch in s["param_changes"]] == [("RR_KI", 0.5)]
     g = s["gcs"]
     assert g["accepted"] == 1
-    assert g["dropped_not_accepted_type"] >= 1  # COMMAND_LONG: not taken from a ground station
-    dropped = sum(v for k, v in g.items() if k.startswith("dropped_") and k != "dropped_seq_gaps")
-    assert dropped >= 5  # garbage, two bad CRCs, an unknown id, COMMAND_LONG
-    assert s["drops"]["arc-bridge.dropped_gcs_not_accepted_type"] >= 1
-    assert max(seen["errors_comm"]) >= 4  # SYS_STATUS says so too
+    assert g["dropped_not_accepted_type"] == 1  # COMMAND_LONG: not taken from a ground station
+    assert g["dropped_bad_crc"] == 2 and g["dropped_unknown_msgid"] == 1
+    assert g["dropped_garbage_runs"] >= 1 and g["garbage_bytes"] > 0
+    assert s["drops"]["arc-bridge.dropped_gcs_bad_crc"] == 2
+    assert max(seen["errors_comm"]) >= 5  # SYS_STATUS says so too
     assert seen["errors_comm"] == sorted(seen["errors_comm"])
+
+
+SIGNED_PEER = textwrap.dedent("""
+    import json, os, socket, sys, time, hashlib
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink.dialects.v20 import common as mavlink2
+    key = bytes.fromhex(open(sys.argv[2]).read().strip())
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", int(sys.argv[1])))
+    sock.settimeout(0.2)
+    print("ready", flush=True)
+    plain = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    signed = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    signed.signing.secret_key = key
+    signed.signing.sign_outgoing = True
+    signed.signing.link_id = 1
+    signed.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+    parse = mavlink2.MAVLink(None); parse.robust_parsing = True
+    bridge, sent, answers, last = None, False, [], time.time()
+    frames = good = 0
+    deadline = time.time() + 60
+    while time.time() < deadline and (bridge is None or time.time() - last < 2.5):
+        try:
+            data, bridge = sock.recvfrom(65536)
+        except socket.timeout:
+            continue
+        last = time.time()
+        i = 0
+        while i < len(data):  # every frame from the bridge must carry a good signature
+            n = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+            f = data[i:i + n]
+            frames += 1
+            good += bool(f[2] & 1) and hashlib.sha256(key + f[:-6]).digest()[:6] == f[-6:]
+            i += n
+        for m in parse.parse_buffer(data) or ():
+            if m.get_type() == "PARAM_VALUE":
+                answers.append([m.param_id, m.param_value])
+        if not sent:
+            sent = True
+            for mav, name, value in ((plain, b"RR_KP", 9.0), (signed, b"RR_KI", 0.5)):
+                sock.sendto(mav.param_set_encode(1, 1, name, value, 9).pack(mav), bridge)
+                mav.seq += 1
+    print(json.dumps({"answers": answers, "frames": frames, "good": good}))
+""")
+
+
+def test_with_a_signing_key_unsigned_commands_are_refused_and_signed_ones_applied(tmp_path):
+    key = tmp_path / "gcs.key"
+    key.write_text(bytes(range(1, 33)).hex() + "\n")
+    (udp,) = free_ports(1)
+    peer = subprocess.Popen([sys.executable, "-c", SIGNED_PEER, str(udp), str(key)],
+                            stdout=subprocess.PIPE, text=True, cwd=ROOT)
+    assert peer.stdout.readline().strip() == "ready"
+    run = arc_sitl("run", "--scenario", "ksp", "--mode", "realtime", "--max-time", "3",
+                   "--out", str(tmp_path / "run"), "--no-plot", "--port", str(free_ports(1)[0]),
+                   "--gcs", f"udpout:127.0.0.1:{udp}", "--signing-key", str(key))
+    seen, _ = peer.communicate(timeout=60)
+    assert run.returncode == 0, run.stderr
+    seen = json.loads(seen)
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert seen["answers"] == [["RR_KI", 0.5]]
+    assert [(ch["name"], ch["new"]) for ch in s["param_changes"]] == [("RR_KI", 0.5)]
+    assert s["gcs"]["dropped_unsigned"] == 1 and s["gcs"]["accepted"] == 1
+    assert seen["frames"] > 20 and seen["good"] == seen["frames"]  # the bridge signs, too
+
+
+@pytest.mark.parametrize("content", [None, ""])
+def test_a_configured_key_that_cannot_be_read_is_a_startup_error(tmp_path, content):
+    key = tmp_path / "gcs.key"
+    if content is not None:
+        key.write_text(content)
+    run = arc_sitl("run", "--in-process", "--out", str(tmp_path / "run"), "--no-plot",
+                   "--signing-key", str(key))
+    assert run.returncode == 2
+    assert str(key) in run.stderr
+    assert not (tmp_path / "run").exists()  # nothing flew
+    for cmd in (["bridge.node", "--out", str(tmp_path / "x.mcap"), "--signing-key", str(key)],
+                ["flightsw.node", "--serial", "/dev/null", "--signing-key", str(key)]):
+        proc = subprocess.run([sys.executable, "-m", *cmd], capture_output=True, text=True,
+                              cwd=ROOT, timeout=60)
+        assert proc.returncode == 2, proc.stderr
+        assert str(key) in proc.stderr

@@ -37,14 +37,29 @@ def test_inbound_keeps_accepted_types_and_counts_the_rest():
     other = _frame(gcs, gcs.system_time_encode(0, 0))
     bad = bytearray(_frame(gcs, gcs.param_request_list_encode(1, 1)))
     bad[-1] ^= 0xFF  # CRC
-    inbound = Inbound(GCS_COMMANDS)
+    inbound = Inbound(GCS_COMMANDS, datagrams=True)
     got = inbound.feed(b"\x00garbage" + good + other + bytes(bad) + good)
     assert [m.get_type() for m, _ in got] == ["PARAM_REQUEST_LIST"] * 2
     assert got[0][1] == good  # the raw frame, to forward unchanged
     k = inbound.counters
     assert k["accepted"] == 2 and k["dropped_not_accepted_type"] == 1
-    assert k["dropped_bad_frames"] >= 2  # the garbage and the bad CRC
-    assert inbound.drop_rate_centipercent() > 0
+    assert k["dropped_garbage_runs"] == 1 and k["dropped_bad_crc"] == 1
+    assert inbound.dropped == 3 and inbound.bad_frames == 2
+    assert inbound.drop_rate_centipercent() == 6000  # 3 of 5
+
+
+def test_with_a_key_only_signed_frames_get_through():
+    key = bytes(range(32))
+    plain = _gcs()
+    signed = Encoder(255, 190, signing_key=key)
+    wrong = Encoder(255, 190, signing_key=bytes(32 * [7]))
+    inbound = Inbound(GCS_COMMANDS, signing_key=key, datagrams=True)
+    for frame in (_frame(plain, plain.param_request_list_encode(1, 1)),
+                  wrong.encode(wrong.mav.param_request_list_encode(1, 1)),
+                  signed.encode(signed.mav.param_request_list_encode(1, 1))):
+        inbound.feed(frame)
+    k = inbound.counters
+    assert (k["accepted"], k["dropped_unsigned"], k["dropped_bad_signature"]) == (1, 1, 1)
 
 
 def test_inbound_rejects_senders_it_does_not_know():
@@ -95,9 +110,21 @@ def test_resequence_recomputes_the_crc_and_leaves_signed_frames_alone():
     again = resequence(frame, 200)
     (m,) = Decoder(track_seq=False).feed(again)
     assert m.get_seq() == 200 and m.get_type() == "HEARTBEAT"
-    signed = bytearray(frame)
-    signed[2] |= 1
-    assert resequence(bytes(signed), 5) == bytes(signed)
+    key = bytes(range(32))
+    signed = Encoder(signing_key=key).heartbeat()
+    assert resequence(signed, 5) == signed  # no key: the signature would no longer hold
+
+
+def test_with_a_key_forwarded_frames_are_renumbered_and_signed():
+    key = bytes(range(32))
+    d = Decimator(signing_key=key)
+    other = Encoder(signing_key=bytes(32 * [9]))  # signed with a key we do not hold: replaced
+    out = d.select(Encoder().heartbeat() + other.statustext("x"), 0)
+    inbound = Inbound({"HEARTBEAT", "STATUSTEXT"}, signing_key=key, datagrams=True)
+    got = inbound.feed(out)
+    assert [m.get_type() for m, _ in got] == ["HEARTBEAT", "STATUSTEXT"]
+    assert [m.get_seq() for m, _ in got] == [0, 1]  # one sender (1/1), numbered on
+    assert inbound.dropped == 0
 
 
 # --- parameters --------------------------------------------------------------------------------
