@@ -23,9 +23,12 @@ pytestmark = pytest.mark.integration
 
 BAUD = 230400
 FLIGHT_S = "4"
-# HIL against the same flight over Zenoh in real time: the RMS roll rate over the flight
-# within this fraction of the Zenoh run's (the Vanguard limit-cycles between its fin stops
-# in the first seconds, so the two real-time runs differ step by step, not in size)
+# HIL against the same flight over Zenoh in real time, the RMS roll rate over the flight:
+# - the KSP rocket's calm PI (the default suite's 4 s flights): within 10 % of the Zenoh run's;
+# - the default Vanguard flight to apogee (slow): within 25 %. It limit-cycles between its fin
+#   stops while dynamic pressure is high, so two real-time runs agree in size, not step by
+#   step, and a loaded machine moves a short window of it a lot; the whole flight settles.
+RMS_TOLERANCE_KSP = 0.10
 RMS_TOLERANCE = 0.25
 
 
@@ -60,7 +63,8 @@ def _fly_hil(out: Path, peer_cmd: list[str], *extra: str):
 def hil(tmp_path_factory):
     out = tmp_path_factory.mktemp("hil")
     run, fc, fc_out, fc_err, link_err = _fly_hil(
-        out, [sys.executable, "-m", "flightsw.node", "--serial"], "--max-time", FLIGHT_S)
+        out, [sys.executable, "-m", "flightsw.node", "--scenario", "ksp", "--serial"],
+        "--scenario", "ksp", "--max-time", FLIGHT_S)
     assert fc.returncode == 0, fc_err
     return out, json.loads((out / "summary.json").read_text()), json.loads(fc_out), link_err
 
@@ -68,8 +72,8 @@ def hil(tmp_path_factory):
 @pytest.fixture(scope="module")
 def zenoh_realtime(tmp_path_factory):
     out = tmp_path_factory.mktemp("zenoh-rt")
-    proc = arc_sitl("run", "--mode", "realtime", "--max-time", FLIGHT_S, "--out", str(out),
-                    "--no-plot", "--port", str(free_port_pair()))
+    proc = arc_sitl("run", "--scenario", "ksp", "--mode", "realtime", "--max-time", FLIGHT_S,
+                    "--out", str(out), "--no-plot", "--port", str(free_port_pair()))
     assert proc.returncode == 0, proc.stderr
     return out
 
@@ -93,13 +97,13 @@ def test_the_flight_software_is_reached_only_over_the_serial_line(hil):
 
 
 def test_hil_keeps_the_roll_rate_as_the_zenoh_flight_does(hil, zenoh_realtime):
+    """The KSP rocket, 4 s in real time, over serial MAVLink and over Zenoh."""
     out, _, _, _ = hil
     p_hil = _roll_rates(out / "flight.mcap")
     p_zenoh = _roll_rates(zenoh_realtime / "flight.mcap")
     rms_hil, rms_zenoh = (float(np.sqrt(np.mean(p ** 2))) for p in (p_hil, p_zenoh))
-    assert rms_hil == pytest.approx(rms_zenoh, rel=RMS_TOLERANCE)
-    uncontrolled = 4.0  # open loop, the spin passes this within the first seconds
-    assert np.max(np.abs(p_hil)) < 3 * uncontrolled
+    assert rms_hil == pytest.approx(rms_zenoh, rel=RMS_TOLERANCE_KSP)
+    assert np.max(np.abs(p_hil)) < 0.2  # the stabiliser offset, held by the PI
 
 
 def test_the_link_reports_latency_and_losses(hil):
@@ -111,7 +115,8 @@ def test_the_link_reports_latency_and_losses(hil):
     assert wire_s <= h["latency_median_s"] <= h["latency_p99_s"] <= h["latency_max_s"] < 0.5
     assert h["samples_sent"] == 400 and h["commands"] > 390
     assert h["dropped_missing_commands"] == h["samples_sent"] - h["commands"]
-    assert h["dropped_seq_gaps"] == 0 and h["dropped_bad_frames"] == 0  # up the line
+    assert h["dropped_seq_gaps"] == 0  # up the line, nothing lost or bad
+    assert h["dropped_bad_crc"] == h["dropped_garbage_runs"] == h["dropped_truncated"] == 0
     assert h["dropped_peer_seq_gaps"] == fc["counters"]["seq_gaps"] == 0  # down the line
     assert h["peer_samples"] == fc["counters"]["samples"] == h["samples_sent"]
     assert h["heartbeat_losses"] == 0
