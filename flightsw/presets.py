@@ -22,6 +22,18 @@ class Preset(NamedTuple):
     schedule: GainSchedule | None = None  # Kp and Ki over dynamic pressure instead of fixed
 
 
+# dynamic pressures of the thesis's six identification points (table 4.1), increasing
+SCHEDULE_QBAR_PA = (194.0, 2561.0, 2983.0, 5319.0, 14517.0, 23372.0)
+
+
+def _scheduled(request: str, kp: tuple[float, ...], ki: tuple[float, ...]) -> Preset:
+    """A Vanguard PI scheduled over qbar; its fixed gains (used by nothing but a plain
+    reading of the preset) are those of the lowest point."""
+    return Preset(PidGains(kp=kp[0], ki=ki[0]), 1.0,
+                  f"Vanguard PI scheduled over qbar, {request} at every point",
+                  GainSchedule(SCHEDULE_QBAR_PA, kp, ki))
+
+
 PRESETS: dict[str, Preset] = {
     "p-ksp": Preset(PidGains(kp=5.53), KSP_UNIT_RAD, "KSP P: stops the spin, steady-state error"),
     "pd-ksp": Preset(PidGains(kp=0.635, kd=0.325), KSP_UNIT_RAD, "KSP PD: fins chatter"),
@@ -41,24 +53,18 @@ PRESETS: dict[str, Preset] = {
     # plant identifies (``arc-sitl identify --fixed-points``, then ``arc-sitl design schedule
     # --overshoot OS --settling TS``; gains that meet the overshoot with the closed-loop
     # zero included), scheduled over the pitot's dynamic pressure.
-    "pi-vanguard-scheduled": Preset(
-        PidGains(kp=0.756552, ki=0.508292), 1.0,
-        "Vanguard PI scheduled over qbar, 7 % OS, Ts = 1.2 s at every point",
-        GainSchedule((194.0, 2561.0, 2983.0, 5319.0, 14517.0, 23372.0),
-                     (0.756552, 0.0574581, 0.0559409, 0.027709, 0.0101096, 0.00628597),
-                     (0.508292, 0.0387887, 0.0377714, 0.0187617, 0.00689141, 0.0043055))),
-    "pi-vanguard-slow-scheduled": Preset(
-        PidGains(kp=0.453892, ki=0.120448), 1.0,
-        "Vanguard PI scheduled over qbar, 5 % OS, Ts = 2 s at every point",
-        GainSchedule((194.0, 2561.0, 2983.0, 5319.0, 14517.0, 23372.0),
-                     (0.453892, 0.0344638, 0.0335535, 0.0166176, 0.00606093, 0.00376769),
-                     (0.120448, 0.00924854, 0.00900812, 0.00449053, 0.00166349, 0.00104549))),
-    "pi-vanguard-strong-scheduled": Preset(
-        PidGains(kp=0.41262, ki=0.439451), 1.0,
-        "Vanguard PI scheduled over qbar, 15 % OS, Ts = 2.2 s at every point",
-        GainSchedule((194.0, 2561.0, 2983.0, 5319.0, 14517.0, 23372.0),
-                     (0.41262, 0.0313282, 0.0305007, 0.0151052, 0.00550883, 0.00342428),
-                     (0.439451, 0.0334997, 0.0326198, 0.0161928, 0.00593896, 0.00370654))),
+    "pi-vanguard-scheduled": _scheduled(
+        "7 % OS, Ts = 1.2 s",
+        (0.756552, 0.0574581, 0.0559409, 0.027709, 0.0101096, 0.00628597),
+        (0.508292, 0.0387887, 0.0377714, 0.0187617, 0.00689141, 0.0043055)),
+    "pi-vanguard-slow-scheduled": _scheduled(
+        "5 % OS, Ts = 2 s",
+        (0.453892, 0.0344638, 0.0335535, 0.0166176, 0.00606093, 0.00376769),
+        (0.120448, 0.00924854, 0.00900812, 0.00449053, 0.00166349, 0.00104549)),
+    "pi-vanguard-strong-scheduled": _scheduled(
+        "15 % OS, Ts = 2.2 s",
+        (0.41262, 0.0313282, 0.0305007, 0.0151052, 0.00550883, 0.00342428),
+        (0.439451, 0.0334997, 0.0326198, 0.0161928, 0.00593896, 0.00370654)),
     OPEN_LOOP: Preset(PidGains(kp=0.0), 1.0,
                       "no control: fins held at neutral, or at --fin-deg"),
 }
