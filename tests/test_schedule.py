@@ -135,3 +135,6 @@ def test_a_three_process_flight_schedules_on_the_pitot_over_zenoh(tmp_path):
     assert len(control) > 1000 and not any(step["saturated"] for step in control)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["max_abs_roll_rate_rad_s"] < 0.6
+    # the gains came from the samples alone, so the log re-flies bit for bit
+    r = arc_sitl("replay", str(out / "flight.mcap"), "--verify")
+    assert r.returncode == 0 and "bit for bit" in r.stdout, r.stdout + r.stderr
