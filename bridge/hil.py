@@ -2,7 +2,8 @@
 
 With ``arc-bridge --hil DEVICE[:BAUD]`` the bridge stands where the flight software's Zenoh
 link was. Each IMU sample of the plant goes down the line as a MAVLink ``HIL_SENSOR``
-(``imu_to_hil``: body axes FRD, rad/s, m/s^2, hPa, ``time_usec`` = the sample's simulated time),
+(``imu_to_hil``: body axes FRD, rad/s, m/s^2, hPa, the pitot's differential pressure for a
+gain schedule, ``time_usec`` = the sample's simulated time),
 and the flight computer's frames come back up through ``bridge.inbound.Inbound`` (HEARTBEAT,
 ACTUATOR_OUTPUT_STATUS, SERVO_OUTPUT_RAW, STATUSTEXT, ATTITUDE, PARAM_VALUE, NAMED_VALUE_INT,
 from system 1 component 1 only). Accepted frames are published on ``arc/fsw/mavlink``, where
@@ -93,8 +94,8 @@ def _from_body(body, axes, scale: float) -> tuple[float, float, float]:
 
 def imu_to_hil(sample: c.ImuSample, sensors) -> tuple:
     """(accel [m/s^2], gyro [rad/s], both body FRD; pressure [hPa]; pressure altitude [m];
-    temperature [degC]) of an IMU sample in its sensors' own axes and units
-    (``sensors``: the scenario's ``[sensors]``)."""
+    temperature [degC]; pitot differential pressure [hPa]) of an IMU sample in its sensors'
+    own axes and units (``sensors``: the scenario's ``[sensors]``)."""
     gyro = _to_body(sample.gyro, sensors.gyro.axes, GYRO_RAD_S[sensors.gyro.unit])
     accel = _to_body(sample.accel, sensors.accel.axes, ACCEL_M_S2[sensors.accel.unit])
     alt = sample.baro_alt_m
@@ -102,7 +103,7 @@ def imu_to_hil(sample: c.ImuSample, sensors) -> tuple:
         t_k, p_pa, _, _ = isa(min(max(alt, -4000.0), 80_000.0))
     else:
         t_k, p_pa = math.nan, math.nan
-    return accel, gyro, p_pa / 100.0, alt, t_k - 273.15
+    return accel, gyro, p_pa / 100.0, alt, t_k - 273.15, sample.diff_pressure_pa / 100.0
 
 
 def hil_to_imu(msg, sensors, seq: int) -> c.ImuSample:
@@ -114,7 +115,7 @@ def hil_to_imu(msg, sensors, seq: int) -> c.ImuSample:
     accel = _from_body((msg.xacc, msg.yacc, msg.zacc), sensors.accel.axes,
                        ACCEL_M_S2[sensors.accel.unit])
     return c.ImuSample(seq=seq, t_ns=msg.time_usec * 1000, gyro=gyro, accel=accel,
-                       baro_alt_m=msg.pressure_alt)
+                       baro_alt_m=msg.pressure_alt, diff_pressure_pa=msg.diff_pressure * 100.0)
 
 
 class SerialLine:
@@ -226,9 +227,9 @@ class HilLink:
 
     def send_sample(self, sample: c.ImuSample) -> bytes:
         """Write one sample as HIL_SENSOR; returns the frame (for the log)."""
-        accel, gyro, p_hpa, alt, temp = imu_to_hil(sample, self.sensors)
+        accel, gyro, p_hpa, alt, temp, dp_hpa = imu_to_hil(sample, self.sensors)
         t_us = sample.t_ns // 1000
-        frame = self.encoder.hil_sensor(t_us, accel, gyro, p_hpa, alt, temp)
+        frame = self.encoder.hil_sensor(t_us, accel, gyro, p_hpa, alt, temp, dp_hpa)
         control = sample.t_ns % self.control_period_ns == 0
         if control:
             with self._lock:

@@ -162,13 +162,14 @@ class Encoder:
 
     def hil_sensor(self, time_usec: int, accel: tuple[float, float, float],
                    gyro: tuple[float, float, float], abs_pressure_hpa: float,
-                   pressure_alt_m: float, temperature_c: float) -> bytes:
-        """HIL_SENSOR: body-frame specific force [m/s^2] and rate [rad/s], static pressure
-        [hPa], pressure altitude [m]; no magnetometer or differential pressure."""
-        updated = 0b111 | 0b111000 | (1 << 9) | (1 << 11) | (1 << 12)
+                   pressure_alt_m: float, temperature_c: float,
+                   diff_pressure_hpa: float = 0.0) -> bytes:
+        """HIL_SENSOR: body-frame specific force [m/s^2] and rate [rad/s], static and
+        differential pressure [hPa], pressure altitude [m]; no magnetometer."""
+        updated = 0b111 | 0b111000 | (1 << 9) | (1 << 10) | (1 << 11) | (1 << 12)
         return self._pack(self.mav.hil_sensor_encode(
-            time_usec, *accel, *gyro, 0.0, 0.0, 0.0, abs_pressure_hpa, 0.0, pressure_alt_m,
-            temperature_c, updated, 0))
+            time_usec, *accel, *gyro, 0.0, 0.0, 0.0, abs_pressure_hpa, diff_pressure_hpa,
+            pressure_alt_m, temperature_c, updated, 0))
 
     def named_value_int(self, time_boot_ms: int, name: str, value: int) -> bytes:
         """NAMED_VALUE_INT, ``name`` at most 10 characters."""

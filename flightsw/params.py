@@ -99,6 +99,8 @@ def check(p: Param, cfg: LoopConfig, value: float) -> str:
         return f"{p.name} {value:g} outside {p.lo:g}..{p.hi:g}"
     if p.integer and value != int(value):
         return f"{p.name} must be whole"
+    if p.name in ("RR_KP", "RR_KI") and cfg.schedule is not None:
+        return f"{p.name} follows the gain schedule"
     if p.name == "RR_TF" and cfg.gains.form == "thesis" and value <= 0:
         return "RR_TF must be > 0 for the thesis PID"
     return ""

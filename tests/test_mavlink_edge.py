@@ -224,18 +224,20 @@ def test_hil_sensor_is_body_si_and_converts_back_to_the_sensors_own_units():
     sc = load("vanguard")  # gyro in deg/s, accelerometer in g
     sample = c.ImuSample(seq=7, t_ns=70_000_000, gyro=(57.29577951308232, 0.0, -5.0),
                          accel=(1.0, 0.0, 0.0), baro_alt_m=100.0)
-    accel, gyro, p_hpa, alt, temp = imu_to_hil(sample, sc.sensors)
+    accel, gyro, p_hpa, alt, temp, dp = imu_to_hil(sample, sc.sensors)
     assert gyro[0] == pytest.approx(1.0) and gyro[2] == pytest.approx(-math.radians(5.0))
     assert accel[0] == pytest.approx(9.80665)
     assert p_hpa == pytest.approx(1001.3, abs=0.2) and alt == 100.0
     assert temp == pytest.approx(14.35, abs=0.01)
-    frame = Encoder().hil_sensor(70_000, accel, gyro, p_hpa, alt, temp)
+    assert dp == 0.0
+    frame = Encoder().hil_sensor(70_000, accel, gyro, p_hpa, alt, temp, 123.5)
     (msg,) = Decoder().feed(frame)
     back = hil_to_imu(msg, sc.sensors, 7)
     assert back.t_ns == sample.t_ns and back.seq == 7
     for a, b in zip(back.gyro, sample.gyro, strict=True):
         assert a == pytest.approx(b, rel=1e-6, abs=1e-6)  # float32 on the wire
     assert back.accel[0] == pytest.approx(1.0, rel=1e-6)
+    assert back.diff_pressure_pa == pytest.approx(12350.0, rel=1e-6)
 
 
 def test_a_remapped_gyro_survives_the_trip():
@@ -260,3 +262,12 @@ def test_device_specs_and_the_line_budget():
     down, up = line_load(100, 100, 230400)
     assert down == pytest.approx(0.32, abs=0.01) and up == pytest.approx(0.23, abs=0.01)
     assert line_load(1000, 1000, 230400)[0] > 1.0  # 1 kHz needs a faster line
+
+
+def test_scheduled_gains_are_not_set_by_hand():
+    sc = load("vanguard")
+    cfg = make_config(sc, "pi-vanguard-scheduled")
+    srv, gcs = _server(sc), _gcs()
+    (msg,) = Decoder().feed(_frame(gcs, gcs.param_set_encode(1, 1, b"RR_KP", 2.0, 9)))
+    cfg2, _, _, (ch,) = srv.handle(msg, cfg, LoopState(), 0)
+    assert cfg2 == cfg and not ch.accepted and "schedule" in ch.reason
