@@ -31,6 +31,7 @@ its counters and stops.
 from __future__ import annotations
 
 import math
+import queue
 import select
 import statistics
 import threading
@@ -118,41 +119,73 @@ def hil_to_imu(msg, sensors, seq: int) -> c.ImuSample:
                        baro_alt_m=msg.pressure_alt, diff_pressure_pa=msg.diff_pressure * 100.0)
 
 
+FIN_COMMANDS = ("ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW")
+
+
 class SerialLine:
-    """A serial port (pyserial) with a reader thread. Writes never wait longer than
-    ``write_timeout_s``: a flight computer that stops reading costs counted bytes, not a
-    stalled bridge."""
+    """A serial port (pyserial) with a reader and a writer thread.
+
+    ``write`` never waits: it queues the frames for the writer thread, and when the queue is
+    full (a flight computer that stopped reading, a line slower than the traffic) the frames
+    are dropped and counted, as bytes a UART's full buffer loses; the bridge's main loop never
+    stalls on the port. Whatever was left in the port's input from an earlier session is
+    discarded on opening, so a flight never acts on another flight's bytes."""
+
+    QUEUE_FRAMES = 64  # about 0.3 s of the HIL traffic at 100 Hz
 
     def __init__(self, device: str, baud: int, on_bytes: Callable[[bytes], None],
-                 write_timeout_s: float = 0.05, name: str = "serial-reader"):
+                 write_timeout_s: float = 0.5, name: str = "serial"):
         import serial
 
         try:
             self.port = serial.Serial(device, baudrate=baud, timeout=0,
                                       write_timeout=write_timeout_s)
+            self.port.reset_input_buffer()
         except (serial.SerialException, ValueError, OSError) as exc:
             raise HilError(f"cannot open serial device {device} at {baud} baud: {exc}") \
                 from None
         self.device, self.baud = device, baud
         self.on_bytes = on_bytes
-        self.bytes_in = self.bytes_out = self.write_timeouts = 0
+        self.bytes_in = self.bytes_out = self.write_timeouts = self.queue_full = 0
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True, name=name)
+        self._out: queue.Queue[bytes] = queue.Queue(maxsize=self.QUEUE_FRAMES)
+        self._thread = threading.Thread(target=self._run, daemon=True, name=f"{name}-reader")
+        self._writer = threading.Thread(target=self._write_loop, daemon=True,
+                                        name=f"{name}-writer")
         self._thread.start()
+        self._writer.start()
 
     def write(self, data: bytes) -> bool:
+        """Queue ``data`` for the line; False (and counted) when the queue is full."""
+        try:
+            self._out.put_nowait(data)
+        except queue.Full:
+            self.queue_full += 1
+            return False
+        return True
+
+    def _write_loop(self) -> None:
         import serial
 
-        try:
-            self.port.write(data)
-        except serial.SerialTimeoutException:
-            self.write_timeouts += 1
-            return False
-        except (serial.SerialException, OSError):
-            self.write_timeouts += 1
-            return False
-        self.bytes_out += len(data)
-        return True
+        while True:
+            try:
+                data = self._out.get(timeout=0.1)
+            except queue.Empty:
+                if self._stop.is_set():
+                    return
+                continue
+            try:
+                self.port.write(data)
+            except (serial.SerialTimeoutException, serial.SerialException, OSError):
+                self.write_timeouts += 1
+                continue
+            self.bytes_out += len(data)
+
+    def flush(self, timeout_s: float = 1.0) -> None:
+        """Wait (at most ``timeout_s``) until what was queued has gone to the port."""
+        deadline = time.monotonic() + timeout_s
+        while not self._out.empty() and time.monotonic() < deadline:
+            time.sleep(0.005)
 
     def _run(self) -> None:
         fd = self.port.fileno()
@@ -177,6 +210,7 @@ class SerialLine:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
+        self._writer.join(timeout=2.0)
         self.port.close()
 
 
@@ -221,7 +255,9 @@ class HilLink:
                          "hil_commands_ignored": 0, "hil_heartbeat_losses": 0,
                          "hil_neutral_commands": 0}
         self._answered: set[int] = set()
-        self.line = SerialLine(device, baud, self._on_bytes, name="hil-reader")
+        self._skipping = False
+        self._pub_lock = threading.Lock()  # the failsafe flag and every fin command published
+        self.line = SerialLine(device, baud, self._on_bytes, name="hil")
 
     # --- main loop ------------------------------------------------------------------------
 
@@ -238,7 +274,8 @@ class HilLink:
         self.counters["hil_samples_sent"] += 1
         self.last_t_ns = sample.t_ns
         if control and self.failsafe:
-            self._neutral(sample.t_ns)
+            with self._pub_lock:
+                self._neutral(sample.t_ns)
         return frame
 
     def write(self, frames: bytes) -> None:
@@ -246,6 +283,7 @@ class HilLink:
         self.line.write(frames)
 
     def _neutral(self, t_ns: int) -> None:
+        """Publish neutral fins; the caller holds ``_pub_lock``."""
         cmd = self.encoder.fin_command(t_ns // 1000, [0.0] * self.n_fins, self.max_fin_rad)
         self.publish(cmd, t_ns)
         self.counters["hil_neutral_commands"] += 1
@@ -256,13 +294,15 @@ class HilLink:
         hb = self.last_heartbeat
         lost = hb is None or now - hb > self.heartbeat_timeout_s
         if lost and not self.failsafe:
-            self.failsafe = True
+            with self._pub_lock:  # no command of the peer's is published after this one
+                self.failsafe = True
+                self._neutral(self.last_t_ns)
             self.counters["hil_heartbeat_losses"] += 1
-            self._neutral(self.last_t_ns)
             text = f"HIL heartbeat lost {self.heartbeat_timeout_s:g} s: fins neutral"
             return "heartbeat_lost", self.encoder.statustext(text[:50])
         if not lost and self.failsafe:
-            self.failsafe = False
+            with self._pub_lock:
+                self.failsafe = False
             return "heartbeat_back", self.encoder.statustext(
                 "HIL heartbeat back: commands resumed", mavlink2.MAV_SEVERITY_INFO)
         return None
@@ -291,7 +331,8 @@ class HilLink:
 
     def _on_bytes(self, data: bytes) -> None:
         now = time.perf_counter()
-        groups: list[tuple[int, list[bytes]]] = []
+        groups: list[tuple[int, list[tuple[str, bytes]]]] = []
+        skipping = self._skipping  # SERVO_OUTPUT_RAW goes with the command before it
         with self._lock:
             accepted = self.inbound.feed(data)
         for msg, frame in accepted:
@@ -319,16 +360,29 @@ class HilLink:
                     self._answered.add(t_us)
                 elif t_us in self._answered:
                     self.counters["hil_duplicate_commands"] += 1
+                    skipping = True  # already applied
+                    continue
                 else:
+                    # answers no sample of this flight (a stale or a forged one): never
+                    # reaches the fins
                     self.counters["hil_unmatched_commands"] += 1
-            if kind in ("ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW") and self.failsafe:
-                self.counters["hil_commands_ignored"] += kind == "ACTUATOR_OUTPUT_STATUS"
+                    skipping = True
+                    continue
+                skipping = False
+            elif kind == "SERVO_OUTPUT_RAW" and skipping:
                 continue
             if cmd is not None or not groups:  # a command starts a payload of its own
                 groups.append((t_ns, []))
-            groups[-1][1].append(frame)
-        for t_ns, frames in groups:
-            self.publish(b"".join(frames), t_ns)
+            groups[-1][1].append((kind, frame))
+        self._skipping = skipping
+        with self._pub_lock:  # decided and published together: the failsafe cannot slip
+            for t_ns, frames in groups:
+                if self.failsafe:
+                    n = sum(k == "ACTUATOR_OUTPUT_STATUS" for k, _ in frames)
+                    self.counters["hil_commands_ignored"] += n
+                    frames = [(k, f) for k, f in frames if k not in FIN_COMMANDS]
+                if frames:
+                    self.publish(b"".join(f for _, f in frames), t_ns)
 
     # --- the end ------------------------------------------------------------------------------
 
@@ -344,7 +398,8 @@ class HilLink:
         counters.update(
             dropped_hil_missing_commands=missing,
             hil_bytes_out=self.line.bytes_out, hil_bytes_in=self.line.bytes_in,
-            dropped_hil_write_timeouts=self.line.write_timeouts)
+            dropped_hil_write_timeouts=self.line.write_timeouts,
+            dropped_hil_write_queue_full=self.line.queue_full)
         for name, v in self.peer.items():
             drop = name in PEER_LOSSES
             counters[f"dropped_hil_peer_{name}" if drop else f"hil_peer_{name}"] = v

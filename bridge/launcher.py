@@ -89,6 +89,9 @@ def default_out_dir(sc_name: str) -> Path:
     return out
 
 
+HIL_STARTUP_S = 60  # how long a HIL run waits for the flight computer's first HEARTBEAT
+
+
 def node_commands(sc_path: Path, opts: RunOptions, plant_port: int, fsw_port: int,
                   mcap: Path, meta: dict[str, str]) -> dict[str, list[str]]:
     """The three command lines, as lists for subprocess. ``python -m`` of the same
@@ -126,7 +129,11 @@ def node_commands(sc_path: Path, opts: RunOptions, plant_port: int, fsw_port: in
     if opts.signing_key:
         bridge += ["--signing-key", str(Path(opts.signing_key).resolve())]
     if opts.hil:  # no flightsw; the flight computer on the line may take a while to come
-        bridge += ["--hil", opts.hil, "--expect", c.NODE_PLANT, "--startup-timeout", "60"]
+        bridge += ["--hil", opts.hil, "--expect", c.NODE_PLANT, "--startup-timeout",
+                   str(HIL_STARTUP_S)]
+        # the bridge announces itself only once the flight computer is there: the plant
+        # must wait as long as the bridge does, and a little longer
+        plant += ["--startup-timeout", str(HIL_STARTUP_S + 10)]
         if opts.hil_heartbeat_timeout is not None:
             bridge += ["--hil-heartbeat-timeout", repr(opts.hil_heartbeat_timeout)]
         cmds = {c.NODE_BRIDGE: bridge, c.NODE_PLANT: plant}
@@ -250,6 +257,12 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
             parse_device(opts.hil)
         except HilError as exc:
             raise LaunchError(f"--hil {exc}") from None
+        imu_period_ns = 1_000_000_000 // sc.timing.imu_rate_hz
+        if imu_period_ns % 1000:  # HIL_SENSOR's time_usec would not name the sample
+            raise LaunchError(f"--hil: [timing] imu_rate_hz = {sc.timing.imu_rate_hz} gives "
+                              f"a period of {imu_period_ns} ns; HIL_SENSOR stamps samples in "
+                              "whole microseconds, so the period must be one (e.g. 100, 200, "
+                              "250, 500 or 1000 Hz)")
     out = Path(opts.out) if opts.out else default_out_dir(sc.name)
     out.mkdir(parents=True, exist_ok=True)
     mode = opts.mode + (" in-process" if opts.in_process else "") + (" hil" if opts.hil else "")

@@ -21,6 +21,7 @@ import argparse
 import itertools
 import os
 import sys
+import threading
 import time
 
 from bridge import contract as c
@@ -67,6 +68,7 @@ class Bridge:
         self.event_seq = itertools.count()
         self.gcs_seq = itertools.count()
         self.fsw_seq = itertools.count()  # HIL: the flight computer's frames, republished
+        self._fsw_lock = threading.Lock()
         self.forward: PeerLink | None = None
         self.decimator = Decimator(signing_key=signing_key)
         self.hil: HilLink | None = None
@@ -97,7 +99,10 @@ class Bridge:
         self.pub_gcs.put(payload, attachment=c.stamp(self.last_t_ns, next(self.gcs_seq)))
 
     def _publish_fsw(self, payload: bytes, t_ns: int) -> None:
-        self.pub_fsw.put(payload, attachment=c.stamp(t_ns, next(self.fsw_seq)))
+        # from the HIL reader thread and the main loop: one at a time, so the sequence
+        # numbers go out in order
+        with self._fsw_lock:
+            self.pub_fsw.put(payload, attachment=c.stamp(t_ns, next(self.fsw_seq)))
 
     # --- main loop ------------------------------------------------------------------------------
 
@@ -117,17 +122,18 @@ class Bridge:
     def input_drops(self) -> tuple[int, int]:
         """(frames dropped, drop rate in 0.01 %) over every MAVLink input of the bridge."""
         dropped = seen = 0
-        for inbound in self._inbounds():
-            dropped += inbound.dropped
-            seen += inbound.dropped + inbound.counters["accepted"]
+        for lock, inbound in self._inbounds():
+            with lock:  # the link's reader thread feeds it
+                dropped += inbound.dropped
+                seen += inbound.dropped + inbound.counters["accepted"]
         return dropped, round(10_000 * dropped / seen) if seen else 0
 
-    def _inbounds(self) -> list[Inbound]:
+    def _inbounds(self) -> list[tuple[threading.Lock, Inbound]]:
         out = []
         if self.forward is not None:
-            out.append(self.forward.inbound)
+            out.append((self.forward._lock, self.forward.inbound))
         if self.hil is not None:
-            out.append(self.hil.inbound)
+            out.append((self.hil._lock, self.hil.inbound))
         return out
 
     def _status(self, t_ns: int) -> None:

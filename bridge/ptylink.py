@@ -39,6 +39,7 @@ class _Direction:
     deliver_at: float = 0.0
     line_free_at: float = 0.0
     bytes: int = 0
+    overrun: int = 0  # bytes dropped because the receiving side's buffer was full
     max_backlog_s: float = 0.0  # how far behind the wall clock the line got
 
 
@@ -83,11 +84,10 @@ class PtyLink:
                         if exc.errno != errno.EIO:
                             raise
                         n = len(d.pending)  # nobody there: the bytes are gone, as on a cable
-                    del d.pending[:n]
+                    d.overrun += len(d.pending) - n  # the receiver's buffer is full: lost
+                    d.pending.clear()
             waits = [d.deliver_at - now for d in self.dirs if d.pending]
             timeout = max(0.0, min(waits)) if waits else 0.1
-            if any(d.pending and now >= d.deliver_at for d in self.dirs):
-                timeout = min(timeout, 0.001)  # a full receiver: try again soon
             readable = [d.src for d in self.dirs if not d.pending]
             try:
                 ready, _, _ = select.select(readable, [], [], timeout)
@@ -132,7 +132,8 @@ class PtyLink:
         ab, ba = self.dirs
         return (f"pty-link: relayed {ab.bytes} bytes A->B and {ba.bytes} bytes B->A at "
                 f"{self.baud or 'unlimited'} baud; largest backlog {ab.max_backlog_s * 1e3:.1f}"
-                f" ms A->B, {ba.max_backlog_s * 1e3:.1f} ms B->A")
+                f" ms A->B, {ba.max_backlog_s * 1e3:.1f} ms B->A; overrun (dropped at a full "
+                f"receiver) {ab.overrun} bytes A->B, {ba.overrun} bytes B->A")
 
 
 def add_args(p: argparse.ArgumentParser) -> None:

@@ -212,3 +212,117 @@ def test_whole_default_flight_in_hil_settles_the_roll_as_over_zenoh(tmp_path):
     print(json.dumps({"rms_hil": rms[0], "rms_zenoh": rms[1], "hil": h,
                       "final": [s_hil["final_abs_roll_rate_rad_s"],
                                 s_zenoh["final_abs_roll_rate_rad_s"]]}))
+
+
+def test_a_receiver_that_does_not_read_loses_bytes_and_never_holds_the_sender_back():
+    """pty-link behaves as a cable: a full receiving side drops what is due there."""
+    import os
+    import threading
+    import time
+
+    from bridge.ptylink import PtyLink
+
+    link = PtyLink(baud=0)
+    runner = threading.Thread(target=link.run, daemon=True)
+    runner.start()
+    try:
+        fd = os.open(link.names[0], os.O_RDWR | os.O_NOCTTY)  # side A writes; B never reads
+        os.set_blocking(fd, False)
+        written, t0 = 0, time.monotonic()
+        while written < 1_000_000 and time.monotonic() - t0 < 10.0:
+            try:
+                written += os.write(fd, b"\xfd" * 4096)
+            except BlockingIOError:
+                time.sleep(0.001)
+        assert written >= 1_000_000  # the sender was never stopped for good
+        time.sleep(0.2)
+        ab = link.dirs[0]
+        assert ab.overrun > 900_000  # B's buffer holds a few kB; the rest is lost
+        assert ab.bytes == written or ab.bytes > 990_000
+        os.close(fd)
+    finally:
+        link.stop.set()
+        runner.join(timeout=5)
+        link.close()
+    assert "overrun" in link.report()
+
+
+def test_a_flight_computer_killed_mid_flight_neither_stalls_the_bridge_nor_flies_again(
+        tmp_path):
+    """kill -9 of flightsw --serial: its heartbeat is lost, the fins go neutral, the flight
+    runs to its end in its own time, and a run after it does not fly on the dead one's
+    bytes."""
+    import time
+
+    link, a, b = _pty_link()
+    fc = subprocess.Popen([sys.executable, "-m", "flightsw.node", "--scenario", "ksp",
+                           "--serial", b], cwd=ROOT, stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True)
+    run = subprocess.Popen([sys.executable, "-m", "bridge.cli", "run", "--hil", f"{a}:{BAUD}",
+                            "--scenario", "ksp", "--max-time", "8", "--hil-heartbeat-timeout",
+                            "1", "--out", str(tmp_path / "run"), "--no-plot", "--port",
+                            str(free_port_pair())], cwd=ROOT, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    try:
+        time.sleep(5.0)
+        fc.kill()
+        fc.wait(timeout=10)
+        _, err = run.communicate(timeout=60)
+        wall = time.monotonic() - t0
+    finally:
+        for p in (fc, run):
+            if p.poll() is None:
+                p.kill()
+    link.communicate(timeout=30)
+    assert run.returncode == 0, err
+    assert wall < 30.0  # an 8 s flight; a stalled bridge took more than 30 s
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
+    h = s["hil"]
+    assert h["heartbeat_losses"] >= 1
+    assert h["neutral_commands"] >= 1
+    assert h.get("dropped_write_queue_full", 0) + h.get("dropped_write_timeouts", 0) < 400
+
+
+def test_only_commands_that_answer_a_sample_of_this_flight_reach_the_fins(tmp_path):
+    """A command whose time_usec names no sample the bridge sent (stale bytes of an earlier
+    flight, or a forged one) is counted and never published; one that answers is, once."""
+    import math
+    import os
+    import threading
+    import time
+
+    from bridge import scenario as scn
+    from bridge.hil import HilLink
+    from bridge.mavlink_codec import Encoder
+    from bridge.ptylink import PtyLink
+
+    link = PtyLink(baud=0)
+    runner = threading.Thread(target=link.run, daemon=True)
+    runner.start()
+    published: list[int] = []
+    sc = scn.load("ksp")
+    hil = HilLink(link.names[0], BAUD, sc.sensors, sc.timing.control_period_ns, 2,
+                  math.radians(10), 3.0, lambda payload, t_ns: published.append(t_ns))
+    fd = os.open(link.names[1], os.O_RDWR | os.O_NOCTTY)
+    try:
+        sample = c.ImuSample(seq=0, t_ns=20_000_000, gyro=(0.1, 0.0, 0.0),
+                             accel=(9.8, 0.0, 0.0), baro_alt_m=0.0, diff_pressure_pa=0.0)
+        hil.send_sample(sample)
+        fc = Encoder()  # the flight computer, system 1 component 1
+        os.write(fd, fc.fin_command(999_000, [0.1, 0.1], math.radians(10)))  # never sent
+        os.write(fd, fc.fin_command(20_000, [0.1, 0.1], math.radians(10)))  # answers it
+        os.write(fd, fc.fin_command(20_000, [0.1, 0.1], math.radians(10)))  # again
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and hil.counters["hil_duplicate_commands"] == 0:
+            time.sleep(0.01)
+        assert published == [20_000_000]
+        assert hil.counters["hil_unmatched_commands"] == 1
+        assert hil.counters["hil_commands"] == 1
+        assert hil.counters["hil_duplicate_commands"] == 1
+    finally:
+        os.close(fd)
+        hil.close()
+        link.stop.set()
+        runner.join(timeout=5)
+        link.close()
