@@ -16,7 +16,9 @@ the bridge accepted them. They are taken between two control steps, never waited
 (``try_recv``), right after a step's fin command is encoded: a change takes effect at the next
 step, is published on ``arc/fsw/param``, and its PARAM_VALUE answer goes out behind the fin
 command in the same payload (so the MAVLink sequence stays in order and lockstep's one payload
-per step holds).
+per step holds). A step handles at most ``params.GCS_FRAMES_PER_STEP`` of them and sends a
+requested parameter list a few values at a time (``params.CommandQueue``), so no ground
+station, however chatty, can make a step overrun its period.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from flightsw import presets
 from flightsw.controller import ANTI_WINDUP_MODES
 
 from .core import LoopState, control_step, is_control_sample, make_config
-from .params import ParamServer
+from .params import CommandQueue, ParamServer
 from .telemetry import Attitude
 
 HEARTBEAT_PERIOD_NS = 1_000_000_000
@@ -61,6 +63,7 @@ class FlightSoftware:
         self.gcs_in = Inbound(GCS_COMMANDS)
         self.encoder = Encoder()
         self.params = ParamServer(sc.fins.max_deflection_deg, self.encoder)
+        self.gcs = CommandQueue(self.params, self.gcs_in)
         self.attitude = Attitude(self.encoder, self.cfg.control_period_ns)
         self.last_seq = -1
         self.next_heartbeat_ns = 0
@@ -103,20 +106,19 @@ class FlightSoftware:
         return sample
 
     def ground_station(self, t_ns: int) -> bytes:
-        """Handle the ground-station commands that have arrived, after the step at ``t_ns``;
-        the answers to send."""
-        out = b""
+        """Handle the next few ground-station commands, after the step at ``t_ns``; the answers
+        to send. The inbox is emptied every step (into the bounded ``CommandQueue``, which only
+        splits the payloads), so the subscriber never backs up into Zenoh; only a few frames
+        are decoded and answered."""
         while (msg := self.gcs_inbox.try_recv()) is not None:
             payload = msg.payload.to_bytes()
-            for m, _raw in self.gcs_in.feed(payload) if payload else ():
-                self.cfg, self.state, frames, changes = self.params.handle(
-                    m, self.cfg, self.state, t_ns)
-                out += frames
-                for ch in changes:
-                    self.pub_param.put(ch.encode(), attachment=c.stamp(ch.t_ns, ch.seq))
-                    print(f"flightsw: {ch.name} {ch.old:g} -> {ch.new:g} at "
-                          f"{t_ns * 1e-9:.2f} s" + (f" (refused: {ch.reason})" if ch.reason
-                                                    else ""), file=sys.stderr)
+            if payload:
+                self.gcs.put(payload)
+        self.cfg, self.state, out, changes = self.gcs.step(self.cfg, self.state, t_ns)
+        for ch in changes:
+            self.pub_param.put(ch.encode(), attachment=c.stamp(ch.t_ns, ch.seq))
+            print(f"flightsw: {ch.name} {ch.old:g} -> {ch.new:g} at {t_ns * 1e-9:.2f} s"
+                  + (f" (refused: {ch.reason})" if ch.reason else ""), file=sys.stderr)
         return out
 
     def cycle(self, sample: c.ImuSample | None, t_ns: int, heartbeat_due: bool) -> None:
@@ -245,7 +247,8 @@ class FlightSoftware:
         reason = self.run_lockstep() if self.mode == "lockstep" else self.run_realtime()
         wall = time.perf_counter() - t_wall
         self.counters["invalid_samples"] = self.state.invalid_samples
-        self.counters.update(self.params.counters, attitude_frames=self.attitude.sent)
+        self.counters.update(self.params.counters, **self.gcs.counters,
+                             attitude_frames=self.attitude.sent)
         # the bridge already filtered these; its sequence gaps are the bridge's filtering
         self.counters.update(gcs_frames=self.gcs_in.counters["accepted"],
                              dropped_gcs_bad_frames=self.gcs_in.bad_frames)

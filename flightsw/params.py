@@ -15,7 +15,7 @@ name               what                                             range
 ``RR_TF``          derivative filter time constant [s]              0 .. 10
 ``RR_REF_RAD_S``   roll-rate set point [rad/s]                      -50 .. 50
 ``RR_OUT_LIM_DEG`` fin command limit [deg]                          0.1 .. the fins' own
-``RR_SLEW_DEG_S``  fin command slew limit [deg/s], 0 none           0 .. 100000
+``RR_SLEW_DEG_S``  fin command slew limit [deg/s], 0 none           0, or 1 .. 100000
 ``RR_STALE_PER``   control periods without a gyro sample before     1 .. 1000
                    the failsafe
 ``RR_MAX_RAD_S``   largest valid gyro reading [rad/s]               0.1 .. 1000
@@ -23,60 +23,92 @@ name               what                                             range
 
 ``apply`` is pure: the node calls it between two control steps, replay calls it at the step
 the log recorded, and both get the same configuration and state. A gain change goes through
-``controller.retune``, so the fin command does not jump when a gain does.
+``controller.retune``, so the fin command does not jump when a gain does. A gain-scheduled
+preset flies ``LoopState.gains`` (the schedule's Kp and Ki at the last step), so that is what
+its gains read as, and what a Kd or Tf set changes.
+
+A ground station's frames cost the control loop time, so the loop takes them a few at a
+time: ``CommandQueue`` holds what has arrived and hands ``GCS_FRAMES_PER_STEP`` frames per
+control step to ``ParamServer``, and a PARAM_REQUEST_LIST is answered as autopilots answer
+it, ``PARAM_VALUES_PER_STEP`` values per step rather than the whole list at once. Neither
+changes what replay sees: a set is recorded at the step it was handled in.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from typing import NamedTuple
 
 from bridge import contract as c
+from bridge.gcs import split_frames
+from bridge.inbound import Inbound
 from bridge.mavlink_codec import COMPONENT_ID, SYSTEM_ID, Encoder, mavlink2
 
-from .controller import retune
+from .controller import PidGains, retune
 from .core import LoopConfig, LoopState
+
+STATUSTEXT_LEN = 50  # bytes in a STATUSTEXT's text
+GCS_FRAMES_PER_STEP = 4  # ground-station frames the loop handles in one control step
+GCS_PENDING_FRAMES = 64  # frames held for the next steps; more are dropped and counted
+PARAM_VALUES_PER_STEP = 3  # values of a requested parameter list sent in one control step
 
 
 class Param(NamedTuple):
     name: str
     lo: float
     hi: float
-    get: Callable[[LoopConfig], float]
+    get: Callable[[LoopConfig, LoopState], float]  # the value in force
     integer: bool = False
+    zero_off: bool = False  # 0 is accepted too, and means "no limit"
+
+    def bounds(self) -> str:
+        """The accepted values, as a ground station is told them."""
+        return ("0 or " if self.zero_off else "") + f"{self.lo:g}..{self.hi:g}"
 
 
 def _deg(rad: float) -> float:
     return math.degrees(rad)
 
 
+def in_force(cfg: LoopConfig, state: LoopState) -> PidGains:
+    """The gains the loop flies: a schedule's at the last step, else the configured ones."""
+    return state.gains or cfg.gains
+
+
 def table(fin_limit_deg: float) -> tuple[Param, ...]:
     """The parameter list, in ``param_index`` order. ``fin_limit_deg`` bounds the command
-    limit: the fins cannot go further than they go."""
+    limit: the fins cannot go further than they go. A slew limit below 1 deg/s would hold the
+    fins wherever they are, so it is off (0) or at least that."""
     return (
-        Param("RR_KP", 0.0, 1000.0, lambda k: k.gains.kp),
-        Param("RR_KI", 0.0, 1000.0, lambda k: k.gains.ki),
-        Param("RR_KD", 0.0, 1000.0, lambda k: k.gains.kd),
-        Param("RR_TF", 0.0, 10.0, lambda k: k.gains.tf),
-        Param("RR_REF_RAD_S", -50.0, 50.0, lambda k: k.reference_rad_s),
+        Param("RR_KP", 0.0, 1000.0, lambda k, s: in_force(k, s).kp),
+        Param("RR_KI", 0.0, 1000.0, lambda k, s: in_force(k, s).ki),
+        Param("RR_KD", 0.0, 1000.0, lambda k, s: in_force(k, s).kd),
+        Param("RR_TF", 0.0, 10.0, lambda k, s: in_force(k, s).tf),
+        Param("RR_REF_RAD_S", -50.0, 50.0, lambda k, s: k.reference_rad_s),
         Param("RR_OUT_LIM_DEG", 0.1, fin_limit_deg,
-              lambda k: _deg(k.limits.output_limit * k.output_scale_rad)),
-        Param("RR_SLEW_DEG_S", 0.0, 100_000.0, lambda k: _deg(k.output_rate_rad_s)),
-        Param("RR_STALE_PER", 1.0, 1000.0, lambda k: float(k.stale_periods), integer=True),
-        Param("RR_MAX_RAD_S", 0.1, 1000.0, lambda k: k.max_valid_rate_rad_s),
+              lambda k, s: _deg(k.limits.output_limit * k.output_scale_rad)),
+        Param("RR_SLEW_DEG_S", 1.0, 100_000.0, lambda k, s: _deg(k.output_rate_rad_s),
+              zero_off=True),
+        Param("RR_STALE_PER", 1.0, 1000.0, lambda k, s: float(k.stale_periods), integer=True),
+        Param("RR_MAX_RAD_S", 0.1, 1000.0, lambda k, s: k.max_valid_rate_rad_s),
     )
 
 
 def apply(cfg: LoopConfig, state: LoopState, name: str,
           value: float) -> tuple[LoopConfig, LoopState]:
     """The configuration and state with parameter ``name`` at ``value`` (already checked).
-    Gains change bumplessly: the integrator takes up the change (``controller.retune``)."""
+    Gains change bumplessly: the integrator takes up the change (``controller.retune``), from
+    the gains in force. A scheduled preset keeps those in the state, and the loop flies them,
+    so a Kd or Tf set goes there as well as into the configuration."""
     gain = {"RR_KP": "kp", "RR_KI": "ki", "RR_KD": "kd", "RR_TF": "tf"}.get(name)
     if gain is not None:
-        new = cfg.gains._replace(**{gain: value})
-        pid = retune(cfg.gains, new, cfg.limits, state.pid)
-        return cfg._replace(gains=new), state._replace(pid=pid)
+        old = in_force(cfg, state)
+        new = old._replace(**{gain: value})
+        state = state._replace(pid=retune(old, new, cfg.limits, state.pid),
+                               gains=None if state.gains is None else new)
+        return cfg._replace(gains=cfg.gains._replace(**{gain: value})), state
     if name == "RR_REF_RAD_S":
         return cfg._replace(reference_rad_s=value), state
     if name == "RR_OUT_LIM_DEG":
@@ -93,17 +125,34 @@ def apply(cfg: LoopConfig, state: LoopState, name: str,
 
 def check(p: Param, cfg: LoopConfig, value: float) -> str:
     """Why ``value`` cannot be set, or "" when it can."""
+    return refusal(p, cfg, value)[0]
+
+
+def refusal(p: Param, cfg: LoopConfig, value: float) -> tuple[str, str]:
+    """Why ``value`` cannot be set, in full (for ``ParamChange.reason``) and as the STATUSTEXT
+    a ground station shows, which must fit its 50 bytes whole: a cut text showed ranges that
+    were not the ones checked (``0..100`` for ``0..100000``). ("", "") when it can be set."""
+    head = f"PARAM_SET refused {p.name}"
     if not math.isfinite(value):
-        return f"{p.name} not finite"
-    if not p.lo <= value <= p.hi:
-        return f"{p.name} {value:g} outside {p.lo:g}..{p.hi:g}"
+        return f"{p.name} {value} not finite", _fit(f"{head} {value:g}: not finite",
+                                                    f"{head}: not finite")
+    if not (p.lo <= value <= p.hi or (p.zero_off and value == 0.0)):
+        return (f"{p.name} {value!r} outside {p.bounds()}",
+                _fit(f"{head} {value:g} not in {p.bounds()}", f"{head}: {p.bounds()}"))
     if p.integer and value != int(value):
-        return f"{p.name} must be whole"
+        return f"{p.name} {value!r} must be whole", _fit(f"{head} {value:g}: not whole",
+                                                         f"{head}: not whole")
     if p.name in ("RR_KP", "RR_KI") and cfg.schedule is not None:
-        return f"{p.name} follows the gain schedule"
+        return f"{p.name} follows the gain schedule", f"{head}: set by the schedule"
     if p.name == "RR_TF" and cfg.gains.form == "thesis" and value <= 0:
-        return "RR_TF must be > 0 for the thesis PID"
-    return ""
+        return "RR_TF must be > 0 for the thesis PID", f"{head}: must be > 0 (thesis)"
+    return "", ""
+
+
+def _fit(text: str, shorter: str) -> str:
+    """``text``, or ``shorter`` (without the value) when a long value would not let it fit
+    a STATUSTEXT."""
+    return text if len(text.encode()) <= STATUSTEXT_LEN else shorter
 
 
 class ParamServer:
@@ -113,6 +162,8 @@ class ParamServer:
     them (changed by a PARAM_SET), the frames to send back (PARAM_VALUE for every request and
     every set, with the value actually in force; STATUSTEXT when a set is refused) and the
     ParamChange records to publish. Requests for another system or component are ignored.
+    A PARAM_REQUEST_LIST is answered by ``stream``, a few values per control step, so a
+    ground station that asks again and again costs the loop no more than one that asks once.
     """
 
     def __init__(self, fin_limit_deg: float, encoder: Encoder, system_id: int = SYSTEM_ID,
@@ -122,12 +173,14 @@ class ParamServer:
         self.encoder = encoder
         self.ids = (system_id, component_id)
         self.seq = 0
+        self._next: int | None = None  # next index of a list being sent, None: none is
         self.counters = {"param_requests": 0, "param_sets": 0, "param_sets_rejected": 0,
-                         "param_not_for_us": 0}
+                         "param_not_for_us": 0, "param_lists_restarted": 0,
+                         "param_values_streamed": 0}
 
-    def _value(self, i: int, cfg: LoopConfig) -> bytes:
+    def _value(self, i: int, cfg: LoopConfig, state: LoopState) -> bytes:
         p = self.params[i]
-        return self.encoder.param_value(p.name, p.get(cfg), len(self.params), i)
+        return self.encoder.param_value(p.name, p.get(cfg, state), len(self.params), i)
 
     def _for_us(self, msg) -> bool:
         ok = (msg.target_system in (0, self.ids[0])
@@ -136,8 +189,20 @@ class ParamServer:
             self.counters["param_not_for_us"] += 1
         return ok
 
-    def listing(self, cfg: LoopConfig) -> bytes:
-        return b"".join(self._value(i, cfg) for i in range(len(self.params)))
+    def listing(self, cfg: LoopConfig, state: LoopState) -> bytes:
+        """Every parameter's PARAM_VALUE at once (for tools; the loop uses ``stream``)."""
+        return b"".join(self._value(i, cfg, state) for i in range(len(self.params)))
+
+    def stream(self, cfg: LoopConfig, state: LoopState,
+               n: int = PARAM_VALUES_PER_STEP) -> bytes:
+        """The next ``n`` values of a requested list, with the values in force now; b"" when
+        no list is being sent. Called once per control step."""
+        if self._next is None:
+            return b""
+        start, end = self._next, min(self._next + n, len(self.params))
+        self._next = None if end == len(self.params) else end
+        self.counters["param_values_streamed"] += end - start
+        return b"".join(self._value(i, cfg, state) for i in range(start, end))
 
     def handle(self, msg, cfg: LoopConfig, state: LoopState, t_ns: int,
                ) -> tuple[LoopConfig, LoopState, bytes, list[c.ParamChange]]:
@@ -146,37 +211,41 @@ class ParamServer:
             return cfg, state, b"", []
         if not self._for_us(msg):
             return cfg, state, b"", []
-        if kind == "PARAM_REQUEST_LIST":
+        if kind == "PARAM_REQUEST_LIST":  # sent by ``stream``; a new request starts it over
             self.counters["param_requests"] += 1
-            return cfg, state, self.listing(cfg), []
+            self.counters["param_lists_restarted"] += self._next is not None
+            self._next = 0
+            return cfg, state, b"", []
         name = _name(msg.param_id)
         if kind == "PARAM_REQUEST_READ":
             self.counters["param_requests"] += 1
             i = msg.param_index if msg.param_index >= 0 else self.index.get(name, -1)
             if not 0 <= i < len(self.params):
                 return cfg, state, b"", []  # unknown: no answer, as the protocol has it
-            return cfg, state, self._value(i, cfg), []
+            return cfg, state, self._value(i, cfg, state), []
         self.counters["param_sets"] += 1
         source = f"mavlink {msg.get_srcSystem()}/{msg.get_srcComponent()}"
         requested = float(msg.param_value)
         i = self.index.get(name)
         if i is None:
             self.counters["param_sets_rejected"] += 1
-            why = f"unknown parameter {name}"[:50]
-            text = self.encoder.statustext(why, mavlink2.MAV_SEVERITY_WARNING)
+            why = f"unknown parameter {name}"
+            shown = name.encode("ascii", "replace").decode()  # 16 bytes at most
+            text = self.encoder.statustext(f"unknown parameter {shown}",
+                                           mavlink2.MAV_SEVERITY_WARNING)
             return cfg, state, text, [self._change(t_ns, state, name, math.nan, math.nan,
                                                    requested, source, why)]
         p = self.params[i]
-        old = p.get(cfg)
-        why = check(p, cfg, requested)
+        old = p.get(cfg, state)
+        why, shown = refusal(p, cfg, requested)
         if why:
             self.counters["param_sets_rejected"] += 1
-            frames = self._value(i, cfg) + self.encoder.statustext(
-                f"PARAM_SET refused: {why}"[:50], mavlink2.MAV_SEVERITY_WARNING)
+            frames = self._value(i, cfg, state) + self.encoder.statustext(
+                shown, mavlink2.MAV_SEVERITY_WARNING)
             return cfg, state, frames, [self._change(t_ns, state, name, old, old, requested,
                                                      source, why)]
         cfg, state = apply(cfg, state, name, requested)
-        return cfg, state, self._value(i, cfg), [
+        return cfg, state, self._value(i, cfg, state), [
             self._change(t_ns, state, name, old, requested, requested, source, "")]
 
     def _change(self, t_ns, state, name, old, new, requested, source, why) -> c.ParamChange:
@@ -200,3 +269,51 @@ def replay_changes(cfg: LoopConfig, state: LoopState, changes: list[c.ParamChang
         if ch.accepted:
             cfg, state = apply(cfg, state, ch.name, ch.new)
     return cfg, state
+
+
+class CommandQueue:
+    """The ground station's frames, waiting for the control loop.
+
+    ``put`` takes a payload as the bridge published it (any number of accepted frames) and
+    splits it by the frames' headers alone, which is cheap; decoding and answering are not, so
+    ``step`` handles at most ``per_step`` frames and the rest wait for the next steps. At most
+    ``capacity`` frames wait: what arrives beyond that is dropped and counted
+    (``dropped_gcs_overflow``), as a full radio link would drop it. Without this a peer
+    flooding parameter requests made one control step handle hundreds of them and miss its
+    deadline. ``step`` also sends the next values of a requested list (``ParamServer.stream``).
+    """
+
+    def __init__(self, server: ParamServer, inbound: Inbound,
+                 per_step: int = GCS_FRAMES_PER_STEP, capacity: int = GCS_PENDING_FRAMES):
+        self.server, self.inbound = server, inbound
+        self.per_step = per_step
+        self.frames: deque[bytes] = deque()
+        self.capacity = capacity
+        self.counters = {"gcs_frames_handled": 0, "dropped_gcs_overflow": 0,
+                         "gcs_frames_pending_max": 0}
+
+    @property
+    def pending(self) -> int:
+        return len(self.frames)
+
+    def put(self, payload: bytes) -> None:
+        for _msgid, frame in split_frames(payload):
+            if len(self.frames) < self.capacity:
+                self.frames.append(frame)
+            else:
+                self.counters["dropped_gcs_overflow"] += 1
+        k = self.counters
+        k["gcs_frames_pending_max"] = max(k["gcs_frames_pending_max"], len(self.frames))
+
+    def step(self, cfg: LoopConfig, state: LoopState, t_ns: int,
+             ) -> tuple[LoopConfig, LoopState, bytes, list[c.ParamChange]]:
+        """Between two control steps (the one at ``t_ns`` done): the configuration and state
+        with what the next few frames set, the answers to send, the changes to publish."""
+        out, changes = b"", []
+        for _ in range(min(self.per_step, len(self.frames))):
+            self.counters["gcs_frames_handled"] += 1
+            for msg, _raw in self.inbound.feed(self.frames.popleft()):
+                cfg, state, frames, new = self.server.handle(msg, cfg, state, t_ns)
+                out += frames
+                changes += new
+        return cfg, state, out + self.server.stream(cfg, state), changes

@@ -82,7 +82,7 @@ class SerialFlightComputer:
     def cycle(self, sample: c.ImuSample | None, t_ns: int) -> None:
         self.state, fin, info, status = control_step(self.cfg, self.state, sample, t_ns)
         frames = self.encoder.fin_command(t_ns // 1000, [fin] * self.n_fins, self.max_rad)
-        frames += self.attitude.step(info)
+        frames += self.params.stream(self.cfg, self.state) + self.attitude.step(info)
         if status:
             severity = (mavlink2.MAV_SEVERITY_INFO if "cleared" in status
                         else mavlink2.MAV_SEVERITY_CRITICAL)

@@ -138,7 +138,7 @@ def test_parameter_names_fit_mavlink_and_read_the_configuration(ksp):
     cfg = make_config(ksp)
     params = table(ksp.fins.max_deflection_deg)
     assert all(len(p.name) <= 16 for p in params)
-    values = {p.name: p.get(cfg) for p in params}
+    values = {p.name: p.get(cfg, LoopState()) for p in params}
     assert values["RR_KP"] == 1.11 and values["RR_KI"] == 0.666
     assert values["RR_OUT_LIM_DEG"] == pytest.approx(10.0)
     assert values["RR_STALE_PER"] == ksp.controller.stale_periods
@@ -149,8 +149,8 @@ def test_every_writable_parameter_round_trips_through_apply(ksp):
     for p in table(ksp.fins.max_deflection_deg):
         value = p.lo + (p.hi - p.lo) / 4
         value = float(round(value)) if p.integer else value
-        new_cfg, _ = apply(cfg, state, p.name, value)
-        assert p.get(new_cfg) == pytest.approx(value, rel=1e-12), p.name
+        new_cfg, new_state = apply(cfg, state, p.name, value)
+        assert p.get(new_cfg, new_state) == pytest.approx(value, rel=1e-12), p.name
 
 
 def test_a_gain_change_through_apply_is_bumpless(ksp):
@@ -188,8 +188,8 @@ def test_param_set_is_applied_answered_and_recorded(ksp):
 
 
 @pytest.mark.parametrize("name,value,why", [
-    (b"RR_KP", -1.0, "outside"), (b"RR_KP", math.nan, "not finite"),
-    (b"RR_STALE_PER", 2.5, "whole"), (b"RR_OUT_LIM_DEG", 45.0, "outside"),
+    (b"RR_KP", -1.0, "0..1000"), (b"RR_KP", math.nan, "not finite"),
+    (b"RR_STALE_PER", 2.5, "whole"), (b"RR_OUT_LIM_DEG", 45.0, "0.1..10"),
     (b"RR_NOPE", 1.0, "unknown parameter"),
 ])
 def test_a_refused_set_answers_with_the_value_in_force(ksp, name, value, why):
@@ -203,7 +203,8 @@ def test_a_refused_set_answers_with_the_value_in_force(ksp, name, value, why):
     assert texts and why in texts[0]
     values = [m for m in answers if m.get_type() == "PARAM_VALUE"]
     if why != "unknown parameter":
-        assert values[0].param_value == pytest.approx(srv.params[srv.index[ch.name]].get(cfg))
+        p = srv.params[srv.index[ch.name]]
+        assert values[0].param_value == pytest.approx(p.get(cfg, LoopState()))
     else:
         assert not values
 
