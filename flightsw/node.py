@@ -286,7 +286,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.signing_key and not args.serial:  # the Zenoh flight has no MAVLink link to sign
+        parser.error("--signing-key goes with --serial (over Zenoh the bridge signs: "
+                     "arc-bridge --signing-key)")
     if args.serial:
         from .serial_link import main as serial_main
 

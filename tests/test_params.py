@@ -1,11 +1,14 @@
 """The parameter protocol's edges: gains set on a gain-scheduled preset, the refusal texts a
 ground station shows, the slew limit's floor, a parameter list streamed a few values per step,
-a flood of ground-station frames held to a fixed number per step. Frames are real pymavlink
-frames; no Zenoh."""
+a flood of ground-station frames held to a fixed number per step; flightsw's command line.
+Frames are real pymavlink frames; no Zenoh."""
 
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 
 import pytest
 
@@ -24,6 +27,8 @@ from flightsw.params import (
     apply,
     table,
 )
+
+from sitl_helpers import ROOT
 
 SCHEDULED = "pi-vanguard-scheduled"
 
@@ -349,4 +354,17 @@ def test_a_flooded_flight_software_handles_the_cap_per_step_and_empties_its_inbo
     for _ in range(40):
         fsw.ground_station(0)
     assert fsw.params.counters["param_requests"] == 64 and fsw.cfg.gains.kp == 1.11
+
+
+# --- flightsw's command line ----------------------------------------------------------------------
+
+def test_a_signing_key_without_serial_is_an_argument_error(tmp_path):
+    key = tmp_path / "key"
+    key.write_text("00" * 32)
+    r = subprocess.run([sys.executable, "-m", "flightsw.node", "--signing-key", str(key),
+                        "--startup-timeout", "1"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=60,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert r.returncode == 2
+    assert "--signing-key goes with --serial" in r.stderr
 
