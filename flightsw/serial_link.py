@@ -25,6 +25,8 @@ import select
 import sys
 import time
 
+import msgspec
+
 from bridge import contract as c
 from bridge import scenario as scn
 from bridge.hil import END_TEXT, PEER_DONE, HilError, hil_to_imu, parse_device
@@ -36,6 +38,15 @@ from .params import ParamServer
 from .telemetry import Attitude
 
 STALE_FACTOR = 1.5  # a sample later than this many periods after the last one is missing
+
+
+def sample_time(time_usec: int, imu_period_ns: int) -> tuple[int, int]:
+    """(seq, t_ns) of the sample a HIL_SENSOR's ``time_usec`` names. The bridge sends the
+    sample's time cut to whole microseconds, which loses the fraction of a period that is not
+    (640 Hz: 1562.5 us), so the time is rebuilt from the nearest whole sample: the sequence
+    check and the control-period test then see the sample's own time, as over Zenoh."""
+    seq = (2 * time_usec * 1000 + imu_period_ns) // (2 * imu_period_ns)  # round, in integers
+    return seq, seq * imu_period_ns
 
 
 class SerialFlightComputer:
@@ -56,6 +67,9 @@ class SerialFlightComputer:
         self.data_timeout_s, self.startup_timeout_s = data_timeout_s, startup_timeout_s
         try:
             self.port = serial.Serial(device, baudrate=baud, timeout=0, write_timeout=0.05)
+            # what an earlier session left in the line is not this flight's: start from an
+            # empty input queue, whatever the platform's pyserial does at open
+            self.port.reset_input_buffer()
         except (serial.SerialException, ValueError, OSError) as exc:
             raise HilError(f"cannot open serial device {device} at {baud} baud: {exc}") \
                 from None
@@ -99,8 +113,7 @@ class SerialFlightComputer:
             self.deadline += period
 
     def on_sample(self, msg) -> None:
-        t_ns = msg.time_usec * 1000
-        seq = t_ns // self.imu_period_ns
+        seq, t_ns = sample_time(msg.time_usec, self.imu_period_ns)
         self.counters["samples"] += 1
         if seq == self.last_seq:
             self.counters["dup"] += 1
@@ -111,7 +124,7 @@ class SerialFlightComputer:
         if self.last_seq >= 0 and seq > self.last_seq + 1:
             self.counters["lost"] += seq - self.last_seq - 1
         self.last_seq = seq
-        sample = hil_to_imu(msg, self.sc.sensors, seq)
+        sample = msgspec.structs.replace(hil_to_imu(msg, self.sc.sensors, seq), t_ns=t_ns)
         if is_control_sample(self.cfg, sample):
             self.cycle(sample, t_ns)
 

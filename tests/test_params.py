@@ -1,7 +1,8 @@
 """The parameter protocol's edges: gains set on a gain-scheduled preset, the refusal texts a
 ground station shows, the slew limit's floor, a parameter list streamed a few values per step,
-a flood of ground-station frames held to a fixed number per step; flightsw's command line.
-Frames are real pymavlink frames; no Zenoh."""
+a flood of ground-station frames held to a fixed number per step; flightsw's command line; the
+serial flight computer's start-up and sample timing. Frames are real pymavlink frames; no
+Zenoh."""
 
 from __future__ import annotations
 
@@ -367,4 +368,76 @@ def test_a_signing_key_without_serial_is_an_argument_error(tmp_path):
                        env=dict(os.environ, PYTHONPATH=str(ROOT)))
     assert r.returncode == 2
     assert "--signing-key goes with --serial" in r.stderr
+
+
+# --- the serial flight computer -------------------------------------------------------------------
+
+@pytest.mark.parametrize("imu_hz", [100, 1000, 640])
+def test_hil_sample_time_rebuilds_seq_and_time_from_microseconds(imu_hz):
+    from flightsw.serial_link import sample_time
+
+    period_ns = 1_000_000_000 // imu_hz
+    for seq in list(range(2000)) + [10**7 + 1, 10**8 + 3]:
+        t_ns = seq * period_ns
+        assert sample_time(t_ns // 1000, period_ns) == (seq, t_ns), seq
+
+
+def test_at_640_hz_every_control_sample_runs_the_loop(tmp_path):
+    """At 640 Hz a sample every 1562.5 us: the microseconds HIL_SENSOR carries do not divide
+    by the period, and the loop must still run at every control period."""
+    from flightsw.core import is_control_sample
+    from flightsw.serial_link import sample_time
+
+    period_ns = 1_000_000_000 // 640
+    control_ns = 1_000_000_000 // 160
+    cfg = make_config(load("vanguard"))._replace(control_period_ns=control_ns)
+    control = [s for s in range(640)
+               if is_control_sample(cfg, c.ImuSample(
+                   seq=s, t_ns=sample_time(s * period_ns // 1000, period_ns)[1],
+                   gyro=(0.0, 0.0, 0.0), accel=(0.0, 0.0, 0.0), baro_alt_m=0.0))]
+    assert control == list(range(0, 640, 4))
+
+
+def test_the_serial_flight_computer_flies_none_of_an_earlier_sessions_bytes(vanguard):
+    pytest.importorskip("serial")
+    from flightsw.serial_link import SerialFlightComputer
+
+    master, slave = os.openpty()
+    try:
+        import tty
+
+        tty.setraw(slave)
+        name = os.ttyname(slave)
+        enc = Encoder()
+        stale = b"".join(enc.hil_sensor(k * 10_000, (0.0, 0.0, -9.8), (1.0, 0.0, 0.0),
+                                        1013.25, 0.0, 15.0) for k in range(20))
+        os.write(master, stale)  # left in the line by an earlier session
+        fc = SerialFlightComputer(name, 230400, vanguard, None, "conditional", None, 2.0, 30.0)
+        try:
+            assert fc.port.in_waiting == 0
+            assert fc.counters["samples"] == 0
+        finally:
+            fc.close()
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_the_serial_port_is_emptied_right_after_it_is_opened(vanguard, monkeypatch):
+    """Not left to the platform: pyserial's POSIX open happens to flush, others need not."""
+    serial = pytest.importorskip("serial")
+    from flightsw.serial_link import SerialFlightComputer
+
+    calls = []
+
+    class Port:
+        def __init__(self, *args, **kwargs):
+            calls.append("open")
+
+        def reset_input_buffer(self):
+            calls.append("reset_input_buffer")
+
+    monkeypatch.setattr(serial, "Serial", Port)
+    SerialFlightComputer("/dev/null", 230400, vanguard, None, "conditional", None, 2.0, 30.0)
+    assert calls == ["open", "reset_input_buffer"]
 
