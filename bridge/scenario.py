@@ -506,8 +506,9 @@ def _validate(sc: Scenario) -> None:
     _check(p, c.stale_periods >= 1, "[controller] stale_periods", "must be at least 1")
     _check(p, c.max_valid_rate_rad_s > 0, "[controller] max_valid_rate_rad_s",
            "must be positive")
-    _check(p, c.output_rate_limit_deg_s >= 0, "[controller] output_rate_limit_deg_s",
-           "must not be negative")
+    _check(p, c.output_rate_limit_deg_s == 0 or c.output_rate_limit_deg_s >= 1,
+           "[controller] output_rate_limit_deg_s",
+           "must be 0 (none) or at least 1 deg/s (slower would freeze the fins where they are)")
     for g in ("kp", "ki", "kd", "tf"):
         v = getattr(c, g)
         _check(p, v is None or v >= 0, f"[controller] {g}", "must not be negative")

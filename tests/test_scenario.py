@@ -414,3 +414,15 @@ def test_with_overrides_revalidates(overrides, field):
 def test_with_overrides_rejects_unknown_timing_field():
     with pytest.raises(TypeError):
         scn.with_overrides(scn.load("vanguard"), warp_factor=9)
+
+
+@pytest.mark.parametrize(("value", "ok"), [("0.0", True), ("1.0", True), ("270.0", True),
+                                           ("0.5", False), ("-1.0", False)])
+def test_a_slew_limit_is_none_or_at_least_1_deg_s(tmp_path, value, ok):
+    path = write_copy(tmp_path, vanguard_text().replace(
+        "[controller]\n", f"[controller]\noutput_rate_limit_deg_s = {value}\n"))
+    if ok:
+        assert scn.load(str(path)).controller.output_rate_limit_deg_s == float(value)
+    else:
+        with pytest.raises(ScenarioError, match=r"output_rate_limit_deg_s: must be 0 \(none\)"):
+            scn.load(str(path))
