@@ -70,10 +70,14 @@ def gains(gain: float, tau_s: float, overshoot_pct: float, settling_s: float
     return (2 * tau_s * zeta * wn - 1) / gain, wn * wn * tau_s / gain, zeta, wn
 
 
+def pi_controller(kp: float, ki: float) -> control.TransferFunction:
+    """``Kp + Ki / s``."""
+    return control.tf([kp, ki], [1.0, 0.0])
+
+
 def loops(gain: float, tau_s: float, kp: float, ki: float):
     plant = control.tf([gain], [tau_s, 1.0])
-    pi = control.tf([kp, ki], [1.0, 0.0])
-    open_loop = pi * plant
+    open_loop = pi_controller(kp, ki) * plant
     return open_loop, control.feedback(open_loop, 1)
 
 

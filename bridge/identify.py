@@ -13,7 +13,6 @@ simulated against the recorded roll rate.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -22,7 +21,6 @@ import numpy as np
 from scipy import signal
 from scipy.optimize import least_squares
 
-from . import contract as c
 from . import logs
 
 
@@ -48,12 +46,9 @@ class RollModel:
                 f"R^2 = {self.fit_r2:.6f} over {self.samples} samples")
 
 
-def series(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """t [s], fin position [rad], true roll rate [rad/s] of a log."""
-    rows = sorted((json.loads(d) for _, _, d in logs.read(path).by_topic(c.KEY_TRUTH)),
-                  key=lambda r: r["seq"])
-    if len(rows) < 10:
-        raise logs.LogError(f"{path}: too little {c.KEY_TRUTH} to identify anything")
+def series(log: Path | logs.Log) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """t [s], fin position [rad], true roll rate [rad/s] of a log (a path, or one read)."""
+    rows = logs.truth_rows(log if isinstance(log, logs.Log) else logs.read(log))
     t = np.array([r["t_ns"] * 1e-9 for r in rows])
     u = np.array([r["fin_pos_rad"] for r in rows])
     y = np.array([r["roll_rate_rad_s"] for r in rows])

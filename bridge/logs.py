@@ -14,6 +14,8 @@ from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
+SCENARIO_ATTACHMENT = "scenario"  # attachments scenario/<file>: the flight's scenario files
+
 
 class LogError(ValueError):
     """A log that cannot be used, with the reason in one line."""
@@ -73,3 +75,38 @@ def read(path: Path | str) -> Log:
     if log.complete:
         log.problem = ""
     return log
+
+
+def scenario_of(log: Log, dest: Path):
+    """The scenario a log was flown with: the files stored in it written to ``dest`` and
+    loaded, with the run's ``--imu-rate`` override applied as it was flown."""
+    from . import scenario as scn
+
+    dest.mkdir(parents=True, exist_ok=True)
+    toml = None
+    for a in log.attachments:
+        if a.name.startswith(f"{SCENARIO_ATTACHMENT}/"):
+            f = dest / Path(a.name).name
+            f.write_bytes(a.data)
+            if f.suffix == ".toml":
+                toml = f
+    if toml is None:
+        raise LogError(f"{log.path}: no scenario attachment ({SCENARIO_ATTACHMENT}/*.toml): "
+                       "recorded by an older version or another tool")
+    sc = scn.load(str(toml))
+    rate = log.metadata.get("run", {}).get("imu_rate_hz")
+    return scn.with_overrides(sc, imu_rate_hz=int(rate)) if rate else sc
+
+
+def truth_rows(log: Log, at_least: int = 10) -> list[dict]:
+    """The plant's truth messages of a log, decoded, in sequence order; a LogError when
+    there are fewer than ``at_least``."""
+    import json
+
+    from . import contract as c
+
+    rows = sorted((json.loads(d) for _, _, d in log.by_topic(c.KEY_TRUTH)),
+                  key=lambda r: r["seq"])
+    if len(rows) < at_least:
+        raise LogError(f"{log.path}: too little {c.KEY_TRUTH} ({len(rows)} messages)")
+    return rows

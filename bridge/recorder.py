@@ -22,11 +22,11 @@ import foxglove
 import msgspec
 
 from . import contract as c
+from .logs import SCENARIO_ATTACHMENT  # defined with the reader, which needs it too
 
 CHUNK_SIZE = 256 * 1024  # the recorder node's; what a crash can lose is the open chunk
 BULK_CHUNK_SIZE = 1024 * 1024  # in-process runs: fewer, larger chunks are cheaper
 MAVLINK_ENCODING = "mavlink2"
-SCENARIO_ATTACHMENT = "scenario"  # attachments scenario/<file>: the flight's scenario files
 
 
 def _json_type(value: Any) -> dict[str, Any]:

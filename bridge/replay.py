@@ -71,18 +71,10 @@ def read_flight(path: Path) -> RecordedFlight:
     attachments = [(a.name, a.data) for a in log.attachments
                    if a.name.startswith(f"{SCENARIO_ATTACHMENT}/")]
     with tempfile.TemporaryDirectory() as tmp:
-        toml = None
-        for name, data in attachments:
-            f = Path(tmp) / Path(name).name
-            f.write_bytes(data)
-            if f.suffix == ".toml":
-                toml = f
-        if toml is None:
-            raise LogError(f"{path}: no scenario attachment ({SCENARIO_ATTACHMENT}/*.toml): "
-                           "recorded by an older version or another tool, cannot re-fly it")
-        sc = scn.load(str(toml))
-    if meta.get("imu_rate_hz"):
-        sc = scn.with_overrides(sc, imu_rate_hz=int(meta["imu_rate_hz"]))
+        try:
+            sc = logs.scenario_of(log, Path(tmp))
+        except LogError as exc:
+            raise LogError(f"{exc}, cannot re-fly it") from None
     sensors: list[tuple[int, int, object]] = []
     control: list[c.ControlInfo] = []
     params: list[c.ParamChange] = []

@@ -37,7 +37,7 @@ import numpy as np
 from . import contract as c
 from . import logs
 from . import scenario as scn
-from .recorder import SCENARIO_ATTACHMENT
+from .design import pi_controller
 
 FIN_MARGIN = 0.5  # the step is sized so the fins reach at most this fraction of their limit
 SETTLE_BAND = 0.02  # 2 % band, as the design's settling time
@@ -79,14 +79,10 @@ class FlownStep:
         return asdict(self)
 
 
-def pi_tf(kp: float, ki: float) -> control.TransferFunction:
-    return control.tf([kp, ki], [1.0, 0.0])
-
-
 def step_figures(kp: float, ki: float, plant: control.TransferFunction,
                  horizon_s: float) -> StepFigures:
     """Overshoot and settling of ``C P / (1 + C P)`` and the peak of ``C / (1 + C P)``."""
-    closed = control.feedback(pi_tf(kp, ki) * plant, 1)
+    closed = control.feedback(pi_controller(kp, ki) * plant, 1)
     poles = [complex(p) for p in closed.poles()]
     stable = all(p.real < 0 for p in poles)
     if not stable:
@@ -94,7 +90,7 @@ def step_figures(kp: float, ki: float, plant: control.TransferFunction,
     slowest = min(abs(p.real) for p in poles)
     t = np.linspace(0.0, max(horizon_s, 10.0 / slowest), 20001)
     _, y = control.step_response(closed, T=t)
-    _, u = control.step_response(control.feedback(pi_tf(kp, ki), plant), T=t)
+    _, u = control.step_response(control.feedback(pi_controller(kp, ki), plant), T=t)
     final = float(control.dcgain(closed))
     return StepFigures(overshoot_pct=max(0.0, (float(np.max(y)) - final) / final * 100.0),
                        settling_s=settling_time(t, y, final) or math.inf, stable=True,
@@ -182,32 +178,14 @@ def convert_gains(kp: float, ki: float, unit_deg: float, to_unit_deg: float
     return kp * f, ki * f
 
 
-def step_size(kp: float, ki: float, plant: control.TransferFunction, sc: scn.Scenario,
-              horizon_s: float) -> float:
-    """A reference step [rad/s] that takes the fins to FIN_MARGIN of their limit at most."""
-    fig = step_figures(kp, ki, plant, horizon_s)
+def step_size(fig: StepFigures, sc: scn.Scenario) -> float:
+    """A reference step [rad/s] that takes the fins to FIN_MARGIN of their limit at most, on
+    the loop ``fig`` describes."""
     limit_deg = min(sc.controller.max_deflection_deg, sc.fins.max_deflection_deg)
     return FIN_MARGIN * limit_deg / (fig.peak_u_per_ref * output_unit_deg(sc))
 
 
 # --- the flown copy of the scenario --------------------------------------------------------
-
-def scenario_from_log(path: Path, dest: Path) -> Path:
-    """Write the scenario files stored in a log to ``dest``; returns the TOML's path."""
-    log = logs.read(path)
-    toml = None
-    dest.mkdir(parents=True, exist_ok=True)
-    for a in log.attachments:
-        if a.name.startswith(f"{SCENARIO_ATTACHMENT}/"):
-            f = dest / Path(a.name).name
-            f.write_bytes(a.data)
-            if f.suffix == ".toml":
-                toml = f
-    if toml is None:
-        raise logs.LogError(f"{path}: no scenario attachment ({SCENARIO_ATTACHMENT}/*.toml): "
-                            "name the scenario to fly with --scenario")
-    return toml
-
 
 def write_step_scenario(sc: scn.Scenario, dest_dir: Path, kp: float, ki: float,
                         reference_rad_s: float, duration_s: float) -> Path:
@@ -283,10 +261,12 @@ def _is_table_array(v) -> bool:
 def measure(mcap: Path, reference_rad_s: float) -> dict:
     """Overshoot, settling, saturation of a flown reference step, from its log."""
     log = logs.read(mcap)
-    truth = sorted((json.loads(d) for _, _, d in log.by_topic(c.KEY_TRUTH)),
-                   key=lambda r: r["seq"])
     control_rows = [json.loads(d) for _, _, d in log.by_topic(c.KEY_FSW_CONTROL)]
-    if len(truth) < 10 or not control_rows:
+    try:
+        truth = logs.truth_rows(log)
+    except logs.LogError:
+        truth = []
+    if not truth or not control_rows:
         raise logs.LogError(f"{mcap}: too short a flight to measure a step response")
     t = np.array([r["t_ns"] * 1e-9 for r in truth])
     y = np.array([r["roll_rate_rad_s"] for r in truth]) * math.copysign(1.0, reference_rad_s)
@@ -380,9 +360,10 @@ def identify_log(log: Path, kind: str, unit_deg: float | None, offset: bool,
     unit, so that A is per the unit its presets command."""
     from .identify import fit, series
 
-    t, u, y = series(log)
+    flight = logs.read(log)
+    t, u, y = series(flight)
     try:
-        sc = scn.load(str(scenario_from_log(log, scenario_dir)))
+        sc = logs.scenario_of(flight, scenario_dir)
     except (logs.LogError, scn.ScenarioError):
         sc = None
     if unit_deg is None:
@@ -457,10 +438,10 @@ def design_pi(gain: float | None, tau: float | None, overshoot: float, settling:
         else:
             notes.append(f"{fly_sc.name}: the roll physics change with dynamic pressure over "
                          "the flight; the flown step is not the design's plant")
-        sizing = plant if plant is not None else control.tf([abs(gain) * to_unit / unit_deg],
-                                                            [tau, 1.0])
         if step_rad_s is None:
-            step_rad_s = float(f"{step_size(kp, ki, sizing, fly_sc, horizon):.2g}")
+            sizing = run.plant_figures or step_figures(
+                kp, ki, control.tf([abs(gain) * to_unit / unit_deg], [tau, 1.0]), horizon)
+            step_rad_s = float(f"{step_size(sizing, fly_sc):.2g}")
         settle = [chosen.achieved_settling_s]
         if run.plant_figures is not None:
             settle.append(run.plant_figures.settling_s)
