@@ -186,10 +186,10 @@ class PeerLink:
         with self._lock:
             return dict(self.inbound.counters)
 
-    def drops(self) -> tuple[int, int]:
-        """(errors_comm, drop_rate_comm) for SYS_STATUS."""
+    def drop_counts(self) -> tuple[int, int]:
+        """(frames dropped, frames accepted) so far, read under the reader thread's lock."""
         with self._lock:
-            return self.inbound.dropped, self.inbound.drop_rate_centipercent()
+            return self.inbound.dropped, self.inbound.counters["accepted"]
 
     def close(self) -> None:
         self._stop.set()

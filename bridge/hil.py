@@ -30,6 +30,7 @@ its counters and stops.
 
 from __future__ import annotations
 
+import functools
 import math
 import queue
 import select
@@ -39,7 +40,7 @@ import time
 from collections.abc import Callable
 
 from plant_server.atmosphere import isa
-from plant_server.sensors import G0
+from plant_server.sensors import UNIT_SCALE, mounting
 
 from . import contract as c
 from .inbound import HIL_FROM_FLIGHT_COMPUTER, Inbound
@@ -50,8 +51,6 @@ END_TEXT = "arc-sitl: flight over"  # STATUSTEXT that ends a HIL flight
 PEER_DONE = "done"  # the flight computer's last NAMED_VALUE_INT
 PEER_LOSSES = ("lost", "seq_gaps", "bad_frames", "dup", "ooo")  # its counts of what it lost
 BRIDGE_COMPONENT = mavlink2.MAV_COMP_ID_UDP_BRIDGE
-GYRO_RAD_S = {"rad/s": 1.0, "deg/s": math.pi / 180.0}
-ACCEL_M_S2 = {"m/s^2": 1.0, "g": G0}
 HIL_SENSOR_BYTES = 74  # one frame on the wire, as pymavlink packs it (MAVLink 2, unsigned)
 COMMAND_BYTES = 52  # ACTUATOR_OUTPUT_STATUS (2 fins) and SERVO_OUTPUT_RAW
 
@@ -78,27 +77,32 @@ def line_load(imu_rate_hz: float, control_rate_hz: float, baud: int) -> tuple[fl
             control_rate_hz * COMMAND_BYTES / bytes_s)
 
 
-def _mounting(axes) -> list[tuple[int, float]]:
-    return [("xyz".index(a[1]), -1.0 if a[0] == "-" else 1.0) for a in axes]
+@functools.cache
+def _mounting(axes: tuple[str, ...]) -> tuple[tuple[int, float], ...]:
+    return mounting(axes)  # the sensor model's own mapping, worked out once per mounting
 
 
-def _to_body(v, axes, scale: float) -> tuple[float, float, float]:
+def _to_body(v, sensor) -> tuple[float, float, float]:
+    """A reading in the sensor's axes and unit as a body-axis vector in SI units (the
+    inverse of the sensor model's unit scale and mounting, ``plant_server.sensors``)."""
+    scale = 1.0 / UNIT_SCALE[sensor.unit]
     body = [0.0, 0.0, 0.0]
-    for value, (axis, sign) in zip(v, _mounting(axes), strict=True):
+    for value, (axis, sign) in zip(v, _mounting(tuple(sensor.axes)), strict=True):
         body[axis] = sign * value * scale
     return tuple(body)
 
 
-def _from_body(body, axes, scale: float) -> tuple[float, float, float]:
-    return tuple(sign * body[axis] / scale for axis, sign in _mounting(axes))
+def _from_body(body, sensor) -> tuple[float, float, float]:
+    scale = UNIT_SCALE[sensor.unit]
+    return tuple(sign * body[axis] * scale for axis, sign in _mounting(tuple(sensor.axes)))
 
 
 def imu_to_hil(sample: c.ImuSample, sensors) -> tuple:
     """(accel [m/s^2], gyro [rad/s], both body FRD; pressure [hPa]; pressure altitude [m];
     temperature [degC]; pitot differential pressure [hPa]) of an IMU sample in its sensors'
     own axes and units (``sensors``: the scenario's ``[sensors]``)."""
-    gyro = _to_body(sample.gyro, sensors.gyro.axes, GYRO_RAD_S[sensors.gyro.unit])
-    accel = _to_body(sample.accel, sensors.accel.axes, ACCEL_M_S2[sensors.accel.unit])
+    gyro = _to_body(sample.gyro, sensors.gyro)
+    accel = _to_body(sample.accel, sensors.accel)
     alt = sample.baro_alt_m
     if math.isfinite(alt):
         t_k, p_pa, _, _ = isa(min(max(alt, -4000.0), 80_000.0))
@@ -107,15 +111,16 @@ def imu_to_hil(sample: c.ImuSample, sensors) -> tuple:
     return accel, gyro, p_pa / 100.0, alt, t_k - 273.15, sample.diff_pressure_pa / 100.0
 
 
-def hil_to_imu(msg, sensors, seq: int) -> c.ImuSample:
+def hil_to_imu(msg, sensors, seq: int, t_ns: int | None = None) -> c.ImuSample:
     """The inverse of ``imu_to_hil``: a HIL_SENSOR message back in the sensors' own axes and
     units, so the flight software's one conversion (``flightsw.core.roll_rate_of``) applies
-    unchanged. Float32 on the wire: the values come back to about 7 digits."""
-    gyro = _from_body((msg.xgyro, msg.ygyro, msg.zgyro), sensors.gyro.axes,
-                      GYRO_RAD_S[sensors.gyro.unit])
-    accel = _from_body((msg.xacc, msg.yacc, msg.zacc), sensors.accel.axes,
-                       ACCEL_M_S2[sensors.accel.unit])
-    return c.ImuSample(seq=seq, t_ns=msg.time_usec * 1000, gyro=gyro, accel=accel,
+    unchanged. Float32 on the wire: the values come back to about 7 digits. ``t_ns`` is the
+    sample's time when the caller knows it better than ``time_usec`` says it (an IMU period
+    that is not whole microseconds)."""
+    gyro = _from_body((msg.xgyro, msg.ygyro, msg.zgyro), sensors.gyro)
+    accel = _from_body((msg.xacc, msg.yacc, msg.zacc), sensors.accel)
+    t_ns = msg.time_usec * 1000 if t_ns is None else t_ns
+    return c.ImuSample(seq=seq, t_ns=t_ns, gyro=gyro, accel=accel,
                        baro_alt_m=msg.pressure_alt, diff_pressure_pa=msg.diff_pressure * 100.0)
 
 
@@ -299,13 +304,18 @@ class HilLink:
                 self._neutral(self.last_t_ns)
             self.counters["hil_heartbeat_losses"] += 1
             text = f"HIL heartbeat lost {self.heartbeat_timeout_s:g} s: fins neutral"
-            return "heartbeat_lost", self.encoder.statustext(text[:50])
+            return "heartbeat_lost", self.encoder.statustext(text)
         if not lost and self.failsafe:
             with self._pub_lock:
                 self.failsafe = False
             return "heartbeat_back", self.encoder.statustext(
                 "HIL heartbeat back: commands resumed", mavlink2.MAV_SEVERITY_INFO)
         return None
+
+    def drop_counts(self) -> tuple[int, int]:
+        """(frames dropped, frames accepted) so far, read under the reader thread's lock."""
+        with self._lock:
+            return self.inbound.dropped, self.inbound.counters["accepted"]
 
     def wait_for_heartbeat(self, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -323,8 +333,6 @@ class HilLink:
         deadline = time.monotonic() + grace_s
         while time.monotonic() < deadline and (self.sent_at or not self.peer_done.is_set()):
             time.sleep(0.01)
-            if self.peer_done.is_set() and not self.sent_at:
-                break
         return frame
 
     # --- reader thread ----------------------------------------------------------------------

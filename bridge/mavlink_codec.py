@@ -525,7 +525,6 @@ class Decoder:
     ``LinkStats``."""
 
     def __init__(self, track_seq: bool = True) -> None:
-        self.track_seq = track_seq
         self.ingress = Ingress(track_seq=track_seq)
         self.stats = LinkStats()
 

@@ -122,19 +122,12 @@ class Bridge:
     def input_drops(self) -> tuple[int, int]:
         """(frames dropped, drop rate in 0.01 %) over every MAVLink input of the bridge."""
         dropped = seen = 0
-        for lock, inbound in self._inbounds():
-            with lock:  # the link's reader thread feeds it
-                dropped += inbound.dropped
-                seen += inbound.dropped + inbound.counters["accepted"]
+        for link in (self.forward, self.hil):
+            if link is not None:
+                d, accepted = link.drop_counts()
+                dropped += d
+                seen += d + accepted
         return dropped, round(10_000 * dropped / seen) if seen else 0
-
-    def _inbounds(self) -> list[tuple[threading.Lock, Inbound]]:
-        out = []
-        if self.forward is not None:
-            out.append((self.forward._lock, self.forward.inbound))
-        if self.hil is not None:
-            out.append((self.hil._lock, self.hil.inbound))
-        return out
 
     def _status(self, t_ns: int) -> None:
         """Once a second of simulated time: the bridge's HEARTBEAT and SYS_STATUS."""

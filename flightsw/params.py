@@ -123,11 +123,6 @@ def apply(cfg: LoopConfig, state: LoopState, name: str,
     raise KeyError(name)
 
 
-def check(p: Param, cfg: LoopConfig, value: float) -> str:
-    """Why ``value`` cannot be set, or "" when it can."""
-    return refusal(p, cfg, value)[0]
-
-
 def refusal(p: Param, cfg: LoopConfig, value: float) -> tuple[str, str]:
     """Why ``value`` cannot be set, in full (for ``ParamChange.reason``) and as the STATUSTEXT
     a ground station shows, which must fit its 50 bytes whole: a cut text showed ranges that
@@ -188,10 +183,6 @@ class ParamServer:
         if not ok:
             self.counters["param_not_for_us"] += 1
         return ok
-
-    def listing(self, cfg: LoopConfig, state: LoopState) -> bytes:
-        """Every parameter's PARAM_VALUE at once (for tools; the loop uses ``stream``)."""
-        return b"".join(self._value(i, cfg, state) for i in range(len(self.params)))
 
     def stream(self, cfg: LoopConfig, state: LoopState,
                n: int = PARAM_VALUES_PER_STEP) -> bytes:

@@ -25,8 +25,6 @@ import select
 import sys
 import time
 
-import msgspec
-
 from bridge import contract as c
 from bridge import scenario as scn
 from bridge.hil import END_TEXT, PEER_DONE, HilError, hil_to_imu, parse_device
@@ -124,7 +122,7 @@ class SerialFlightComputer:
         if self.last_seq >= 0 and seq > self.last_seq + 1:
             self.counters["lost"] += seq - self.last_seq - 1
         self.last_seq = seq
-        sample = msgspec.structs.replace(hil_to_imu(msg, self.sc.sensors, seq), t_ns=t_ns)
+        sample = hil_to_imu(msg, self.sc.sensors, seq, t_ns)
         if is_control_sample(self.cfg, sample):
             self.cycle(sample, t_ns)
 
