@@ -76,16 +76,3 @@ def start_flight(port: int, out: Path, *extra: str):
          "--port", str(port), "--out", str(out), "--no-plot", *extra],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
-
-def gcs_mavlink():
-    """A ground station's MAVLink encoder (system 255, component 190, as MAVProxy's)."""
-    from bridge.mavlink_codec import mavlink2
-
-    return mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
-
-
-def mavlink_frame(mav, msg) -> bytes:
-    """``msg`` packed by ``mav``, its sequence number advanced as ``send`` would."""
-    out = msg.pack(mav)
-    mav.seq = (mav.seq + 1) % 256
-    return out

@@ -12,21 +12,19 @@ from bridge import contract as c
 from bridge.gcs import Decimator, resequence, split_frames
 from bridge.hil import HilError, hil_to_imu, imu_to_hil, line_load, parse_device
 from bridge.inbound import GCS_COMMANDS, Inbound
-from bridge.mavlink_codec import Decoder, Encoder, mavlink2
+from bridge.mavlink_codec import Decoder, Encoder
 from bridge.scenario import load
 from flightsw.controller import pid_step
 from flightsw.core import LoopState, control_step, make_config
 from flightsw.params import ParamServer, apply, table
 
-from sitl_helpers import gcs_mavlink, mavlink_frame
-
 # --- inbound --------------------------------------------------------------------------------
 
 def test_inbound_keeps_accepted_types_and_counts_the_rest():
-    gcs = gcs_mavlink()
-    good = mavlink_frame(gcs, gcs.param_request_list_encode(1, 1))
-    other = mavlink_frame(gcs, gcs.system_time_encode(0, 0))
-    bad = bytearray(mavlink_frame(gcs, gcs.param_request_list_encode(1, 1)))
+    gcs = Encoder(255, 190)
+    good = gcs.encode(gcs.mav.param_request_list_encode(1, 1))
+    other = gcs.encode(gcs.mav.system_time_encode(0, 0))
+    bad = bytearray(gcs.encode(gcs.mav.param_request_list_encode(1, 1)))
     bad[-1] ^= 0xFF  # CRC
     inbound = Inbound(GCS_COMMANDS, datagrams=True)
     got = inbound.feed(b"\x00garbage" + good + other + bytes(bad) + good)
@@ -41,11 +39,11 @@ def test_inbound_keeps_accepted_types_and_counts_the_rest():
 
 def test_with_a_key_only_signed_frames_get_through():
     key = bytes(range(32))
-    plain = gcs_mavlink()
+    plain = Encoder(255, 190)
     signed = Encoder(255, 190, signing_key=key)
     wrong = Encoder(255, 190, signing_key=bytes(32 * [7]))
     inbound = Inbound(GCS_COMMANDS, signing_key=key, datagrams=True)
-    for frame in (mavlink_frame(plain, plain.param_request_list_encode(1, 1)),
+    for frame in (plain.encode(plain.mav.param_request_list_encode(1, 1)),
                   wrong.encode(wrong.mav.param_request_list_encode(1, 1)),
                   signed.encode(signed.mav.param_request_list_encode(1, 1))):
         inbound.feed(frame)
@@ -54,9 +52,8 @@ def test_with_a_key_only_signed_frames_get_through():
 
 
 def test_inbound_rejects_senders_it_does_not_know():
-    fc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
-    stranger = mavlink2.MAVLink(None, srcSystem=7, srcComponent=1)
-    hb = [mavlink_frame(m, m.heartbeat_encode(9, 0, 0, 0, 4)) for m in (fc, stranger)]
+    fc, stranger = Encoder(1, 1), Encoder(7, 1)
+    hb = [m.encode(m.mav.heartbeat_encode(9, 0, 0, 0, 4)) for m in (fc, stranger)]
     inbound = Inbound({"HEARTBEAT"}, sources=[(1, 1)])
     assert len(inbound.feed(b"".join(hb))) == 1
     assert inbound.counters["dropped_wrong_source"] == 1
@@ -165,9 +162,9 @@ def _server(sc):
 
 
 def test_param_set_is_applied_answered_and_recorded(ksp):
-    srv, gcs = _server(ksp), gcs_mavlink()
+    srv, gcs = _server(ksp), Encoder(255, 190)
     cfg, state = make_config(ksp), LoopState(steps=42)
-    (msg,) = Decoder().feed(mavlink_frame(gcs, gcs.param_set_encode(1, 1, b"RR_KI", 0.5, 9)))
+    (msg,) = Decoder().feed(gcs.encode(gcs.mav.param_set_encode(1, 1, b"RR_KI", 0.5, 9)))
     cfg2, _, frames, (ch,) = srv.handle(msg, cfg, state, 420_000_000)
     assert cfg2.gains.ki == 0.5
     (answer,) = Decoder().feed(frames)
@@ -184,9 +181,9 @@ def test_param_set_is_applied_answered_and_recorded(ksp):
     (b"RR_NOPE", 1.0, "unknown parameter"),
 ])
 def test_a_refused_set_answers_with_the_value_in_force(ksp, name, value, why):
-    srv, gcs = _server(ksp), gcs_mavlink()
+    srv, gcs = _server(ksp), Encoder(255, 190)
     cfg = make_config(ksp)
-    (msg,) = Decoder().feed(mavlink_frame(gcs, gcs.param_set_encode(1, 1, name, value, 9)))
+    (msg,) = Decoder().feed(gcs.encode(gcs.mav.param_set_encode(1, 1, name, value, 9)))
     cfg2, _, frames, (ch,) = srv.handle(msg, cfg, LoopState(), 0)
     assert cfg2 == cfg and not ch.accepted and why in ch.reason
     answers = Decoder().feed(frames)
@@ -201,11 +198,11 @@ def test_a_refused_set_answers_with_the_value_in_force(ksp, name, value, why):
 
 
 def test_requests_for_another_vehicle_are_ignored(ksp):
-    srv, gcs = _server(ksp), gcs_mavlink()
-    (msg,) = Decoder().feed(mavlink_frame(gcs, gcs.param_request_list_encode(2, 1)))
+    srv, gcs = _server(ksp), Encoder(255, 190)
+    (msg,) = Decoder().feed(gcs.encode(gcs.mav.param_request_list_encode(2, 1)))
     assert srv.handle(msg, make_config(ksp), LoopState(), 0)[2] == b""
     assert srv.counters["param_not_for_us"] == 1
-    (msg,) = Decoder().feed(mavlink_frame(gcs, gcs.param_request_read_encode(1, 1, b"", 4)))
+    (msg,) = Decoder().feed(gcs.encode(gcs.mav.param_request_read_encode(1, 1, b"", 4)))
     (m,) = Decoder().feed(srv.handle(msg, make_config(ksp), LoopState(), 0)[2])
     assert m.param_id == "RR_REF_RAD_S" and m.param_index == 4
 
@@ -259,7 +256,7 @@ def test_device_specs_and_the_line_budget():
 def test_scheduled_gains_are_not_set_by_hand():
     sc = load("vanguard")
     cfg = make_config(sc, "pi-vanguard-scheduled")
-    srv, gcs = _server(sc), gcs_mavlink()
-    (msg,) = Decoder().feed(mavlink_frame(gcs, gcs.param_set_encode(1, 1, b"RR_KP", 2.0, 9)))
+    srv, gcs = _server(sc), Encoder(255, 190)
+    (msg,) = Decoder().feed(gcs.encode(gcs.mav.param_set_encode(1, 1, b"RR_KP", 2.0, 9)))
     cfg2, _, _, (ch,) = srv.handle(msg, cfg, LoopState(), 0)
     assert cfg2 == cfg and not ch.accepted and "schedule" in ch.reason

@@ -29,7 +29,7 @@ from flightsw.params import (
     table,
 )
 
-from sitl_helpers import ROOT, gcs_mavlink, mavlink_frame
+from sitl_helpers import ROOT
 
 SCHEDULED = "pi-vanguard-scheduled"
 
@@ -72,8 +72,8 @@ def test_kd_set_on_a_scheduled_preset_is_the_gain_the_loop_flies(vanguard):
     cfg = make_config(vanguard, SCHEDULED)
     state, _ = _fly(cfg, LoopState(), 30)
     assert state.gains is not None and state.gains.kd == 0.0
-    srv, gcs = _server(vanguard), gcs_mavlink()
-    msg = _one(mavlink_frame(gcs, gcs.param_set_encode(1, 1, b"RR_KD", 0.05, 9)))
+    srv, gcs = _server(vanguard), Encoder(255, 190)
+    msg = _one(gcs.encode(gcs.mav.param_set_encode(1, 1, b"RR_KD", 0.05, 9)))
     cfg2, state2, frames, (ch,) = srv.handle(msg, cfg, state, 0)
     kd = float32(0.05)  # as PARAM_SET carried it
     assert ch.accepted
@@ -101,13 +101,13 @@ def test_param_value_of_a_scheduled_gain_is_the_gain_in_force(vanguard):
     cfg = make_config(vanguard, SCHEDULED)
     state, _ = _fly(cfg, LoopState(), 10)
     assert state.gains.kp != cfg.gains.kp  # 5000 Pa is well past the first point
-    srv, gcs = _server(vanguard), gcs_mavlink()
+    srv, gcs = _server(vanguard), Encoder(255, 190)
     for name, in_force in ((b"RR_KP", state.gains.kp), (b"RR_KI", state.gains.ki)):
-        msg = _one(mavlink_frame(gcs, gcs.param_request_read_encode(1, 1, name, -1)))
+        msg = _one(gcs.encode(gcs.mav.param_request_read_encode(1, 1, name, -1)))
         answer = _one(srv.handle(msg, cfg, state, 0)[2])
         assert answer.param_value == float32(in_force)
     # and a refused Kp set answers with it too, and records it as the old value
-    msg = _one(mavlink_frame(gcs, gcs.param_set_encode(1, 1, b"RR_KP", 2.0, 9)))
+    msg = _one(gcs.encode(gcs.mav.param_set_encode(1, 1, b"RR_KP", 2.0, 9)))
     cfg2, _, frames, (ch,) = srv.handle(msg, cfg, state, 0)
     assert cfg2 == cfg and not ch.accepted and ch.old == state.gains.kp
     values = [m for m in Decoder().feed(frames) if m.get_type() == "PARAM_VALUE"]
@@ -135,10 +135,10 @@ def _refusals(sc, cfg):
 def test_every_refusal_text_fits_a_statustext_whole_with_the_true_bounds(preset):
     sc = load("ksp" if preset == "pid-ksp-thesis" else "vanguard")
     cfg, state = make_config(sc, preset), LoopState()
-    srv, gcs = _server(sc), gcs_mavlink()
+    srv, gcs = _server(sc), Encoder(255, 190)
     seen = 0
     for p, value in _refusals(sc, cfg):
-        msg = _one(mavlink_frame(gcs, gcs.param_set_encode(1, 1, p.name.encode(), value, 9)))
+        msg = _one(gcs.encode(gcs.mav.param_set_encode(1, 1, p.name.encode(), value, 9)))
         _, _, frames, (ch,) = srv.handle(msg, cfg, state, 0)
         assert not ch.accepted, (p.name, value)
         (text,) = [m.text for m in Decoder().feed(frames) if m.get_type() == "STATUSTEXT"]
@@ -154,27 +154,27 @@ def test_every_refusal_text_fits_a_statustext_whole_with_the_true_bounds(preset)
 
 
 def test_the_texts_that_were_cut_now_read_whole(vanguard):
-    srv, gcs = _server(vanguard), gcs_mavlink()
+    srv, gcs = _server(vanguard), Encoder(255, 190)
     cfg = make_config(vanguard)
     for name, value, text in (
             (b"RR_OUT_LIM_DEG", 0.0, "PARAM_SET refused RR_OUT_LIM_DEG 0 not in 0.1..10"),
             (b"RR_SLEW_DEG_S", -1.0, "PARAM_SET refused RR_SLEW_DEG_S: 0 or 1..100000"),
             (b"RR_KP", -1.0, "PARAM_SET refused RR_KP -1 not in 0..1000")):
-        msg = _one(mavlink_frame(gcs, gcs.param_set_encode(1, 1, name, value, 9)))
+        msg = _one(gcs.encode(gcs.mav.param_set_encode(1, 1, name, value, 9)))
         _, _, frames, (ch,) = srv.handle(msg, cfg, LoopState(), 0)
         texts = [m.text for m in Decoder().feed(frames) if m.get_type() == "STATUSTEXT"]
         assert texts == [text]
 
 
 def test_refusals_for_other_reasons_fit_too(vanguard, ksp):
-    gcs = gcs_mavlink()
+    gcs = Encoder(255, 190)
     cases = ((vanguard, SCHEDULED, b"RR_KP", 1.0, "PARAM_SET refused RR_KP: set by the schedule"),
              (ksp, "pid-ksp-thesis", b"RR_TF", 0.0, "PARAM_SET refused RR_TF: must be > 0"),
              (ksp, None, b"RR_STALE_PER", 2.5, "PARAM_SET refused RR_STALE_PER 2.5: not whole"),
              (ksp, None, b"RR_KP", math.nan, "PARAM_SET refused RR_KP nan: not finite"),
              (ksp, None, b"RR_NOPE" + b"\xff" * 9, 1.0, "unknown parameter RR_NOPE"))
     for sc, preset, name, value, text in cases:
-        msg = _one(mavlink_frame(gcs, gcs.param_set_encode(1, 1, name, value, 9)))
+        msg = _one(gcs.encode(gcs.mav.param_set_encode(1, 1, name, value, 9)))
         _, _, frames, _ = _server(sc).handle(msg, make_config(sc, preset), LoopState(), 0)
         (got,) = [m.text for m in Decoder().feed(frames) if m.get_type() == "STATUSTEXT"]
         assert got.startswith(text) and len(got.encode()) <= 50, got
@@ -185,9 +185,9 @@ def test_refusals_for_other_reasons_fit_too(vanguard, ksp):
 @pytest.mark.parametrize("value,ok", [(0.0, True), (1e-6, False), (0.5, False), (1.0, True),
                                       (250.0, True), (100_000.0, True), (100_001.0, False)])
 def test_the_slew_limit_is_off_or_at_least_one_degree_per_second(ksp, value, ok):
-    srv, gcs = _server(ksp), gcs_mavlink()
+    srv, gcs = _server(ksp), Encoder(255, 190)
     cfg = make_config(ksp)
-    msg = _one(mavlink_frame(gcs, gcs.param_set_encode(1, 1, b"RR_SLEW_DEG_S", value, 9)))
+    msg = _one(gcs.encode(gcs.mav.param_set_encode(1, 1, b"RR_SLEW_DEG_S", value, 9)))
     cfg2, _, _, (ch,) = srv.handle(msg, cfg, LoopState(), 0)
     assert ch.accepted == ok, ch.reason
     assert cfg2.output_rate_rad_s == (math.radians(value) if ok else cfg.output_rate_rad_s)
@@ -196,11 +196,11 @@ def test_the_slew_limit_is_off_or_at_least_one_degree_per_second(ksp, value, ok)
 # --- the parameter list, streamed -----------------------------------------------------------------
 
 def _list_frame(gcs) -> bytes:
-    return mavlink_frame(gcs, gcs.param_request_list_encode(1, 1))
+    return gcs.encode(gcs.mav.param_request_list_encode(1, 1))
 
 
 def test_a_parameter_list_is_streamed_a_few_values_per_step(ksp):
-    srv, gcs = _server(ksp), gcs_mavlink()
+    srv, gcs = _server(ksp), Encoder(255, 190)
     cfg, state = make_config(ksp), LoopState()
     assert srv.handle(_one(_list_frame(gcs)), cfg, state, 0)[2] == b""
     per_step = []
@@ -216,7 +216,7 @@ def test_a_parameter_list_is_streamed_a_few_values_per_step(ksp):
 
 
 def test_a_new_list_while_one_streams_restarts_it(ksp):
-    srv, gcs = _server(ksp), gcs_mavlink()
+    srv, gcs = _server(ksp), Encoder(255, 190)
     cfg, state = make_config(ksp), LoopState()
     srv.handle(_one(_list_frame(gcs)), cfg, state, 0)
     first = Decoder().feed(srv.stream(cfg, state))
@@ -231,7 +231,7 @@ def test_a_new_list_while_one_streams_restarts_it(ksp):
 
 
 def test_a_streamed_value_is_the_one_in_force_when_it_goes_out(ksp):
-    srv, gcs = _server(ksp), gcs_mavlink()
+    srv, gcs = _server(ksp), Encoder(255, 190)
     cfg, state = make_config(ksp), LoopState()
     srv.handle(_one(_list_frame(gcs)), cfg, state, 0)
     srv.stream(cfg, state)
@@ -249,7 +249,7 @@ def _queue(sc, capacity: int = 64) -> CommandQueue:
 
 
 def test_a_flood_cannot_make_one_step_handle_more_than_the_cap(ksp):
-    q, gcs = _queue(ksp), gcs_mavlink()
+    q, gcs = _queue(ksp), Encoder(255, 190)
     cfg, state = make_config(ksp), LoopState()
     # 200 datagrams of 100 requests each, the measured flood, all arrived before one step
     for _ in range(200):
@@ -268,9 +268,9 @@ def test_a_flood_cannot_make_one_step_handle_more_than_the_cap(ksp):
 
 
 def test_queued_sets_are_applied_in_order_a_few_per_step(ksp):
-    q, gcs = _queue(ksp), gcs_mavlink()
+    q, gcs = _queue(ksp), Encoder(255, 190)
     cfg, state = make_config(ksp), LoopState(steps=10)
-    q.put(b"".join(mavlink_frame(gcs, gcs.param_set_encode(1, 1, b"RR_KI", 0.1 * k, 9))
+    q.put(b"".join(gcs.encode(gcs.mav.param_set_encode(1, 1, b"RR_KI", 0.1 * k, 9))
                    for k in range(1, 11)))
     applied = []
     while q.pending:
@@ -285,9 +285,9 @@ def test_queued_sets_are_applied_in_order_a_few_per_step(ksp):
 
 
 def test_a_set_is_answered_right_away_even_while_a_list_streams(ksp):
-    q, gcs = _queue(ksp), gcs_mavlink()
+    q, gcs = _queue(ksp), Encoder(255, 190)
     cfg, state = make_config(ksp), LoopState()
-    q.put(_list_frame(gcs) + mavlink_frame(gcs, gcs.param_set_encode(1, 1, b"RR_KP", 2.0, 9)))
+    q.put(_list_frame(gcs) + gcs.encode(gcs.mav.param_set_encode(1, 1, b"RR_KP", 2.0, 9)))
     cfg, state, frames, (ch,) = q.step(cfg, state, 0)
     msgs = Decoder().feed(frames)
     assert ch.accepted and cfg.gains.kp == 2.0
@@ -332,11 +332,11 @@ def test_a_flooded_flight_software_handles_the_cap_per_step_and_empties_its_inbo
 
     node = _Node()
     fsw = FlightSoftware(node, ksp, None, "conditional")
-    gcs = gcs_mavlink()
+    gcs = Encoder(255, 190)
     inbox = node.inboxes[c.KEY_GCS_MAVLINK]
     inbox.items = [_Sample(b"".join(_list_frame(gcs) for _ in range(100)))
                    for _ in range(200)]
-    inbox.items.append(_Sample(mavlink_frame(gcs, gcs.param_set_encode(1, 1, b"RR_KP", 2.0, 9))))
+    inbox.items.append(_Sample(gcs.encode(gcs.mav.param_set_encode(1, 1, b"RR_KP", 2.0, 9))))
     out = fsw.ground_station(0)
     assert not inbox.items  # nothing backs up into the subscriber
     assert fsw.params.counters["param_requests"] == GCS_FRAMES_PER_STEP
