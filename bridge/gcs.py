@@ -26,14 +26,13 @@ the bridge uses to publish the frames on ``arc/gcs/mavlink`` for the flight soft
 from __future__ import annotations
 
 import select
-import struct
 import threading
 import time
 from collections.abc import Callable
 
 from .inbound import Inbound
-from .mavlink_codec import mavlink2
-from .mavlink_signing import sign, timestamp_now
+from .mavlink_codec import mavlink2, pack_frame
+from .mavlink_signing import timestamp_now
 
 RATE_HZ = {
     mavlink2.MAVLINK_MSG_ID_ATTITUDE: 25,
@@ -76,19 +75,13 @@ def resequence(frame: bytes, seq: int, key: bytes | None = None, link_id: int = 
     signed = frame[2] & 1
     if signed and key is None:
         return frame
-    entry = mavlink2.mavlink_map.get(frame[7] | frame[8] << 8 | frame[9] << 16)
+    msgid = frame[7] | frame[8] << 8 | frame[9] << 16
     n = 10 + frame[1]
-    if entry is None or len(frame) != n + 2 + (13 if signed else 0):
+    if msgid not in mavlink2.mavlink_map or len(frame) != n + 2 + (13 if signed else 0):
         return frame
-    b = bytearray(frame[:n + 2])
-    b[4] = seq & 0xFF
-    b[2] = (b[2] | 1) if key is not None else (b[2] & ~1)
-    crc = mavlink2.x25crc(bytes(b[1:n]))
-    crc.accumulate(struct.pack("B", entry.crc_extra))
-    b[n:n + 2] = struct.pack("<H", crc.crc)
-    if key is None:
-        return bytes(b)
-    return sign(key, bytes(b), link_id, timestamp)
+    return pack_frame(msgid, frame[10:n], seq=seq, system_id=frame[5],
+                      component_id=frame[6], signing_key=key, link_id=link_id,
+                      timestamp=timestamp)
 
 
 class Decimator:
