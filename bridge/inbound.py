@@ -62,8 +62,7 @@ class Inbound:
     @property
     def bad_frames(self) -> int:
         """Frames that were not frames: garbage runs, cut, bad CRC, unknown ids."""
-        st = self.ingress.stats
-        return st.garbage_runs + st.truncated + st.bad_crc + st.unknown_msgid + st.undecodable
+        return self.ingress.stats.bad_frames()
 
     @property
     def dropped(self) -> int:

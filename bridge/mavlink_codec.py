@@ -259,6 +259,11 @@ class IngressStats:
         """Frames dropped plus garbage runs: SYS_STATUS's errors_comm before saturation."""
         return sum(getattr(self, k) for k in FRAME_DROPS) + self.garbage_runs
 
+    def bad_frames(self) -> int:
+        """What was not a frame at all: garbage runs, cut frames, bad CRCs, unknown ids."""
+        return (self.garbage_runs + self.truncated + self.bad_crc + self.unknown_msgid
+                + self.undecodable)
+
     def as_dict(self) -> dict[str, int]:
         """The counters, flat, for a NodeReport or summary (``lost_by_source`` as
         ``lost_<sys>_<comp>``)."""
@@ -526,19 +531,15 @@ class Decoder:
 
     def __init__(self, track_seq: bool = True) -> None:
         self.ingress = Ingress(track_seq=track_seq)
-        self.stats = LinkStats()
 
-    def _update(self, out: list) -> list:
-        s, st = self.ingress.stats, self.stats
-        st.frames = s.accepted
-        st.bad_frames = (s.garbage_runs + s.truncated + s.bad_crc + s.unknown_msgid
-                         + s.undecodable)
-        st.seq_gaps = s.seq_gaps
-        st.duplicates = s.duplicates
-        return out
+    @property
+    def stats(self) -> LinkStats:
+        s = self.ingress.stats
+        return LinkStats(frames=s.accepted, bad_frames=s.bad_frames(), seq_gaps=s.seq_gaps,
+                         duplicates=s.duplicates)
 
     def feed(self, data: bytes) -> list:
-        return self._update(self.ingress.feed(data))
+        return self.ingress.feed(data)
 
     def feed_first(self, data: bytes) -> list:
         """Parse only the first frame of a payload: the hot path of the plant, which needs
@@ -553,7 +554,7 @@ class Decoder:
         ing = self.ingress
         ing.stats.bytes_in += len(data)
         ing._buf += data
-        return self._update(ing._scan(final=True))
+        return ing._scan(final=True)
 
 
 def type_name(msgid: int) -> str | None:
