@@ -67,15 +67,15 @@ class PointResult:
         return d
 
 
-def fixed_scenario(sc: scn.Scenario, mass_kg: float, speed_m_s: float, qbar_pa: float,
-                   rate_hz: int = RATE_HZ) -> scn.Scenario:
+def fixed_scenario(sc: scn.Scenario, mass_kg: float, speed_m_s: float,
+                   qbar_pa: float) -> scn.Scenario:
     """The scenario frozen at one condition, no misalignment, no initial spin."""
     if sc.roll is None:
         raise ValueError(f"scenario {sc.name}: fixed-condition runs need the physics roll "
                          "model ([roll]), not a transfer function")
     t = sc.timing
-    timing = dataclasses.replace(t, physics_rate_hz=rate_hz, imu_rate_hz=rate_hz,
-                                 control_rate_hz=rate_hz)
+    timing = dataclasses.replace(t, physics_rate_hz=RATE_HZ, imu_rate_hz=RATE_HZ,
+                                 control_rate_hz=RATE_HZ)
     out = dataclasses.replace(
         sc, timing=timing,
         fixed_condition=scn.FixedCondition(mass_kg, speed_m_s, qbar_pa),
@@ -85,8 +85,7 @@ def fixed_scenario(sc: scn.Scenario, mass_kg: float, speed_m_s: float, qbar_pa: 
     return out
 
 
-def fly_point(sc: scn.Scenario, out: Path, duration_s: float, step_deg: float = STEP_DEG,
-              step_at_s: float = STEP_AT_S) -> Path:
+def fly_point(sc: scn.Scenario, out: Path, duration_s: float) -> Path:
     """Fly one fixed-condition step and record the plant's truth (and faults, none) to
     ``out``. ``sc`` must already be fixed (``fixed_scenario``)."""
     from plant_server.dynamics import Plant
@@ -95,11 +94,11 @@ def fly_point(sc: scn.Scenario, out: Path, duration_s: float, step_deg: float = 
     step_ns = sc.timing.physics_step_ns
     every = max(1, round(TRUTH_EVERY_S * 1e9 / step_ns))
     n_total = math.ceil(duration_s * 1e9 / (step_ns * every)) * every  # equal spacing
-    step_at = round(step_at_s * 1e9 / step_ns)
-    fin = math.radians(step_deg)
+    step_at = round(STEP_AT_S * 1e9 / step_ns)
+    fin = math.radians(STEP_DEG)
     rec = Recorder(out, metadata={"kind": "fixed-condition step",
                                   "condition": f"{sc.fixed_condition}",
-                                  "step_deg": f"{step_deg}"})
+                                  "step_deg": f"{STEP_DEG}"})
     try:
         rec.attach_scenario(sc.source)
         done = 0
@@ -115,22 +114,20 @@ def fly_point(sc: scn.Scenario, out: Path, duration_s: float, step_deg: float = 
     return out
 
 
-def identify_points(sc: scn.Scenario, out_dir: Path, points=TABLE_4_1,
-                    step_deg: float = STEP_DEG, rate_hz: int = RATE_HZ,
-                    duration_taus: float = DURATION_TAUS) -> list[PointResult]:
-    """Fly and identify every point; the gains are per ``step_deg`` of fin."""
+def identify_points(sc: scn.Scenario, out_dir: Path, points=TABLE_4_1) -> list[PointResult]:
+    """Fly and identify every point; the gains are per ``STEP_DEG`` of fin."""
     from plant_server.dynamics import roll_first_order
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    unit = math.radians(step_deg)
+    unit = math.radians(STEP_DEG)
     results = []
     for i, (m, v, q) in enumerate(points):
-        fsc = fixed_scenario(sc, m, v, q, rate_hz)
+        fsc = fixed_scenario(sc, m, v, q)
         gain_rad, tau = roll_first_order(fsc, m, v, q)
         log = fly_point(fsc, out_dir / f"point{i + 1}-q{q:.0f}.mcap",
-                        STEP_AT_S + duration_taus * tau, step_deg)
+                        STEP_AT_S + DURATION_TAUS * tau)
         t, u, y = series(log)
-        model = fit(t, u, y, "first", step_deg, offset=False)
+        model = fit(t, u, y, "first", STEP_DEG, offset=False)
         thesis = TABLE_4_2[TABLE_4_1.index((m, v, q))] if (m, v, q) in TABLE_4_1 else None
         results.append(PointResult(
             mass_kg=m, speed_m_s=v, qbar_pa=q, model=model,

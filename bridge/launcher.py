@@ -161,11 +161,11 @@ def _wait_all(procs: dict[str, subprocess.Popen], timeout_s: float) -> None:
         time.sleep(0.02)
 
 
-def _stop(procs: dict[str, subprocess.Popen], grace_s: float = 5.0) -> None:
+def _stop(procs: dict[str, subprocess.Popen]) -> None:
     for p in procs.values():
         if p.poll() is None:
             p.terminate()
-    deadline = time.monotonic() + grace_s
+    deadline = time.monotonic() + GRACE_S
     for p in procs.values():
         try:
             p.wait(timeout=max(0.0, deadline - time.monotonic()))

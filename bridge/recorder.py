@@ -133,7 +133,9 @@ class Recorder:
         sc_path = Path(sc_path)
         files = [sc_path]
         data = tomllib.loads(sc_path.read_text())
-        for section, key in (("motor", "thrust_curve"), ("aero", "drag_table")):
+        from .scenario import DATA_FILES
+
+        for section, key in DATA_FILES:
             name = data.get(section, {}).get(key)
             if isinstance(name, str):
                 files.append((sc_path.parent / name).resolve())

@@ -59,6 +59,10 @@ class Vehicle:
     launch_rail_m: float  # gamma is held while the rocket is on the rail
 
 
+# the fields that name data files beside the scenario: (section, field)
+DATA_FILES = (("motor", "thrust_curve"), ("aero", "drag_table"))
+
+
 @dataclass(frozen=True)
 class Motor:
     thrust_curve: Path  # RASP .eng file, sea-level thrust

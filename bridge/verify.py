@@ -193,8 +193,8 @@ def write_step_scenario(sc: scn.Scenario, dest_dir: Path, kp: float, ki: float,
     its data files beside it; returns its path."""
     data = tomllib.loads(sc.source.read_text())
     dest_dir.mkdir(parents=True, exist_ok=True)
-    for section, key, src in (("motor", "thrust_curve", sc.motor.thrust_curve),
-                              ("aero", "drag_table", sc.aero.drag_table)):
+    for section, key in scn.DATA_FILES:
+        src = getattr(getattr(sc, section), key)
         target = dest_dir / src.name
         if src.resolve() != target.resolve():
             shutil.copyfile(src, target)
