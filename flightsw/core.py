@@ -119,6 +119,21 @@ def roll_rate_of(cfg: LoopConfig, sample: ImuSample) -> float:
     return sample.gyro[cfg.gyro_axis] * cfg.gyro_scale
 
 
+def sample_order(last_seq: int, seq: int) -> tuple[str, int]:
+    """Where a sample's ``seq`` stands after the last one used (-1: none yet): "duplicate",
+    "old" (out of order), or "new", with the number of samples lost in between."""
+    if seq == last_seq:
+        return "duplicate", 0
+    if seq < last_seq:
+        return "old", 0
+    return "new", seq - last_seq - 1 if last_seq >= 0 else 0
+
+
+def gains_in_force(cfg: LoopConfig, state: LoopState) -> PidGains:
+    """The gains the loop flies: the schedule's of the last step, else the configuration's."""
+    return state.gains or cfg.gains
+
+
 def is_control_sample(cfg: LoopConfig, sample: ImuSample) -> bool:
     """In lockstep the loop runs on the samples that fall on its own period."""
     return sample.t_ns % cfg.control_period_ns == 0
@@ -168,7 +183,7 @@ def control_step(cfg: LoopConfig, state: LoopState, sample: ImuSample | None,
         status = "FAILSAFE cleared: control resumed"
         state = state._replace(pid=state.pid._replace(started=False), last_t_ns=-1,
                                failsafe="")
-    gains = state.gains or cfg.gains
+    gains = gains_in_force(cfg, state)
     if cfg.schedule is not None:
         kp, ki = scheduled_gains(cfg.schedule, sample.diff_pressure_pa)
         new = gains._replace(kp=kp, ki=ki)

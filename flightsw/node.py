@@ -36,7 +36,7 @@ from bridge.zenoh_link import LinkError, Node, Signals, add_link_args, pid
 from flightsw import presets
 from flightsw.controller import ANTI_WINDUP_MODES
 
-from .core import LoopState, control_step, is_control_sample, make_config
+from .core import LoopState, control_step, is_control_sample, make_config, sample_order
 from .params import CommandQueue, ParamServer
 from .telemetry import Attitude
 
@@ -94,14 +94,12 @@ class FlightSoftware:
             self.counters["dropped_bad_samples"] += 1
             return None
         self.counters["samples"] += 1
-        if sample.seq == self.last_seq:
-            self.counters["dropped_duplicate_samples"] += 1
+        order, lost = sample_order(self.last_seq, sample.seq)
+        if order != "new":
+            self.counters["dropped_duplicate_samples" if order == "duplicate"
+                          else "dropped_out_of_order_samples"] += 1
             return None
-        if sample.seq < self.last_seq:
-            self.counters["dropped_out_of_order_samples"] += 1
-            return None
-        if self.last_seq >= 0 and sample.seq > self.last_seq + 1:
-            self.counters["dropped_lost_samples"] += sample.seq - self.last_seq - 1
+        self.counters["dropped_lost_samples"] += lost
         self.last_seq = sample.seq
         return sample
 
@@ -129,8 +127,8 @@ class FlightSoftware:
         # the next step; the answers go out behind this step's command
         frames += self.ground_station(t_ns) + self.attitude.step(info)
         if status:
-            severity = (mavlink2.MAV_SEVERITY_INFO if "cleared" in status
-                        else mavlink2.MAV_SEVERITY_CRITICAL)
+            severity = (mavlink2.MAV_SEVERITY_CRITICAL if self.state.failsafe
+                        else mavlink2.MAV_SEVERITY_INFO)  # entered, or cleared
             frames += self.encoder.statustext(status, severity)
             self.counters["failsafes" if severity == mavlink2.MAV_SEVERITY_CRITICAL
                           else "failsafes_cleared"] += 1

@@ -46,8 +46,8 @@ from bridge.gcs import split_frames
 from bridge.inbound import Inbound
 from bridge.mavlink_codec import COMPONENT_ID, SYSTEM_ID, Encoder, mavlink2
 
-from .controller import PidGains, retune
-from .core import LoopConfig, LoopState
+from .controller import retune
+from .core import LoopConfig, LoopState, gains_in_force
 
 STATUSTEXT_LEN = 50  # bytes in a STATUSTEXT's text
 GCS_FRAMES_PER_STEP = 4  # ground-station frames the loop handles in one control step
@@ -72,20 +72,15 @@ def _deg(rad: float) -> float:
     return math.degrees(rad)
 
 
-def in_force(cfg: LoopConfig, state: LoopState) -> PidGains:
-    """The gains the loop flies: a schedule's at the last step, else the configured ones."""
-    return state.gains or cfg.gains
-
-
 def table(fin_limit_deg: float) -> tuple[Param, ...]:
     """The parameter list, in ``param_index`` order. ``fin_limit_deg`` bounds the command
     limit: the fins cannot go further than they go. A slew limit below 1 deg/s would hold the
     fins wherever they are, so it is off (0) or at least that."""
     return (
-        Param("RR_KP", 0.0, 1000.0, lambda k, s: in_force(k, s).kp),
-        Param("RR_KI", 0.0, 1000.0, lambda k, s: in_force(k, s).ki),
-        Param("RR_KD", 0.0, 1000.0, lambda k, s: in_force(k, s).kd),
-        Param("RR_TF", 0.0, 10.0, lambda k, s: in_force(k, s).tf),
+        Param("RR_KP", 0.0, 1000.0, lambda k, s: gains_in_force(k, s).kp),
+        Param("RR_KI", 0.0, 1000.0, lambda k, s: gains_in_force(k, s).ki),
+        Param("RR_KD", 0.0, 1000.0, lambda k, s: gains_in_force(k, s).kd),
+        Param("RR_TF", 0.0, 10.0, lambda k, s: gains_in_force(k, s).tf),
         Param("RR_REF_RAD_S", -50.0, 50.0, lambda k, s: k.reference_rad_s),
         Param("RR_OUT_LIM_DEG", 0.1, fin_limit_deg,
               lambda k, s: _deg(k.limits.output_limit * k.output_scale_rad)),
@@ -104,7 +99,7 @@ def apply(cfg: LoopConfig, state: LoopState, name: str,
     so a Kd or Tf set goes there as well as into the configuration."""
     gain = {"RR_KP": "kp", "RR_KI": "ki", "RR_KD": "kd", "RR_TF": "tf"}.get(name)
     if gain is not None:
-        old = in_force(cfg, state)
+        old = gains_in_force(cfg, state)
         new = old._replace(**{gain: value})
         state = state._replace(pid=retune(old, new, cfg.limits, state.pid),
                                gains=None if state.gains is None else new)

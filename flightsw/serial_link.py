@@ -31,7 +31,7 @@ from bridge.hil import END_TEXT, PEER_DONE, HilError, hil_to_imu, parse_device
 from bridge.inbound import HIL_TO_FLIGHT_COMPUTER, Inbound
 from bridge.mavlink_codec import Encoder, mavlink2
 
-from .core import LoopState, control_step, is_control_sample, make_config
+from .core import LoopState, control_step, is_control_sample, make_config, sample_order
 from .params import ParamServer
 from .telemetry import Attitude
 
@@ -96,8 +96,8 @@ class SerialFlightComputer:
         frames = self.encoder.fin_command(t_ns // 1000, [fin] * self.n_fins, self.max_rad)
         frames += self.params.stream(self.cfg, self.state) + self.attitude.step(info)
         if status:
-            severity = (mavlink2.MAV_SEVERITY_INFO if "cleared" in status
-                        else mavlink2.MAV_SEVERITY_CRITICAL)
+            severity = (mavlink2.MAV_SEVERITY_CRITICAL if self.state.failsafe
+                        else mavlink2.MAV_SEVERITY_INFO)  # entered, or cleared
             frames += self.encoder.statustext(status, severity)
             self.counters["failsafes"] += severity == mavlink2.MAV_SEVERITY_CRITICAL
             print(f"flightsw: {status} at {t_ns * 1e-9:.2f} s", file=sys.stderr)
@@ -113,14 +113,11 @@ class SerialFlightComputer:
     def on_sample(self, msg) -> None:
         seq, t_ns = sample_time(msg.time_usec, self.imu_period_ns)
         self.counters["samples"] += 1
-        if seq == self.last_seq:
-            self.counters["dup"] += 1
+        order, lost = sample_order(self.last_seq, seq)
+        if order != "new":
+            self.counters["dup" if order == "duplicate" else "ooo"] += 1
             return
-        if seq < self.last_seq:
-            self.counters["ooo"] += 1
-            return
-        if self.last_seq >= 0 and seq > self.last_seq + 1:
-            self.counters["lost"] += seq - self.last_seq - 1
+        self.counters["lost"] += lost
         self.last_seq = seq
         sample = hil_to_imu(msg, self.sc.sensors, seq, t_ns)
         if is_control_sample(self.cfg, sample):
