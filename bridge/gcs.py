@@ -18,7 +18,7 @@ gap-free sequence a ground station expects from a link that loses nothing. With 
 (``arc-bridge --signing-key``) every frame forwarded is signed by the bridge, after its
 renumbering (the signature covers the number); without one, signed frames keep their numbers.
 
-Inbound bytes go through ``bridge.inbound.Inbound`` (only the parameter protocol and
+Inbound bytes go through ``bridge.wire.ingress.Inbound`` (only the parameter protocol and
 heartbeats are accepted from a ground station); what it accepts is handed to a callback, which
 the bridge uses to publish the frames on ``arc/gcs/mavlink`` for the flight software.
 """
@@ -30,9 +30,17 @@ import threading
 import time
 from collections.abc import Callable
 
-from .inbound import Inbound
-from .mavlink_codec import mavlink2, pack_frame
-from .mavlink_signing import timestamp_now
+from bridge.wire.ingress import Inbound
+from bridge.wire.mavlink import (
+    HEADER_V2,
+    IFLAG_SIGNED,
+    frame_size,
+    mavlink2,
+    msgid_of,
+    pack_frame,
+    split_frames,
+)
+from bridge.wire.signing import timestamp_now
 
 RATE_HZ = {
     mavlink2.MAVLINK_MSG_ID_ATTITUDE: 25,
@@ -41,43 +49,20 @@ RATE_HZ = {
     mavlink2.MAVLINK_MSG_ID_HEARTBEAT: 1,
     mavlink2.MAVLINK_MSG_ID_SYS_STATUS: 1,
 }
-_V2, _V1 = 0xFD, 0xFE
-
-
-def split_frames(data: bytes) -> list[tuple[int, bytes]]:
-    """(message id, frame) of each MAVLink frame in a payload, from the headers alone (no CRC
-    check, no decoding: the frames are the flight software's own). Bytes that do not start a
-    frame are returned as one piece with id -1."""
-    out = []
-    i, n = 0, len(data)
-    while i < n:
-        stx = data[i]
-        if stx == _V2 and i + 10 <= n:
-            size = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
-            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-        elif stx == _V1 and i + 6 <= n:
-            size, msgid = 8 + data[i + 1], data[i + 5]
-        else:
-            out.append((-1, data[i:]))
-            break
-        out.append((msgid, data[i:i + size]))
-        i += size
-    return out
-
-
 def resequence(frame: bytes, seq: int, key: bytes | None = None, link_id: int = 0,
                timestamp: int = 0) -> bytes:
     """A MAVLink 2 frame with sequence number ``seq`` and its CRC recomputed. With ``key`` the
     frame goes out signed with it (a signature it had is replaced: the number it covers has
     changed); without, a signed frame comes back unchanged, as do unknown message ids."""
-    if len(frame) < 12 or frame[0] != _V2:
+    size = frame_size(frame)
+    if size < 12 or len(frame) != size:
         return frame
-    signed = frame[2] & 1
+    signed = frame[2] & IFLAG_SIGNED
     if signed and key is None:
         return frame
-    msgid = frame[7] | frame[8] << 8 | frame[9] << 16
-    n = 10 + frame[1]
-    if msgid not in mavlink2.mavlink_map or len(frame) != n + 2 + (13 if signed else 0):
+    msgid = msgid_of(frame)
+    n = HEADER_V2 + frame[1]
+    if msgid not in mavlink2.mavlink_map:
         return frame
     return pack_frame(msgid, frame[10:n], seq=seq, system_id=frame[5],
                       component_id=frame[6], signing_key=key, link_id=link_id,
@@ -99,7 +84,7 @@ class Decimator:
     def select(self, payload: bytes, t_ns: int) -> bytes:
         keep = []
         for msgid, frame in split_frames(payload):
-            v2 = msgid >= 0 and len(frame) >= 12 and frame[0] == _V2
+            v2 = msgid >= 0 and len(frame) >= 12
             sender = (frame[5], frame[6]) if v2 else (-1, -1)
             period = self.period_ns.get(msgid)
             if period is not None:

@@ -4,7 +4,7 @@ With ``arc-bridge --hil DEVICE[:BAUD]`` the bridge stands where the flight softw
 link was. Each IMU sample of the plant goes down the line as a MAVLink ``HIL_SENSOR``
 (``imu_to_hil``: body axes FRD, rad/s, m/s^2, hPa, the pitot's differential pressure for a
 gain schedule, ``time_usec`` = the sample's simulated time),
-and the flight computer's frames come back up through ``bridge.inbound.Inbound`` (HEARTBEAT,
+and the flight computer's frames come back up through ``bridge.wire.ingress.Inbound`` (HEARTBEAT,
 ACTUATOR_OUTPUT_STATUS, SERVO_OUTPUT_RAW, STATUSTEXT, ATTITUDE, PARAM_VALUE, NAMED_VALUE_INT,
 from system 1 component 1 only). Accepted frames are published on ``arc/fsw/mavlink``, where
 the plant takes its fin command from and the recorder logs them, exactly as the flight
@@ -30,8 +30,6 @@ its counters and stops.
 
 from __future__ import annotations
 
-import functools
-import math
 import queue
 import select
 import statistics
@@ -39,90 +37,17 @@ import threading
 import time
 from collections.abc import Callable
 
-from plant_server.atmosphere import isa
-from plant_server.sensors import UNIT_SCALE, mounting
-
-from . import contract as c
-from .inbound import HIL_FROM_FLIGHT_COMPUTER, Inbound
-from .mavlink_codec import Encoder, fin_command_of, mavlink2
-
-DEFAULT_BAUD = 230400
-END_TEXT = "arc-sitl: flight over"  # STATUSTEXT that ends a HIL flight
-PEER_DONE = "done"  # the flight computer's last NAMED_VALUE_INT
-PEER_LOSSES = ("lost", "seq_gaps", "bad_frames", "dup", "ooo")  # its counts of what it lost
-BRIDGE_COMPONENT = mavlink2.MAV_COMP_ID_UDP_BRIDGE
-HIL_SENSOR_BYTES = 74  # one frame on the wire, as pymavlink packs it (MAVLink 2, unsigned)
-COMMAND_BYTES = 52  # ACTUATOR_OUTPUT_STATUS (2 fins) and SERVO_OUTPUT_RAW
-
-
-class HilError(ValueError):
-    """A device specification or serial port that cannot be used."""
-
-
-def parse_device(spec: str) -> tuple[str, int]:
-    """``DEVICE[:BAUD]`` -> (device, baud); the baud defaults to ``DEFAULT_BAUD``."""
-    dev, sep, baud = spec.rpartition(":")
-    if sep and baud.isdigit() and dev:
-        return dev, int(baud)
-    if sep and dev and not baud.isdigit() and "/" not in baud:
-        raise HilError(f"{spec!r}: the baud rate after ':' must be a whole number")
-    return spec, DEFAULT_BAUD
-
-
-def line_load(imu_rate_hz: float, control_rate_hz: float, baud: int) -> tuple[float, float]:
-    """Fraction of each direction of an 8N1 line at ``baud`` the flight's traffic takes:
-    (down: HIL_SENSOR, up: fin commands)."""
-    bytes_s = baud / 10.0
-    return (imu_rate_hz * HIL_SENSOR_BYTES / bytes_s,
-            control_rate_hz * COMMAND_BYTES / bytes_s)
-
-
-@functools.cache
-def _mounting(axes: tuple[str, ...]) -> tuple[tuple[int, float], ...]:
-    return mounting(axes)  # the sensor model's own mapping, worked out once per mounting
-
-
-def _to_body(v, sensor) -> tuple[float, float, float]:
-    """A reading in the sensor's axes and unit as a body-axis vector in SI units (the
-    inverse of the sensor model's unit scale and mounting, ``plant_server.sensors``)."""
-    scale = 1.0 / UNIT_SCALE[sensor.unit]
-    body = [0.0, 0.0, 0.0]
-    for value, (axis, sign) in zip(v, _mounting(tuple(sensor.axes)), strict=True):
-        body[axis] = sign * value * scale
-    return tuple(body)
-
-
-def _from_body(body, sensor) -> tuple[float, float, float]:
-    scale = UNIT_SCALE[sensor.unit]
-    return tuple(sign * body[axis] * scale for axis, sign in _mounting(tuple(sensor.axes)))
-
-
-def imu_to_hil(sample: c.ImuSample, sensors) -> tuple:
-    """(accel [m/s^2], gyro [rad/s], both body FRD; pressure [hPa]; pressure altitude [m];
-    temperature [degC]; pitot differential pressure [hPa]) of an IMU sample in its sensors'
-    own axes and units (``sensors``: the scenario's ``[sensors]``)."""
-    gyro = _to_body(sample.gyro, sensors.gyro)
-    accel = _to_body(sample.accel, sensors.accel)
-    alt = sample.baro_alt_m
-    if math.isfinite(alt):
-        t_k, p_pa, _, _ = isa(min(max(alt, -4000.0), 80_000.0))
-    else:
-        t_k, p_pa = math.nan, math.nan
-    return accel, gyro, p_pa / 100.0, alt, t_k - 273.15, sample.diff_pressure_pa / 100.0
-
-
-def hil_to_imu(msg, sensors, seq: int, t_ns: int | None = None) -> c.ImuSample:
-    """The inverse of ``imu_to_hil``: a HIL_SENSOR message back in the sensors' own axes and
-    units, so the flight software's one conversion (``flightsw.core.roll_rate_of``) applies
-    unchanged. Float32 on the wire: the values come back to about 7 digits. ``t_ns`` is the
-    sample's time when the caller knows it better than ``time_usec`` says it (an IMU period
-    that is not whole microseconds)."""
-    gyro = _from_body((msg.xgyro, msg.ygyro, msg.zgyro), sensors.gyro)
-    accel = _from_body((msg.xacc, msg.yacc, msg.zacc), sensors.accel)
-    t_ns = msg.time_usec * 1000 if t_ns is None else t_ns
-    return c.ImuSample(seq=seq, t_ns=t_ns, gyro=gyro, accel=accel,
-                       baro_alt_m=msg.pressure_alt, diff_pressure_pa=msg.diff_pressure * 100.0)
-
+from bridge.wire import contract as c
+from bridge.wire.hil_protocol import (
+    BRIDGE_COMPONENT,
+    END_TEXT,
+    PEER_DONE,
+    PEER_LOSSES,
+    imu_to_hil,
+    open_serial,
+)
+from bridge.wire.ingress import HIL_FROM_FLIGHT_COMPUTER, Inbound
+from bridge.wire.mavlink import Encoder, fin_command_of, mavlink2
 
 FIN_COMMANDS = ("ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW")
 
@@ -140,15 +65,7 @@ class SerialLine:
 
     def __init__(self, device: str, baud: int, on_bytes: Callable[[bytes], None],
                  write_timeout_s: float = 0.5, name: str = "serial"):
-        import serial
-
-        try:
-            self.port = serial.Serial(device, baudrate=baud, timeout=0,
-                                      write_timeout=write_timeout_s)
-            self.port.reset_input_buffer()
-        except (serial.SerialException, ValueError, OSError) as exc:
-            raise HilError(f"cannot open serial device {device} at {baud} baud: {exc}") \
-                from None
+        self.port = open_serial(device, baud, write_timeout_s)
         self.device, self.baud = device, baud
         self.on_bytes = on_bytes
         self.bytes_in = self.bytes_out = self.write_timeouts = self.queue_full = 0

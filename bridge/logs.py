@@ -80,7 +80,7 @@ def read(path: Path | str) -> Log:
 def scenario_of(log: Log, dest: Path):
     """The scenario a log was flown with: the files stored in it written to ``dest`` and
     loaded, with the run's ``--imu-rate`` override applied as it was flown."""
-    from . import scenario as scn
+    from bridge.wire import scenario as scn
 
     dest.mkdir(parents=True, exist_ok=True)
     toml = None
@@ -103,7 +103,7 @@ def truth_rows(log: Log, at_least: int = 10) -> list[dict]:
     there are fewer than ``at_least``."""
     import json
 
-    from . import contract as c
+    from bridge.wire import contract as c
 
     rows = sorted((json.loads(d) for _, _, d in log.by_topic(c.KEY_TRUTH)),
                   key=lambda r: r["seq"])

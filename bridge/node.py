@@ -6,7 +6,7 @@ where the stack meets real MAVLink peers.
   rates (``bridge.gcs``), with the bridge's own HEARTBEAT and SYS_STATUS (component
   ``MAV_COMP_ID_UDP_BRIDGE``) once a second; SYS_STATUS carries the drop counts of every
   MAVLink input (``errors_comm``, ``drop_rate_comm``). What the ground station sends is read
-  by a thread, filtered (``bridge.inbound``) and published on ``arc/gcs/mavlink`` for the
+  by a thread, filtered (``bridge.wire.ingress``) and published on ``arc/gcs/mavlink`` for the
   flight software; its answers come back on ``arc/fsw/mavlink``.
 - Hardware in the loop (``--hil DEVICE[:BAUD]``): the flight computer on a serial line takes
   the flight software's place (``bridge.hil``).
@@ -24,15 +24,16 @@ import sys
 import threading
 import time
 
-from bridge import contract as c
 from bridge.gcs import Decimator, PeerLink
-from bridge.hil import BRIDGE_COMPONENT, HilError, HilLink, line_load, parse_device
-from bridge.inbound import GCS_COMMANDS, Inbound
-from bridge.mavlink_codec import Decoder, Encoder, mavlink2
+from bridge.hil import HilLink
 from bridge.recorder import MAVLINK_ENCODING, Recorder, mavlink_json, mavlink_schema
-from bridge.scenario import ScenarioError
-from bridge.scenario import resolve as resolve_scenario
-from bridge.zenoh_link import LinkError, Node, Signals, add_link_args, pid
+from bridge.wire import contract as c
+from bridge.wire.hil_protocol import BRIDGE_COMPONENT, HilError, line_load, parse_device
+from bridge.wire.ingress import GCS_COMMANDS, Decoder, Inbound
+from bridge.wire.mavlink import Encoder, mavlink2
+from bridge.wire.scenario import ScenarioError
+from bridge.wire.scenario import resolve as resolve_scenario
+from bridge.wire.zenoh_link import LinkError, Node, Signals, add_link_args, pid
 
 REPORT_OF = {c.KEY_PLANT_REPORT: c.NODE_PLANT, c.KEY_FSW_REPORT: c.NODE_FSW}
 WAKE_KEY = "arc/bridge/wake"
@@ -326,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
         os.nice(args.nice)
     key = None
     if args.signing_key:
-        from bridge.mavlink_signing import SigningKeyError, load_signing_key
+        from bridge.wire.signing import SigningKeyError, load_signing_key
 
         try:
             key = load_signing_key(args.signing_key)
@@ -335,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     sc = None
     if args.hil:
-        from bridge import scenario as scn
+        from bridge.wire import scenario as scn
 
         if not args.scenario:
             print("arc-bridge: --hil needs --scenario (the sensors' units and axes)",

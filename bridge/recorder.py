@@ -3,7 +3,7 @@
 Channels:
 
 - every contract topic (``arc/plant/sensors/imu``, ...) as ``json`` with its JSON Schema from
-  ``bridge.contract``: the payload is stored byte for byte as it was on the wire;
+  ``bridge.wire.contract``: the payload is stored byte for byte as it was on the wire;
 - ``arc/fsw/mavlink``: the raw MAVLink 2 frames byte for byte (message encoding ``mavlink2``,
   no schema; a viewer skips it);
 - ``mavlink/<MESSAGE>``: each frame decoded to JSON with a schema built from pymavlink's field
@@ -21,8 +21,8 @@ from typing import Any
 import foxglove
 import msgspec
 
-from . import contract as c
-from .logs import SCENARIO_ATTACHMENT  # defined with the reader, which needs it too
+from bridge.logs import SCENARIO_ATTACHMENT  # defined with the reader, which needs it too
+from bridge.wire import contract as c
 
 CHUNK_SIZE = 256 * 1024  # the recorder node's; what a crash can lose is the open chunk
 BULK_CHUNK_SIZE = 1024 * 1024  # in-process runs: fewer, larger chunks are cheaper
@@ -133,7 +133,7 @@ class Recorder:
         sc_path = Path(sc_path)
         files = [sc_path]
         data = tomllib.loads(sc_path.read_text())
-        from .scenario import DATA_FILES
+        from bridge.wire.scenario import DATA_FILES
 
         for section, key in DATA_FILES:
             name = data.get(section, {}).get(key)

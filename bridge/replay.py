@@ -20,14 +20,13 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from bridge import logs
+from bridge.logs import LogError
+from bridge.recorder import SCENARIO_ATTACHMENT, Recorder
+from bridge.wire import contract as c
+from bridge.wire import scenario as scn
 from flightsw.core import LoopState, control_step, is_control_sample, make_config
 from flightsw.params import replay_changes
-
-from . import contract as c
-from . import logs
-from . import scenario as scn
-from .logs import LogError
-from .recorder import SCENARIO_ATTACHMENT, Recorder
 
 
 @dataclass(frozen=True)

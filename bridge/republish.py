@@ -14,9 +14,9 @@ import json
 import time
 from pathlib import Path
 
-from . import contract as c
-from . import logs
-from .zenoh_link import Node
+from bridge import logs
+from bridge.wire import contract as c
+from bridge.wire.zenoh_link import Node
 
 REPLAY_NODE = "arc-replay"
 

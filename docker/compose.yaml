@@ -1,5 +1,5 @@
 # plant-server, flightsw and arc-bridge in three containers, wired as `arc-sitl run` wires them
-# on loopback (see bridge/launcher.py):
+# on loopback (see bridge/tools/launcher.py):
 #
 #   plant-server  listens  tcp/0.0.0.0:7447
 #   flightsw      listens  tcp/0.0.0.0:7448, connects to plant-server:7447

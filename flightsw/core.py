@@ -11,11 +11,11 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from bridge.contract import ControlInfo, ImuSample, float32
-from bridge.scenario import Scenario
-
-from . import presets
-from .controller import (
+from bridge.wire.contract import ControlInfo, ImuSample, float32
+from bridge.wire.scenario import Scenario
+from bridge.wire.units import axis_in_si
+from flightsw import presets
+from flightsw.controller import (
     GainSchedule,
     PidGains,
     PidLimits,
@@ -26,9 +26,6 @@ from .controller import (
 )
 
 DT_BAND = (0.5, 2.0)  # dt from timestamps is clamped to this band around the nominal period
-
-
-GYRO_TO_RAD_S = {"rad/s": 1.0, "deg/s": math.pi / 180.0}
 
 
 class LoopConfig(NamedTuple):
@@ -75,11 +72,11 @@ def make_config(sc: Scenario, controller: str | None = None,
                          f"not {name}")
     limit_rad = math.radians(min(sc.controller.max_deflection_deg, sc.fins.max_deflection_deg))
     period_ns = sc.timing.control_period_ns
-    axis = sc.controller.gyro_roll_axis
+    gyro_axis, gyro_scale = axis_in_si(sc.controller.gyro_roll_axis, sc.controller.gyro_unit)
     return LoopConfig(
         controller=name,
-        gyro_axis="xyz".index(axis[1]),
-        gyro_scale=(-1.0 if axis[0] == "-" else 1.0) * GYRO_TO_RAD_S[sc.controller.gyro_unit],
+        gyro_axis=gyro_axis,
+        gyro_scale=gyro_scale,
         gains=_gains(sc, preset.gains),
         limits=PidLimits(output_limit=limit_rad / preset.output_scale_rad,
                          anti_windup=anti_windup),

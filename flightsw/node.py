@@ -28,17 +28,16 @@ import statistics
 import sys
 import time
 
-from bridge import contract as c
-from bridge import scenario as scn
-from bridge.inbound import GCS_COMMANDS, Inbound
-from bridge.mavlink_codec import Encoder, mavlink2
-from bridge.zenoh_link import LinkError, Node, Signals, add_link_args, pid
+from bridge.wire import contract as c
+from bridge.wire import scenario as scn
+from bridge.wire.ingress import GCS_COMMANDS, Inbound
+from bridge.wire.mavlink import Encoder, mavlink2
+from bridge.wire.zenoh_link import LinkError, Node, Signals, add_link_args, pid
 from flightsw import presets
 from flightsw.controller import ANTI_WINDUP_MODES
-
-from .core import LoopState, control_step, is_control_sample, make_config, sample_order
-from .params import CommandQueue, ParamServer
-from .telemetry import Attitude
+from flightsw.core import LoopState, control_step, is_control_sample, make_config, sample_order
+from flightsw.params import CommandQueue, ParamServer
+from flightsw.telemetry import Attitude
 
 HEARTBEAT_PERIOD_NS = 1_000_000_000
 
@@ -290,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--signing-key goes with --serial (over Zenoh the bridge signs: "
                      "arc-bridge --signing-key)")
     if args.serial:
-        from .serial_link import main as serial_main
+        from flightsw.serial_link import main as serial_main
 
         return serial_main(args)
     Signals.block()

@@ -41,13 +41,11 @@ from collections import deque
 from collections.abc import Callable
 from typing import NamedTuple
 
-from bridge import contract as c
-from bridge.gcs import split_frames
-from bridge.inbound import Inbound
-from bridge.mavlink_codec import COMPONENT_ID, SYSTEM_ID, Encoder, mavlink2
-
-from .controller import retune
-from .core import LoopConfig, LoopState, gains_in_force
+from bridge.wire import contract as c
+from bridge.wire.ingress import Inbound
+from bridge.wire.mavlink import COMPONENT_ID, SYSTEM_ID, Encoder, mavlink2, split_frames
+from flightsw.controller import retune
+from flightsw.core import LoopConfig, LoopState, gains_in_force
 
 STATUSTEXT_LEN = 50  # bytes in a STATUSTEXT's text
 GCS_FRAMES_PER_STEP = 4  # ground-station frames the loop handles in one control step

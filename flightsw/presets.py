@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from .controller import GainSchedule, PidGains
+from flightsw.controller import GainSchedule, PidGains
 
 KSP_UNIT_RAD = math.radians(10.0)
 OPEN_LOOP = "open-loop"

@@ -25,15 +25,14 @@ import select
 import sys
 import time
 
-from bridge import contract as c
-from bridge import scenario as scn
-from bridge.hil import END_TEXT, PEER_DONE, HilError, hil_to_imu, parse_device
-from bridge.inbound import HIL_TO_FLIGHT_COMPUTER, Inbound
-from bridge.mavlink_codec import Encoder, mavlink2
-
-from .core import LoopState, control_step, is_control_sample, make_config, sample_order
-from .params import ParamServer
-from .telemetry import Attitude
+from bridge.wire import contract as c
+from bridge.wire import scenario as scn
+from bridge.wire.hil_protocol import END_TEXT, PEER_DONE, hil_to_imu, open_serial, parse_device
+from bridge.wire.ingress import HIL_TO_FLIGHT_COMPUTER, Inbound
+from bridge.wire.mavlink import Encoder, mavlink2
+from flightsw.core import LoopState, control_step, is_control_sample, make_config, sample_order
+from flightsw.params import ParamServer
+from flightsw.telemetry import Attitude
 
 STALE_FACTOR = 1.5  # a sample later than this many periods after the last one is missing
 
@@ -51,7 +50,6 @@ class SerialFlightComputer:
     def __init__(self, device: str, baud: int, sc: scn.Scenario, controller: str | None,
                  anti_windup: str, fin_deg: float | None, data_timeout_s: float,
                  startup_timeout_s: float, signing_key: bytes | None = None):
-        import serial
 
         self.sc = sc
         self.cfg = make_config(sc, controller, anti_windup, fin_deg)
@@ -63,14 +61,7 @@ class SerialFlightComputer:
         self.params = ParamServer(sc.fins.max_deflection_deg, self.encoder)
         self.attitude = Attitude(self.encoder, self.cfg.control_period_ns)
         self.data_timeout_s, self.startup_timeout_s = data_timeout_s, startup_timeout_s
-        try:
-            self.port = serial.Serial(device, baudrate=baud, timeout=0, write_timeout=0.05)
-            # what an earlier session left in the line is not this flight's: start from an
-            # empty input queue, whatever the platform's pyserial does at open
-            self.port.reset_input_buffer()
-        except (serial.SerialException, ValueError, OSError) as exc:
-            raise HilError(f"cannot open serial device {device} at {baud} baud: {exc}") \
-                from None
+        self.port = open_serial(device, baud, write_timeout_s=0.05)
         self.device = device
         self.last_seq = -1
         self.counters = {"samples": 0, "lost": 0, "dup": 0, "ooo": 0, "steps": 0,
@@ -211,7 +202,7 @@ class SerialFlightComputer:
 
 
 def main(args) -> int:
-    from bridge.mavlink_signing import SigningKeyError, load_signing_key
+    from bridge.wire.signing import SigningKeyError, load_signing_key
 
     try:
         key = load_signing_key(args.signing_key) if args.signing_key else None

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import math
 
-from bridge.contract import ControlInfo
-from bridge.mavlink_codec import Encoder
+from bridge.wire.contract import ControlInfo
+from bridge.wire.mavlink import Encoder
 
 ATTITUDE_RATE_HZ = 25
 ATTITUDE_PERIOD_NS = 1_000_000_000 // ATTITUDE_RATE_HZ

@@ -30,15 +30,14 @@ import math
 
 import numpy as np
 
-from bridge.contract import FaultEvent, ImuSample, VehicleTruth
-from bridge.scenario import Roll, Scenario
-
-from . import kernel as kn
-from .aero import read_drag_table
-from .atmosphere import _BASES
-from .faults import FaultSchedule
-from .motor import read_eng
-from .sensors import Sensors
+from bridge.wire.atmosphere import _BASES
+from bridge.wire.contract import FaultEvent, ImuSample, VehicleTruth
+from bridge.wire.scenario import Roll, Scenario
+from plant_server import kernel as kn
+from plant_server.aero import read_drag_table
+from plant_server.faults import FaultSchedule
+from plant_server.motor import read_eng
+from plant_server.sensors import Sensors
 
 G = kn.G
 

@@ -1,15 +1,15 @@
 """Fault injection: which faults are active at a given time, and the events to log.
 
 Faults come from the scenario's ``[[faults]]`` tables and from ``--fault`` on the command line
-(``bridge.scenario.parse_fault``). Each fault starts at ``start_s`` and lasts ``duration_s``
+(``bridge.wire.scenario.parse_fault``). Each fault starts at ``start_s`` and lasts ``duration_s``
 (0: to the end). The plant asks ``update(t_ns)`` once per IMU sample and logs every start and
 end it returns on ``arc/plant/fault``, stamped with the simulated time it took effect.
 """
 
 from __future__ import annotations
 
-from bridge.contract import FaultEvent
-from bridge.scenario import Fault
+from bridge.wire.contract import FaultEvent
+from bridge.wire.scenario import Fault
 
 
 class FaultSchedule:

@@ -35,7 +35,7 @@ import math
 
 from numba import njit
 
-from .atmosphere import EARTH_RADIUS_M, G0, GAMMA_AIR, P_SL, R_AIR
+from bridge.wire.atmosphere import EARTH_RADIUS_M, G0, GAMMA_AIR, P_SL, R_AIR
 
 Y_X, Y_H, Y_V, Y_GAMMA, Y_PHI, Y_P, Y_RAIL, Y_FIN, Y_Z0 = range(9)
 TF_MAX_ORDER = 4

@@ -18,12 +18,12 @@ import statistics
 import sys
 import time
 
-from bridge import contract as c
-from bridge import scenario as scn
-from bridge.mavlink_codec import Decoder, fin_command_of
-from bridge.zenoh_link import LinkError, Node, Signals, Watchdog, add_link_args, pid
-
-from .dynamics import Plant
+from bridge.wire import contract as c
+from bridge.wire import scenario as scn
+from bridge.wire.ingress import Decoder
+from bridge.wire.mavlink import fin_command_of
+from bridge.wire.zenoh_link import LinkError, Node, Signals, Watchdog, add_link_args, pid
+from plant_server.dynamics import Plant
 
 
 class Flight:

@@ -15,18 +15,8 @@ from collections import deque
 
 import numpy as np
 
-from bridge.scenario import AXES, Barometer, InertialSensor, Pitot, Scenario
-
-G0 = 9.80665
-UNIT_SCALE = {"rad/s": 1.0, "deg/s": 180.0 / math.pi, "m/s^2": 1.0, "g": 1.0 / G0}
-
-
-def mounting(axes: list[str] | tuple[str, ...]) -> tuple[tuple[int, float], ...]:
-    """For each sensor axis, (body axis index, sign)."""
-    for a in axes:
-        if a not in AXES:
-            raise ValueError(f"bad axis {a!r}")
-    return tuple(("xyz".index(a[1]), -1.0 if a[0] == "-" else 1.0) for a in axes)
+from bridge.wire.scenario import Barometer, InertialSensor, Pitot, Scenario
+from bridge.wire.units import FROM_SI, mounting
 
 
 class Noise:
@@ -64,7 +54,7 @@ class Inertial:
         self.m = m
         self.map = mounting(m.axes)
         (self.i0, s0), (self.i1, s1), (self.i2, s2) = self.map
-        self.scale = UNIT_SCALE[m.unit] * (1.0 + m.scale_error)
+        self.scale = FROM_SI[m.unit] * (1.0 + m.scale_error)
         self.k0, self.k1, self.k2 = s0 * self.scale, s1 * self.scale, s2 * self.scale
         self.noise = Noise(rng)
         self.delay = round(m.delay_s / imu_period_s)

@@ -9,14 +9,14 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from bridge.launcher import free_ports
+from bridge.tools.launcher import free_ports
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def arc_sitl(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
     """Run ``arc-sitl`` as a user would, as its own process."""
-    return subprocess.run([sys.executable, "-m", "bridge.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "bridge.tools.cli", *args], capture_output=True,
                           text=True, timeout=timeout, cwd=ROOT, stdin=subprocess.DEVNULL)
 
 
@@ -30,7 +30,7 @@ def free_port_pair() -> int:
 
 
 def free_ports_ok(port: int) -> bool:
-    from bridge.launcher import port_free
+    from bridge.tools.launcher import port_free
 
     return port_free(port)
 
@@ -56,7 +56,7 @@ def scenario_copy(tmp_path: Path, edit=lambda text: text, builtin: str = "vangua
     (their names made absolute)."""
     import re
 
-    from bridge.scenario import BUILTIN_DIR
+    from bridge.wire.scenario import BUILTIN_DIR
 
     text = (BUILTIN_DIR / f"{builtin}.toml").read_text()
     text = re.sub(r'"([\w.-]+\.(?:eng|csv))"',
@@ -72,7 +72,7 @@ def start_flight(port: int, out: Path, *extra: str):
     import sys
 
     return subprocess.Popen(
-        [sys.executable, "-m", "bridge.cli", "run", "--mode", "realtime", "--max-time", "30",
+        [sys.executable, "-m", "bridge.tools.cli", "run", "--mode", "realtime", "--max-time", "30",
          "--port", str(port), "--out", str(out), "--no-plot", *extra],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 

@@ -1,4 +1,4 @@
-"""Unit tests of the standard atmosphere (plant_server/atmosphere.py) and the kernel's copy."""
+"""Unit tests of the standard atmosphere (bridge/wire/atmosphere.py) and the kernel's copy."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from plant_server import atmosphere as atm
+from bridge.wire import atmosphere as atm
+from bridge.wire.atmosphere import isa
 from plant_server import kernel
-from plant_server.atmosphere import isa
 
 # U.S. Standard Atmosphere 1976, geometric altitude: T [K], P [Pa], rho [kg/m^3]
 USSA_1976 = [

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from bridge import contract as c
-from bridge.bench import pids_with, wait_for_flight_time
-from bridge.summary import summarize
+from bridge.tools.bench import pids_with, wait_for_flight_time
+from bridge.tools.summary import summarize
+from bridge.wire import contract as c
 
 from sitl_helpers import ROOT, arc_sitl, read_messages, scenario_copy, start_flight
 

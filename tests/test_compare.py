@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from bridge.compare import METRICS, STUDIES, compare
+from bridge.tools.compare import METRICS, STUDIES, compare
 
 from sitl_helpers import arc_sitl
 

@@ -1,4 +1,4 @@
-"""Unit tests of the wire contract (bridge/contract.py): JSON encoding, attachments, schemas."""
+"""Unit tests of the wire contract (bridge/wire/contract.py): encoding, attachments, schemas."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import msgspec
 import numpy as np
 import pytest
 
-from bridge import contract as c
-from bridge.contract import (
+from bridge.wire import contract as c
+from bridge.wire.contract import (
     JSON_TOPICS,
     ContractError,
     ControlInfo,

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from bridge import scenario as scn
-from bridge.contract import ControlInfo, ImuSample, float32
+from bridge.wire import scenario as scn
+from bridge.wire.contract import ControlInfo, ImuSample, float32
 from flightsw import core, presets
 from flightsw.controller import (
     ANTI_WINDUP_MODES,

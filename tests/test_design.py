@@ -11,7 +11,7 @@ import pytest
 from scipy import signal
 from scipy.optimize import brentq
 
-from bridge.design import evaluate, gains, meeting, zeta_for
+from bridge.tools.design import evaluate, gains, meeting, zeta_for
 
 from sitl_helpers import arc_sitl
 

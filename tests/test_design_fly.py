@@ -15,9 +15,9 @@ import tomllib
 
 import pytest
 
-from bridge import scenario as scn
-from bridge import verify
-from bridge.cli import main
+from bridge.tools import design_fly as verify
+from bridge.tools.cli import main
+from bridge.wire import scenario as scn
 
 from sitl_helpers import arc_sitl, scenario_copy
 

@@ -1,8 +1,8 @@
 """Static checks of ``docker/``: no Docker engine is needed.
 
 The compose services must run the nodes' own console scripts with flags their parsers accept,
-wired as ``arc-sitl run`` wires them (``bridge/launcher.py``); only the hosts differ. The image
-must install the project and may only point at declared console scripts.
+wired as ``arc-sitl run`` wires them (``bridge/tools/launcher.py``); only the hosts differ. The
+image must install the project and may only point at declared console scripts.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from pathlib import Path, PurePosixPath
 import pytest
 import yaml
 
-from bridge import contract as c
-from bridge import launcher
+from bridge.tools import launcher
+from bridge.wire import contract as c
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCKER = ROOT / "docker"
@@ -226,7 +226,7 @@ def test_wait_for_and_mode_match_the_launcher(compose_args, launcher_args, name)
 
 
 def test_plant_and_flight_software_fly_the_launcher_scenario(compose_args, launch):
-    from bridge import scenario as scn
+    from bridge.wire import scenario as scn
 
     plant, fsw = compose_args[c.NODE_PLANT], compose_args[c.NODE_FSW]
     assert plant.scenario == fsw.scenario

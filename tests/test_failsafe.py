@@ -7,9 +7,9 @@ import json
 
 import pytest
 
-from bridge import contract as c
-from bridge.launcher import RunOptions, run
-from bridge.mavlink_codec import Decoder
+from bridge.tools.launcher import RunOptions, run
+from bridge.wire import contract as c
+from bridge.wire.ingress import Decoder
 
 from sitl_helpers import arc_sitl, fin_commands, free_port_pair, read_messages
 

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from bridge import contract as c
-from bridge.launcher import RunOptions, run
-from bridge.scenario import ScenarioError, parse_fault
+from bridge.tools.launcher import RunOptions, run
+from bridge.wire import contract as c
+from bridge.wire.scenario import ScenarioError, parse_fault
 
 from sitl_helpers import arc_sitl, free_port_pair, scenario_copy
 
@@ -138,7 +138,7 @@ def test_faults_can_come_from_the_scenario_file(tmp_path):
     ("gyro:delay@1=0.015", "whole number of IMU periods"),
 ])
 def test_fault_values_that_would_do_something_else_are_refused(spec, why):
-    from bridge.scenario import load, with_overrides
+    from bridge.wire.scenario import load, with_overrides
 
     with pytest.raises(ScenarioError, match=why):
         with_overrides(load("vanguard"), faults=(parse_fault(spec),))

@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from bridge import scenario as scn
-from bridge.fixed_runs import TABLE_4_1, TABLE_4_2, average, fixed_scenario, identify_points
+from bridge.tools.fixed_runs import TABLE_4_1, TABLE_4_2, average, fixed_scenario, identify_points
+from bridge.wire import scenario as scn
 from plant_server.dynamics import Plant
 
 from sitl_helpers import arc_sitl, scenario_copy

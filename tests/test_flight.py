@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from bridge import contract as c
-from bridge.mavlink_codec import Decoder, fin_command_of
+from bridge.wire import contract as c
+from bridge.wire.ingress import Decoder
+from bridge.wire.mavlink import fin_command_of
 
 from sitl_helpers import arc_sitl, fin_commands, free_port_pair, read_messages
 
@@ -137,7 +138,7 @@ def test_landing_flight_flies_on_past_apogee(tmp_path):
 
 
 def test_ksp_open_loop_step_identifies_the_scenarios_own_model(tmp_path):
-    from bridge.identify import fit, series
+    from bridge.tools.identify import fit, series
 
     from sitl_helpers import scenario_copy
 
@@ -184,7 +185,7 @@ def test_ksp_open_loop_step_follows_the_identified_transfer_function(tmp_path):
     simulation of -2.4 / ((2.25 s + 1)(0.4 s + 1)) per 10 deg, disturbance included."""
     from scipy import signal
 
-    from bridge.scenario import load
+    from bridge.wire.scenario import load
 
     s = _fly(tmp_path, "--scenario", "ksp", "--controller", "open-loop", "--fin-deg", "10")
     rows = sorted((json.loads(d) for _, d in read_messages(tmp_path / "flight.mcap")

@@ -11,7 +11,7 @@ import textwrap
 
 import pytest
 
-from bridge import contract as c
+from bridge.wire import contract as c
 
 from sitl_helpers import ROOT, arc_sitl, free_ports, read_messages
 

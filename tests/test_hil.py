@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bridge import contract as c
-from bridge.mavlink_codec import Decoder
+from bridge.wire import contract as c
+from bridge.wire.ingress import Decoder
 
 from sitl_helpers import ROOT, arc_sitl, free_port_pair, read_messages
 
@@ -33,7 +33,7 @@ RMS_TOLERANCE = 0.25
 
 
 def _pty_link(*extra: str) -> tuple[subprocess.Popen, str, str]:
-    proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "pty-link", "--baud",
+    proc = subprocess.Popen([sys.executable, "-m", "bridge.tools.cli", "pty-link", "--baud",
                              str(BAUD), "--idle-exit", "3", *extra], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     a, b = proc.stdout.readline().split()
@@ -220,7 +220,7 @@ def test_a_receiver_that_does_not_read_loses_bytes_and_never_holds_the_sender_ba
     import threading
     import time
 
-    from bridge.ptylink import PtyLink
+    from bridge.tools.ptylink import PtyLink
 
     link = PtyLink(baud=0)
     runner = threading.Thread(target=link.run, daemon=True)
@@ -258,7 +258,7 @@ def test_a_flight_computer_killed_mid_flight_neither_stalls_the_bridge_nor_flies
     fc = subprocess.Popen([sys.executable, "-m", "flightsw.node", "--scenario", "ksp",
                            "--serial", b], cwd=ROOT, stdout=subprocess.PIPE,
                           stderr=subprocess.PIPE, text=True)
-    run = subprocess.Popen([sys.executable, "-m", "bridge.cli", "run", "--hil", f"{a}:{BAUD}",
+    run = subprocess.Popen([sys.executable, "-m", "bridge.tools.cli", "run", "--hil", f"{a}:{BAUD}",
                             "--scenario", "ksp", "--max-time", "8", "--hil-heartbeat-timeout",
                             "1", "--out", str(tmp_path / "run"), "--no-plot", "--port",
                             str(free_port_pair())], cwd=ROOT, stdout=subprocess.PIPE,
@@ -292,10 +292,10 @@ def test_only_commands_that_answer_a_sample_of_this_flight_reach_the_fins(tmp_pa
     import threading
     import time
 
-    from bridge import scenario as scn
     from bridge.hil import HilLink
-    from bridge.mavlink_codec import Encoder
-    from bridge.ptylink import PtyLink
+    from bridge.tools.ptylink import PtyLink
+    from bridge.wire import scenario as scn
+    from bridge.wire.mavlink import Encoder
 
     link = PtyLink(baud=0)
     runner = threading.Thread(target=link.run, daemon=True)

@@ -1,4 +1,4 @@
-"""``bridge.identify.fit`` on synthetic responses of known models, clean and noisy.
+"""``bridge.tools.identify.fit`` on synthetic responses of known models, clean and noisy.
 
 Stated tolerance (README, "PI design"): with white noise of 5 % of the step's steady roll
 rate on every 100 Hz sample, the gain within 2 %, the time constant within 5 %, a lag or dead
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from bridge.identify import fit
+from bridge.tools.identify import fit
 
 T = np.arange(0.0, 20.0, 0.01)
 U = np.where(T >= 1.0, math.radians(10.0), 0.0)  # a 10 deg step at 1 s

@@ -11,9 +11,10 @@ import textwrap
 
 import pytest
 
-from bridge import contract as c
-from bridge.mavlink_codec import Decoder, Encoder, fin_command_of
-from bridge.zenoh_link import Node, tcp
+from bridge.wire import contract as c
+from bridge.wire.ingress import Decoder
+from bridge.wire.mavlink import Encoder, fin_command_of
+from bridge.wire.zenoh_link import Node, tcp
 
 from sitl_helpers import ROOT, arc_sitl, fin_commands, scenario_copy
 

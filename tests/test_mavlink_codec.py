@@ -1,4 +1,4 @@
-"""Unit tests of the MAVLink 2 encoding of the fin command (bridge/mavlink_codec.py), with
+"""Unit tests of the MAVLink 2 encoding of the fin command (bridge/wire/mavlink.py), with
 real pymavlink frames."""
 
 from __future__ import annotations
@@ -8,9 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from bridge import mavlink_codec as mc
-from bridge.contract import float32
-from bridge.mavlink_codec import Decoder, Encoder, fin_command_of, mavlink2, pwm_us
+from bridge.wire import mavlink as mc
+from bridge.wire.contract import float32
+from bridge.wire.ingress import Decoder, LinkStats
+from bridge.wire.mavlink import Encoder, fin_command_of, mavlink2, pwm_us
 
 MAX_RAD = math.radians(10.0)
 
@@ -272,7 +273,7 @@ def test_empty_feed_returns_nothing():
     dec = Decoder()
     assert dec.feed(b"") == []
     assert dec.feed_first(b"") == []
-    assert dec.stats == mc.LinkStats()
+    assert dec.stats == LinkStats()
 
 
 # --- feed_first --------------------------------------------------------------------------------

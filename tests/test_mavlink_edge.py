@@ -8,12 +8,12 @@ import math
 
 import pytest
 
-from bridge import contract as c
-from bridge.gcs import Decimator, resequence, split_frames
-from bridge.hil import HilError, hil_to_imu, imu_to_hil, line_load, parse_device
-from bridge.inbound import GCS_COMMANDS, Inbound
-from bridge.mavlink_codec import Decoder, Encoder
-from bridge.scenario import load
+from bridge.gcs import Decimator, resequence
+from bridge.wire import contract as c
+from bridge.wire.hil_protocol import HilError, hil_to_imu, imu_to_hil, line_load, parse_device
+from bridge.wire.ingress import GCS_COMMANDS, Decoder, Inbound
+from bridge.wire.mavlink import Encoder, split_frames
+from bridge.wire.scenario import load
 from flightsw.controller import pid_step
 from flightsw.core import LoopState, control_step, make_config
 from flightsw.params import ParamServer, apply, table

@@ -24,8 +24,9 @@ import random
 import time
 from collections import Counter
 
-from bridge.mavlink_codec import FRAME_DROPS, Ingress, mavlink2, pack_frame
-from bridge.mavlink_signing import ONE_MINUTE, Signing
+from bridge.wire.ingress import FRAME_DROPS, Ingress
+from bridge.wire.mavlink import mavlink2, pack_frame
+from bridge.wire.signing import ONE_MINUTE, Signing
 
 KEY = bytes(range(1, 33))
 OTHER_KEY = bytes(range(50, 82))

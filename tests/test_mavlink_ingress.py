@@ -1,4 +1,4 @@
-"""Unit tests of the inbound MAVLink filter (bridge/mavlink_codec.py, ``Ingress``): each kind of
+"""Unit tests of the inbound MAVLink filter (bridge/wire/ingress.py, ``Ingress``): each kind of
 bad input counted once and dropped, the valid frames around it delivered, whatever the read
 boundaries. Real pymavlink frames; no sockets (the parser layer is pure logic)."""
 
@@ -10,15 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as hs
 
-from bridge.mavlink_codec import (
-    FRAME_DROPS,
-    Decoder,
-    Encoder,
-    Ingress,
-    IngressStats,
-    mavlink2,
-    pack_frame,
-)
+from bridge.wire.ingress import FRAME_DROPS, Decoder, Ingress, IngressStats
+from bridge.wire.mavlink import Encoder, mavlink2, pack_frame
 
 GCS_TYPES = {"HEARTBEAT", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"}
 GCS = [(255, None)]  # any component of system 255

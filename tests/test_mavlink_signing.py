@@ -9,8 +9,9 @@ import os
 import fastcrc
 import pytest
 
-from bridge.mavlink_codec import Encoder, Ingress, mavlink2, pack_frame
-from bridge.mavlink_signing import (
+from bridge.wire.ingress import Ingress
+from bridge.wire.mavlink import Encoder, mavlink2, pack_frame
+from bridge.wire.signing import (
     ONE_MINUTE,
     Signing,
     SigningKeyError,

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from bridge import scenario as scn
+from bridge.wire import scenario as scn
 from plant_server.aero import DragTable, DragTableError, read_drag_table
 from plant_server.motor import EngFileError, ThrustCurve, read_eng
 

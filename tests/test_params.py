@@ -13,11 +13,11 @@ import sys
 
 import pytest
 
-from bridge import contract as c
-from bridge.contract import float32
-from bridge.inbound import GCS_COMMANDS, Inbound
-from bridge.mavlink_codec import Decoder, Encoder
-from bridge.scenario import load
+from bridge.wire import contract as c
+from bridge.wire.contract import float32
+from bridge.wire.ingress import GCS_COMMANDS, Decoder, Inbound
+from bridge.wire.mavlink import Encoder
+from bridge.wire.scenario import load
 from flightsw.controller import retune
 from flightsw.core import LoopState, control_step, make_config
 from flightsw.params import (

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from bridge import scenario
+from bridge.wire import scenario
 from plant_server import kernel as kn
 from plant_server.dynamics import Plant, roll_first_order
 
@@ -20,7 +20,7 @@ def vanguard():
 @pytest.fixture(scope="module")
 def ideal(vanguard):
     """The Vanguard with perfect sensors and fins that are where they are told."""
-    from bridge.scenario import Sensors, Servo
+    from bridge.wire.scenario import Sensors, Servo
 
     return dataclasses.replace(vanguard, sensors=Sensors(), servo=Servo())
 

@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bridge import contract as c
 from bridge import logs
-from bridge.bench import pids_with, wait_for_flight_time
 from bridge.recorder import Recorder
-from bridge.zenoh_link import Node, tcp
+from bridge.tools.bench import pids_with, wait_for_flight_time
+from bridge.wire import contract as c
+from bridge.wire.zenoh_link import Node, tcp
 
 from sitl_helpers import ROOT, arc_sitl, fin_commands, free_port_pair, start_flight
 

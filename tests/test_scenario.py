@@ -1,4 +1,4 @@
-"""Unit tests of scenario loading and validation (bridge/scenario.py)."""
+"""Unit tests of scenario loading and validation (bridge/wire/scenario.py)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from bridge import scenario as scn
-from bridge.scenario import ScenarioError
+from bridge.wire import scenario as scn
+from bridge.wire.scenario import ScenarioError
 
 VANGUARD = scn.BUILTIN_DIR / "vanguard.toml"
 DATA_FILES = ("kerberos.eng", "vanguard_cd.csv")

@@ -8,9 +8,9 @@ import math
 
 import pytest
 
-from bridge import scenario as scn
-from bridge.contract import ImuSample
-from bridge.schedule import design_schedule, points_from_identification
+from bridge.tools.schedule import design_schedule, points_from_identification
+from bridge.wire import scenario as scn
+from bridge.wire.contract import ImuSample
 from flightsw import core, presets
 from flightsw.controller import GainSchedule, scheduled_gains
 

@@ -9,13 +9,14 @@ import math
 import numpy as np
 import pytest
 
-from bridge import scenario
-from bridge.contract import ImuSample
-from bridge.scenario import InertialSensor, Sensors
+from bridge.wire import scenario
+from bridge.wire.contract import ImuSample
+from bridge.wire.scenario import InertialSensor, Sensors
+from bridge.wire.units import mounting
 from flightsw.core import make_config, roll_rate_of
 from plant_server import kernel as kn
 from plant_server.dynamics import Plant
-from plant_server.sensors import Inertial, mounting
+from plant_server.sensors import Inertial
 
 
 @pytest.fixture(scope="module")
@@ -157,7 +158,7 @@ def test_the_pitot_probe_reads_impact_pressure():
 
 
 def test_a_flight_s_samples_carry_the_pitot_reading():
-    from bridge import scenario as scn
+    from bridge.wire import scenario as scn
     from plant_server.dynamics import Plant
 
     plant = Plant(scn.load("vanguard"))

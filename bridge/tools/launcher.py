@@ -25,8 +25,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from . import contract as c
-from . import scenario as scn
+from bridge.wire import contract as c
+from bridge.wire import scenario as scn
 
 
 class LaunchError(RuntimeError):
@@ -232,12 +232,11 @@ def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
 
 def run(opts: RunOptions) -> tuple[dict, Path]:
     """Fly one run as the options say; returns the summary and the output folder."""
+    from bridge.tools import inprocess, summary
     from flightsw.core import make_config
 
-    from . import inprocess, summary
-
     if opts.signing_key:  # a configured key that cannot be read is an error, before any start
-        from .mavlink_signing import load_signing_key
+        from bridge.wire.signing import load_signing_key
 
         load_signing_key(opts.signing_key)
     faults = tuple(scn.parse_fault(f) for f in opts.faults)
@@ -251,7 +250,7 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
         if opts.in_process or opts.mode != "realtime":
             raise LaunchError("--hil runs in real time, as three processes: the flight "
                               "computer on the line keeps the wall clock's pace")
-        from .hil import HilError, parse_device
+        from bridge.wire.hil_protocol import HilError, parse_device
 
         try:
             parse_device(opts.hil)
@@ -284,7 +283,7 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
 
     (out / "summary.json").write_text(json.dumps(result, indent=2) + "\n")
     if opts.plot:
-        from .plot import plot_flight
+        from bridge.tools.plot import plot_flight
 
         plot_flight(mcap, out / "flight.png", sc.fins.max_deflection_deg)
     return result, out

@@ -34,9 +34,9 @@ def _fly(scenario: str, in_process: bool, out: Path) -> dict:
     import subprocess
     import sys
 
-    from .launcher import LaunchError
+    from bridge.tools.launcher import LaunchError
 
-    cmd = [sys.executable, "-m", "bridge.cli", "run", "--scenario", scenario, "--no-plot",
+    cmd = [sys.executable, "-m", "bridge.tools.cli", "run", "--scenario", scenario, "--no-plot",
            "--out", str(out)] + (["--in-process"] if in_process else [])
     proc = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
     if proc.returncode != 0:
@@ -97,8 +97,8 @@ def wait_for_flight_time(port: int, seconds: float, timeout_s: float = 60.0) -> 
     """Listen to the plant (on its port) until the flight has lasted ``seconds``."""
     import time
 
-    from . import contract as c
-    from .zenoh_link import Node, tcp
+    from bridge.wire import contract as c
+    from bridge.wire.zenoh_link import Node, tcp
 
     with Node("observer", connect=[tcp(port)]) as node:
         imu = node.inbox(c.KEY_IMU)
@@ -119,14 +119,14 @@ def crash_loss(mode: str, at_s: float) -> float:
     import subprocess
     import sys
 
-    from .info import info
-    from .launcher import free_ports
-    from .zenoh_link import tcp
+    from bridge.tools.info import info
+    from bridge.tools.launcher import free_ports
+    from bridge.wire.zenoh_link import tcp
 
     port = free_ports(1)[0]
     with tempfile.TemporaryDirectory() as tmp:
         launcher = subprocess.Popen(
-            [sys.executable, "-m", "bridge.cli", "run", "--mode", mode, "--max-time", "60",
+            [sys.executable, "-m", "bridge.tools.cli", "run", "--mode", mode, "--max-time", "60",
              "--port", str(port), "--out", tmp, "--no-plot"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:

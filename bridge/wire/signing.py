@@ -16,7 +16,7 @@ because of three weaknesses:
   id, so "which unsigned messages may pass" also decides which forged ones may.
 
 Here a timestamp is committed only for a frame that is accepted in every respect (see
-``bridge.mavlink_codec.Ingress``), frames of unknown ids are always dropped, and a frame that
+``bridge.wire.ingress.Ingress``), frames of unknown ids are always dropped, and a frame that
 carries a signature is judged by it alone. Sending is pymavlink's (``Encoder``), which is
 correct.
 

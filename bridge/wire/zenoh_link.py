@@ -22,7 +22,7 @@ from collections.abc import Callable, Iterable
 
 import zenoh
 
-from .contract import KEY_ALIVE_PREFIX, alive_key
+from bridge.wire.contract import KEY_ALIVE_PREFIX, alive_key
 
 WAKE = b""  # the payload of a local wake-up; no real message is empty
 

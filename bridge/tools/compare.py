@@ -27,9 +27,9 @@ import math
 import tempfile
 from pathlib import Path
 
-from . import contract as c
-from .launcher import RunOptions, run
-from .summary import read_log
+from bridge.tools.launcher import RunOptions, run
+from bridge.tools.summary import read_log
+from bridge.wire import contract as c
 
 STUDIES: dict[str, tuple[str, ...]] = {
     "ksp": ("p-ksp", "pd-ksp", "pi-ksp", "pid-ksp", "pid-ksp-thesis"),

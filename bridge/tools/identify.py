@@ -21,7 +21,7 @@ import numpy as np
 from scipy import signal
 from scipy.optimize import least_squares
 
-from . import logs
+from bridge import logs
 
 
 @dataclass(frozen=True)

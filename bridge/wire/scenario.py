@@ -18,6 +18,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from bridge.wire.units import ACCEL_UNITS, AXES, RATE_UNITS
+
 BUILTIN_DIR = Path(str(resources.files("bridge") / "scenarios"))
 
 
@@ -134,7 +136,7 @@ class Atmosphere:
     speed_of_sound_m_s: float = 340.29  # exponential model only
 
 
-AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
+
 
 
 @dataclass(frozen=True)
@@ -458,7 +460,7 @@ def _validate(sc: Scenario) -> None:
     _check(p, a.rho0_kg_m3 > 0 and a.scale_height_m > 0 and a.speed_of_sound_m_s > 0,
            "[atmosphere]", "rho0_kg_m3, scale_height_m, speed_of_sound_m_s must be positive")
     imu_period = 1.0 / t.imu_rate_hz
-    for name, unit_ok in (("gyro", ("rad/s", "deg/s")), ("accel", ("m/s^2", "g"))):
+    for name, unit_ok in (("gyro", RATE_UNITS), ("accel", ACCEL_UNITS)):
         m = getattr(sc.sensors, name)
         where = f"[sensors.{name}]"
         _check(p, m.unit in unit_ok, f"{where} unit", f"must be one of {unit_ok}, got {m.unit!r}")
@@ -503,7 +505,7 @@ def _validate(sc: Scenario) -> None:
                "start_s and duration_s must not be negative")
         _check_fault_value(p, f"[[faults]] #{i + 1} value", fault, imu_period)
     c = sc.controller
-    _check(p, c.gyro_unit in ("rad/s", "deg/s"), "[controller] gyro_unit",
+    _check(p, c.gyro_unit in RATE_UNITS, "[controller] gyro_unit",
            f"must be 'rad/s' or 'deg/s', got {c.gyro_unit!r}")
     _check(p, c.gyro_roll_axis in AXES, "[controller] gyro_roll_axis",
            f"must be one of {AXES}, got {c.gyro_roll_axis!r}")

@@ -14,12 +14,11 @@ import os
 import time
 from pathlib import Path
 
+from bridge.recorder import BULK_CHUNK_SIZE, Recorder
+from bridge.wire import contract as c
+from bridge.wire.scenario import Scenario
 from flightsw.core import LoopState, control_step, make_config
 from plant_server.dynamics import Plant
-
-from . import contract as c
-from .recorder import BULK_CHUNK_SIZE, Recorder
-from .scenario import Scenario
 
 
 def fly(sc: Scenario, mcap_path: Path, controller: str | None = None,

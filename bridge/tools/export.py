@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import contract as c
-from . import logs
+from bridge import logs
+from bridge.wire import contract as c
 
 CHANNEL_NAMES = {
     c.KEY_IMU: "imu",

@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from . import contract as c
-from .summary import read_log
+from bridge.tools.summary import read_log
+from bridge.wire import contract as c
 
 
 def plot_flight(mcap_path: Path, png_path: Path, max_fin_deg: float | None = None) -> None:

@@ -4,7 +4,7 @@ The thesis left gain scheduling as future work: its roll model changes by a fact
 in A / tau through the flight, and one PI designed on an average is far too strong at burnout
 (the loop limit-cycles between the fin stops) and weak near apogee. Here every identified
 point (``arc-sitl identify --fixed-points``: the thesis's table 4.1 conditions flown through
-the plant) gets its own analytical design (``bridge.design``) for the same overshoot and
+the plant) gets its own analytical design (``bridge.tools.design``) for the same overshoot and
 settling request; the flight software interpolates the gains over the pitot's dynamic
 pressure (``flightsw.controller.GainSchedule``).
 
@@ -21,9 +21,8 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from bridge.tools.design import evaluate, meeting
 from flightsw.controller import GainSchedule
-
-from .design import evaluate, meeting
 
 
 @dataclass(frozen=True)

@@ -34,10 +34,10 @@ from pathlib import Path
 import control
 import numpy as np
 
-from . import contract as c
-from . import logs
-from . import scenario as scn
-from .design import pi_controller
+from bridge import logs
+from bridge.tools.design import pi_controller
+from bridge.wire import contract as c
+from bridge.wire import scenario as scn
 
 FIN_MARGIN = 0.5  # the step is sized so the fins reach at most this fraction of their limit
 SETTLE_BAND = 0.02  # 2 % band, as the design's settling time
@@ -287,7 +287,7 @@ def measure(mcap: Path, reference_rad_s: float) -> dict:
 def fly(sc: scn.Scenario, kp: float, ki: float, reference_rad_s: float, duration_s: float,
         out: Path, in_process: bool = False, plot: bool = True) -> FlownStep:
     """Write the step scenario into ``out``, fly it through the launcher, measure it."""
-    from .launcher import RunOptions, run
+    from bridge.tools.launcher import RunOptions, run
 
     path = write_step_scenario(sc, out, kp, ki, reference_rad_s, duration_s)
     result, run_dir = run(RunOptions(scenario=str(path), in_process=in_process, out=out,
@@ -358,7 +358,7 @@ def identify_log(log: Path, kind: str, unit_deg: float | None, offset: bool,
                  scenario_dir: Path) -> tuple[object, scn.Scenario | None]:
     """Fit the log's roll response; the unit defaults to the log's scenario's controller
     unit, so that A is per the unit its presets command."""
-    from .identify import fit, series
+    from bridge.tools.identify import fit, series
 
     flight = logs.read(log)
     t, u, y = series(flight)
@@ -379,8 +379,8 @@ def design_pi(gain: float | None, tau: float | None, overshoot: float, settling:
     """The whole command: identify (with ``log``), design, and fly (with ``fly_it``)."""
     import tempfile
 
-    from .design import evaluate, meeting
-    from .launcher import default_out_dir
+    from bridge.tools.design import evaluate, meeting
+    from bridge.tools.launcher import default_out_dir
 
     notes: list[str] = []
     model, log_sc = None, None
@@ -464,7 +464,7 @@ def _sec(x: float | None) -> str:
 
 
 def format_run(run: DesignRun) -> str:
-    from .design import format_design
+    from bridge.tools.design import format_design
 
     lines = []
     if run.model is not None:

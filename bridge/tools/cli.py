@@ -12,9 +12,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from . import scenario as scn
-from .launcher import LaunchError, RunOptions, run
-from .summary import LogError, table
+from bridge.tools.launcher import LaunchError, RunOptions, run
+from bridge.tools.summary import LogError, table
+from bridge.wire import scenario as scn
 
 
 def _run_parser(sub) -> None:
@@ -72,15 +72,15 @@ def _design_schedule(args) -> int:
     import json
     import tempfile
 
-    from . import scenario as scn
-    from .fixed_runs import identify_points
-    from .schedule import (
+    from bridge.tools.fixed_runs import identify_points
+    from bridge.tools.schedule import (
         design_schedule,
         load_points,
         points_from_identification,
         table,
         toml_lines,
     )
+    from bridge.wire import scenario as scn
 
     try:
         if args.points is not None:
@@ -107,9 +107,9 @@ def _design_schedule(args) -> int:
 def _identify_fixed(args) -> int:
     import json
 
-    from . import scenario as scn
-    from .fixed_runs import average, identify_points, table
-    from .launcher import default_out_dir
+    from bridge.tools.fixed_runs import average, identify_points, table
+    from bridge.tools.launcher import default_out_dir
+    from bridge.wire import scenario as scn
 
     try:
         sc = scn.load(args.scenario)
@@ -170,7 +170,7 @@ def _main(argv: list[str] | None = None) -> int:
     rp.add_argument("--only", action="append", default=None, metavar="KEY",
                     help="with --publish: only keys under this prefix, e.g. arc/plant "
                          "(repeatable)")
-    from .zenoh_link import add_link_args
+    from bridge.wire.zenoh_link import add_link_args
 
     add_link_args(rp)
     ip = sub.add_parser("info", help="channels, counts, time span and gaps of a log")
@@ -253,7 +253,7 @@ def _main(argv: list[str] | None = None) -> int:
     dsc.add_argument("--json", action="store_true")
     pl = sub.add_parser("pty-link", help="two linked pseudo-terminals, a serial cable for "
                                          "hardware in the loop without hardware")
-    from .ptylink import add_args as add_pty_args
+    from bridge.tools.ptylink import add_args as add_pty_args
 
     add_pty_args(pl)
     b = sub.add_parser("bench", help="measure the speed figures quoted in the README")
@@ -265,8 +265,8 @@ def _main(argv: list[str] | None = None) -> int:
     if args.command == "compare":
         import json
 
-        from .compare import compare
-        from .compare import table as compare_table
+        from bridge.tools.compare import compare
+        from bridge.tools.compare import table as compare_table
 
         try:
             names = tuple(args.controllers.split(",")) if args.controllers else None
@@ -279,7 +279,7 @@ def _main(argv: list[str] | None = None) -> int:
     if args.command == "identify":
         import json
 
-        from .identify import fit, plot_fit, series
+        from bridge.tools.identify import fit, plot_fit, series
 
         if args.fixed_points:
             return _identify_fixed(args)
@@ -303,7 +303,7 @@ def _main(argv: list[str] | None = None) -> int:
     if args.command == "design":
         import json
 
-        from .verify import design_pi, format_run
+        from bridge.tools.design_fly import design_pi, format_run
 
         def usage(msg: str) -> int:
             dpi.print_usage(sys.stderr)
@@ -339,7 +339,7 @@ def _main(argv: list[str] | None = None) -> int:
     if args.command == "info":
         import json
 
-        from .info import format_info, info
+        from bridge.tools.info import format_info, info
 
         try:
             r = info(args.log)
@@ -349,7 +349,7 @@ def _main(argv: list[str] | None = None) -> int:
         print(json.dumps(r, indent=2) if args.json else format_info(r))
         return 0
     if args.command == "export":
-        from .export import export_csv, export_mat
+        from bridge.tools.export import export_csv, export_mat
 
         if not args.mat and not args.csv:
             print("arc-sitl: export needs --mat OUT.mat and/or --csv DIR", file=sys.stderr)
@@ -366,8 +366,8 @@ def _main(argv: list[str] | None = None) -> int:
             return 2
         return 0
     if args.command == "replay" and args.publish:
-        from .republish import publish
-        from .zenoh_link import LinkError
+        from bridge.republish import publish
+        from bridge.wire.zenoh_link import LinkError
 
         if not args.listen and not args.connect:
             print("arc-sitl: --publish needs --connect or --listen ENDPOINT (with scouting off "
@@ -382,7 +382,7 @@ def _main(argv: list[str] | None = None) -> int:
         print(f"published {n} messages")
         return 0
     if args.command == "replay":
-        from . import replay
+        from bridge import replay
 
         try:
             gains = replay.parse_gains(args.gain)
@@ -400,13 +400,13 @@ def _main(argv: list[str] | None = None) -> int:
             return 0 if result.identical else 1
         return 0
     if args.command == "pty-link":
-        from .ptylink import run_from_args
+        from bridge.tools.ptylink import run_from_args
 
         return run_from_args(args)
     if args.command == "bench":
         import json
 
-        from .bench import bench, bench_crash, format_bench
+        from bridge.tools.bench import bench, bench_crash, format_bench
 
         if args.runs < 1:
             print("arc-sitl: --runs must be at least 1", file=sys.stderr)
@@ -432,7 +432,7 @@ def _main(argv: list[str] | None = None) -> int:
                           max_time=args.max_time, fin_deg=args.fin_deg, faults=args.fault,
                           out=args.out, port=args.port, mavlink_out=args.mavlink_out,
                           plot=args.plot)
-        from .mavlink_signing import SigningKeyError
+        from bridge.wire.signing import SigningKeyError
 
         try:
             result, out = run(opts)

@@ -11,9 +11,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from . import contract as c
-from . import logs
-from .logs import LogError
+from bridge import logs
+from bridge.logs import LogError
+from bridge.wire import contract as c
 
 
 def read_log(path: Path) -> dict[str, Any]:

@@ -7,9 +7,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from . import contract as c
-from . import logs
-from .mavlink_codec import Decoder
+from bridge import logs
+from bridge.wire import contract as c
+from bridge.wire.ingress import Decoder
 
 
 def info(path: Path) -> dict[str, Any]:

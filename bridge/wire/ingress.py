@@ -1,14 +1,4 @@
-"""MAVLink 2 on the wire, with pymavlink (common dialect).
-
-The flight software's fin command is the pair PX4 and ArduPilot use for outputs:
-
-- ``ACTUATOR_OUTPUT_STATUS``: ``time_usec`` = simulated time of the IMU sample the command
-  answers (this is how lockstep matches an answer to its sample), ``active`` = bitmask of the
-  fins, ``actuator[i]`` = fin i deflection command [rad], float32.
-- ``SERVO_OUTPUT_RAW``: the same command as servo pulse widths for ground stations,
-  1500 us at neutral and 1500 +- 500 us at the deflection limit.
-
-plus ``HEARTBEAT`` at 1 Hz with ``MAV_TYPE_ROCKET``.
+"""Every MAVLink byte stream that comes into the stack from outside goes through here.
 
 Inbound bytes from outside (a ground station over UDP, a flight computer on a serial line) go
 through ``Ingress``: it finds frames itself and hands only whole, CRC-checked (and, with signing
@@ -37,164 +27,31 @@ here never consumes a valid frame as part of a bad one:
 
 A bad candidate's bytes may thus need up to one more maximum frame (280 bytes) before the
 decision; the result does not depend on how the bytes were split into reads.
+
+``Inbound`` is the thin layer each link uses on top: it fixes what the link accepts (by message
+type and by sender) and names the counters, so one place decides what reaches the flight
+software and one set of counters says what was thrown away. A frame that is kept comes back
+with its raw bytes, which the bridge forwards unchanged.
 """
 
 from __future__ import annotations
 
-import os
-import struct
 from collections.abc import Iterable
 from dataclasses import dataclass, field, fields
 
-import fastcrc
-
-from bridge.mavlink_signing import Signing, signature_fields, signature_ok, timestamp_now
-
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-
-SYSTEM_ID = 1
-COMPONENT_ID = mavlink2.MAV_COMP_ID_AUTOPILOT1
-N_ACTUATORS = 32  # ACTUATOR_OUTPUT_STATUS.actuator length
-PWM_NEUTRAL_US = 1500
-PWM_SPAN_US = 500
-
-STX_V2 = mavlink2.PROTOCOL_MARKER_V2  # 0xFD
-IFLAG_SIGNED = mavlink2.MAVLINK_IFLAG_SIGNED
-HEADER_V2 = 10  # with STX
-SIG_LEN = mavlink2.MAVLINK_SIGNATURE_BLOCK_LEN  # 13
-MAX_FRAME = HEADER_V2 + 255 + 2 + SIG_LEN  # 280
-
-_CRC_EXTRA: dict[int, int] = {mid: cls.crc_extra for mid, cls in mavlink2.mavlink_map.items()}
-_TYPE_IDS: dict[str, int] = {cls.msgname: mid for mid, cls in mavlink2.mavlink_map.items()}
-_TYPE_NAMES: dict[int, str] = {mid: name for name, mid in _TYPE_IDS.items()}
-_crc16 = fastcrc.crc16.mcrf4xx
-
-
-def pwm_us(fin_rad: float, max_rad: float) -> int:
-    x = max(-1.0, min(1.0, fin_rad / max_rad))
-    return int(round(PWM_NEUTRAL_US + PWM_SPAN_US * x))
-
-
-class Encoder:
-    """Encodes the flight software's messages; keeps the MAVLink sequence counter.
-
-    With ``signing_key`` every frame is signed on ``link_id`` with a timestamp from ``clock``
-    (10 us units since 2015-01-01), strictly increasing from frame to frame even if the clock
-    stands still or steps back."""
-
-    def __init__(self, system_id: int = SYSTEM_ID, component_id: int = COMPONENT_ID,
-                 signing_key: bytes | None = None, link_id: int = 0, clock=timestamp_now):
-        self.mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
-        self._pad = [0.0] * N_ACTUATORS
-        self._clock = clock
-        if signing_key is not None:
-            if len(signing_key) != 32:
-                raise ValueError("signing key must be 32 bytes")
-            sg = self.mav.signing
-            sg.secret_key = bytes(signing_key)
-            sg.link_id = link_id
-            sg.sign_outgoing = True
-            sg.timestamp = clock()
-
-    def fin_command(self, time_usec: int, fins_rad: list[float], max_rad: float) -> bytes:
-        n = len(fins_rad)
-        actuators = list(fins_rad) + self._pad[n:]
-        mav = self.mav
-        a = self._pack(mav.actuator_output_status_encode(time_usec, (1 << n) - 1, actuators))
-        servos = [pwm_us(f, max_rad) for f in fins_rad] + [0] * (8 - n)
-        b = self._pack(mav.servo_output_raw_encode(time_usec & 0xFFFFFFFF, 0, *servos[:8]))
-        return a + b
-
-    def _pack(self, msg) -> bytes:
-        # pack() stamps the current sequence number; MAVLink.send() would advance it, but we
-        # hand the bytes to Zenoh ourselves, so advance it here.
-        mav = self.mav
-        sg = mav.signing
-        if sg.sign_outgoing:  # pack() signs with this timestamp and then adds one
-            sg.timestamp = max(sg.timestamp, self._clock())
-        frame = msg.pack(mav)
-        mav.seq = (mav.seq + 1) % 256
-        return frame
-
-    def encode(self, msg) -> bytes:
-        """Any pymavlink message (``enc.mav.param_set_encode(...)``) as one frame."""
-        return self._pack(msg)
-
-    def statustext(self, text: str, severity: int = mavlink2.MAV_SEVERITY_CRITICAL) -> bytes:
-        """STATUSTEXT, the text cut to the field's 50 characters."""
-        return self._pack(self.mav.statustext_encode(severity, text.encode()[:50]))
-
-    def heartbeat(self, armed: bool = True) -> bytes:
-        mode = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
-        return self._pack(self.mav.heartbeat_encode(
-            mavlink2.MAV_TYPE_ROCKET,
-            mavlink2.MAV_AUTOPILOT_GENERIC,
-            mode | mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-            0,
-            mavlink2.MAV_STATE_ACTIVE,
-        ))
-
-    def param_value(self, name: str, value: float, count: int, index: int) -> bytes:
-        """PARAM_VALUE of one REAL32 parameter; ``name`` at most 16 characters."""
-        return self._pack(self.mav.param_value_encode(
-            name.encode()[:16], value, mavlink2.MAV_PARAM_TYPE_REAL32, count, index))
-
-    def attitude(self, time_boot_ms: int, roll: float, rollspeed: float,
-                 pitch: float = 0.0, yaw: float = 0.0, pitchspeed: float = 0.0,
-                 yawspeed: float = 0.0) -> bytes:
-        """ATTITUDE [rad, rad/s]; ``time_boot_ms`` wraps at 2^32."""
-        return self._pack(self.mav.attitude_encode(time_boot_ms & 0xFFFFFFFF, roll, pitch, yaw,
-                                                   rollspeed, pitchspeed, yawspeed))
-
-    def sys_status(self, errors_comm: int, drop_rate_comm: int, sensors: int = 0,
-                   load: int = 0) -> bytes:
-        """SYS_STATUS with the link's drop counts (``errors_comm``, saturating at 65535;
-        ``drop_rate_comm`` in centi-percent) and no battery (unknown)."""
-        return self._pack(self.mav.sys_status_encode(
-            sensors, sensors, sensors, load, 0xFFFF, -1, -1,
-            max(0, min(10_000, drop_rate_comm)), max(0, min(0xFFFF, errors_comm)), 0, 0, 0, 0))
-
-    def heartbeat_as(self, mav_type: int, autopilot: int = mavlink2.MAV_AUTOPILOT_INVALID,
-                     state: int = mavlink2.MAV_STATE_ACTIVE) -> bytes:
-        """HEARTBEAT of a component that is not the autopilot (the bridge, a simulator)."""
-        return self._pack(self.mav.heartbeat_encode(mav_type, autopilot, 0, 0, state))
-
-    def hil_sensor(self, time_usec: int, accel: tuple[float, float, float],
-                   gyro: tuple[float, float, float], abs_pressure_hpa: float,
-                   pressure_alt_m: float, temperature_c: float,
-                   diff_pressure_hpa: float = 0.0) -> bytes:
-        """HIL_SENSOR: body-frame specific force [m/s^2] and rate [rad/s], static and
-        differential pressure [hPa], pressure altitude [m]; no magnetometer."""
-        updated = 0b111 | 0b111000 | (1 << 9) | (1 << 10) | (1 << 11) | (1 << 12)
-        return self._pack(self.mav.hil_sensor_encode(
-            time_usec, *accel, *gyro, 0.0, 0.0, 0.0, abs_pressure_hpa, diff_pressure_hpa,
-            pressure_alt_m, temperature_c, updated, 0))
-
-    def named_value_int(self, time_boot_ms: int, name: str, value: int) -> bytes:
-        """NAMED_VALUE_INT, ``name`` at most 10 characters."""
-        return self._pack(self.mav.named_value_int_encode(
-            time_boot_ms & 0xFFFFFFFF, name.encode()[:10], max(-2**31, min(2**31 - 1, value))))
-
-
-def pack_frame(msgid: int, payload: bytes, *, seq: int = 0, system_id: int = SYSTEM_ID,
-               component_id: int = COMPONENT_ID, crc_extra: int | None = None,
-               signing_key: bytes | None = None, link_id: int = 0, timestamp: int = 0) -> bytes:
-    """One MAVLink 2 frame from raw parts, without pymavlink: for test peers and fuzzing,
-    including frames pymavlink would refuse to make (unknown ids: give ``crc_extra``)."""
-    from bridge.mavlink_signing import sign
-
-    if crc_extra is None:
-        crc_extra = _CRC_EXTRA[msgid]
-    flags = IFLAG_SIGNED if signing_key is not None else 0
-    hdr = struct.pack("<BBBBBBBHB", STX_V2, len(payload), flags, 0, seq & 0xFF, system_id,
-                      component_id, msgid & 0xFFFF, msgid >> 16)
-    body = hdr + bytes(payload)
-    frame = body + struct.pack("<H", _crc16(bytes((crc_extra,)), _crc16(body[1:])))
-    if signing_key is not None:
-        frame = sign(signing_key, frame, link_id, timestamp)
-    return frame
-
+from bridge.wire.mavlink import (
+    _CRC_EXTRA,
+    HEADER_V2,
+    IFLAG_SIGNED,
+    SIG_LEN,
+    STX_V2,
+    _crc16,
+    frame_size,
+    mavlink2,
+    msgid_of,
+    type_ids,
+)
+from bridge.wire.signing import Signing, signature_fields, signature_ok
 
 # --- the frame scanner -------------------------------------------------------------------------
 
@@ -216,8 +73,7 @@ def _candidate(buf: bytearray, i: int, end: int, whole: bool = True) -> tuple[in
     n = body + 2 + (SIG_LEN if flags else 0)
     if avail < (n if whole else body + 2):
         return _INCOMPLETE, n
-    msgid = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
-    extra = _CRC_EXTRA.get(msgid)
+    extra = _CRC_EXTRA.get(msgid_of(buf, i))
     if extra is None:
         return _UNKNOWN, n
     crc = _crc16(bytes((extra,)), _crc16(bytes(buf[i + 1:i + body])))
@@ -274,17 +130,6 @@ class IngressStats:
 
 FRAME_DROPS = ("truncated", "bad_crc", "unknown_msgid", "unsigned", "bad_signature", "replayed",
                "wrong_source", "not_accepted_type", "undecodable")
-
-
-def type_ids(names: Iterable[str]) -> frozenset[int]:
-    """Message ids of type names; an unknown name is an error that names it."""
-    out = set()
-    for name in names:
-        mid = _TYPE_IDS.get(name)
-        if mid is None:
-            raise ValueError(f"unknown MAVLink message type {name!r} (common dialect)")
-        out.add(mid)
-    return frozenset(out)
 
 
 class Ingress:
@@ -453,7 +298,7 @@ class Ingress:
         n = len(frame)
         signed = frame[2] & IFLAG_SIGNED
         seq, sysid, compid = frame[4], frame[5], frame[6]
-        msgid = frame[7] | frame[8] << 8 | frame[9] << 16
+        msgid = msgid_of(frame)
         sg = self.signing
         stream = None
         if sg is not None:
@@ -546,10 +391,8 @@ class Decoder:
         the fin command (always the first frame) and leaves link statistics of the rest to
         the bridge, which parses every frame. The payload is a whole unit: a first frame cut
         short is counted, not kept for the next payload."""
-        if len(data) >= 3 and data[0] == STX_V2:
-            n = HEADER_V2 + data[1] + 2  # header (with STX), payload, CRC
-            if data[2] & IFLAG_SIGNED:
-                n += SIG_LEN
+        n = frame_size(data)
+        if n:
             data = data[:n]
         ing = self.ingress
         ing.stats.bytes_in += len(data)
@@ -557,14 +400,59 @@ class Decoder:
         return ing._scan(final=True)
 
 
-def type_name(msgid: int) -> str | None:
-    """The dialect's name of a message id, None if it has none."""
-    return _TYPE_NAMES.get(msgid)
+# What each link lets through.
+GCS_COMMANDS = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
+                          "HEARTBEAT"})
+HIL_FROM_FLIGHT_COMPUTER = frozenset({"HEARTBEAT", "ACTUATOR_OUTPUT_STATUS",
+                                      "SERVO_OUTPUT_RAW", "STATUSTEXT", "ATTITUDE",
+                                      "PARAM_VALUE", "NAMED_VALUE_INT", "SYS_STATUS"})
+HIL_TO_FLIGHT_COMPUTER = frozenset({"HIL_SENSOR", "STATUSTEXT", "PARAM_REQUEST_LIST",
+                                    "PARAM_REQUEST_READ", "PARAM_SET", "HEARTBEAT"})
 
 
-def fin_command_of(msg) -> tuple[int, list[float]] | None:
-    """(time_usec, fins) of an ACTUATOR_OUTPUT_STATUS message, None for any other message."""
-    if msg.get_type() != "ACTUATOR_OUTPUT_STATUS":
-        return None
-    n = bin(msg.active).count("1")
-    return msg.time_usec, list(msg.actuator[:n])
+class Inbound:
+    """One inbound MAVLink stream, filtered by ``Ingress``:
+    ``feed(bytes)`` returns the accepted ``(message, frame)`` pairs. ``sources``
+    (``(system, component)`` pairs, component 0 meaning any) limits who may send; None accepts
+    any sender. ``signing_key`` (32 bytes) makes the link accept only frames signed with it;
+    ``datagrams`` says each ``feed`` is one whole UDP datagram.
+
+    ``counters``: ``accepted``, ``garbage_bytes``, ``duplicates``, and one ``dropped_<cause>``
+    per cause Ingress tells apart (``truncated``, ``bad_crc``, ``unknown_msgid``, ``unsigned``,
+    ``bad_signature``, ``replayed``, ``wrong_source``, ``not_accepted_type``,
+    ``undecodable``, ``garbage_runs``; ``seq_gaps``: frames the sender's sequence numbers say
+    were lost on the way).
+    """
+
+    def __init__(self, accept: Iterable[str], sources: Iterable[tuple[int, int]] | None = None,
+                 signing_key: bytes | None = None, datagrams: bool = False):
+        srcs = None if sources is None else [(s, c or None) for s, c in sources]
+        self.ingress = Ingress(accept=accept, sources=srcs,
+                               signing=Signing(signing_key) if signing_key else None,
+                               datagrams=datagrams)
+
+    def feed(self, data: bytes) -> list[tuple[object, bytes]]:
+        return [(m, bytes(m.get_msgbuf())) for m in self.ingress.feed(data)]
+
+    @property
+    def counters(self) -> dict[str, int]:
+        st = self.ingress.stats
+        out = {"accepted": st.accepted, "garbage_bytes": st.garbage_bytes,
+               "duplicates": st.duplicates, "dropped_garbage_runs": st.garbage_runs,
+               "dropped_seq_gaps": st.seq_gaps}
+        out.update({f"dropped_{k}": getattr(st, k) for k in FRAME_DROPS})
+        return out
+
+    @property
+    def bad_frames(self) -> int:
+        """Frames that were not frames: garbage runs, cut, bad CRC, unknown ids."""
+        return self.ingress.stats.bad_frames()
+
+    @property
+    def dropped(self) -> int:
+        """Frames dropped and garbage runs (SYS_STATUS errors_comm before saturation)."""
+        return self.ingress.stats.dropped()
+
+    def drop_rate_centipercent(self) -> int:
+        """SYS_STATUS.drop_rate_comm: dropped over all frames seen, in 0.01 %."""
+        return self.ingress.sys_status_comm()[1]

@@ -1,5 +1,5 @@
-"""``python -m bridge.ingress_bench``: how many frames per second ``Ingress.feed`` takes on this
-machine, for a ground station's link (PARAM_SET and HEARTBEAT), unsigned and signed, clean and
+"""``python -m bridge.tools.ingress_bench``: how many frames per second ``Ingress.feed`` takes on
+this machine, for a ground station's link (PARAM_SET and HEARTBEAT), unsigned and signed, clean and
 with a quarter of the traffic junk (bad CRCs, cut-short frames, garbage bytes).
 
 The bridge's links need about 300 frames/s (a 100 Hz fin command of two frames plus telemetry
@@ -12,8 +12,9 @@ import argparse
 import random
 import time
 
-from bridge.mavlink_codec import Encoder, Ingress
-from bridge.mavlink_signing import Signing
+from bridge.wire.ingress import Ingress
+from bridge.wire.mavlink import Encoder
+from bridge.wire.signing import Signing
 
 KEY = bytes(range(1, 33))
 GCS_TYPES = {"HEARTBEAT", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"}
@@ -54,7 +55,7 @@ def frames_per_s(signed: bool, junk: bool, n: int = 20_000) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bridge.ingress_bench", description=__doc__)
+    ap = argparse.ArgumentParser(prog="python -m bridge.tools.ingress_bench", description=__doc__)
     ap.add_argument("--frames", type=int, default=20_000)
     args = ap.parse_args(argv)
     for signed in (False, True):

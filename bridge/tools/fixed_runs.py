@@ -6,7 +6,7 @@ response (table 4.2). ``arc-sitl identify --fixed-points`` does the same: for ea
 flies the plant (``plant_server.dynamics.Plant``, the same physics, servo and kernel as every
 flight) with the scenario's ``[fixed_condition]`` set to the point, the misalignment moment
 off and the fins stepped at ``STEP_AT_S``; it records the plant's truth to an MCAP log, which
-``arc-sitl identify`` can read like any other, and fits it with ``bridge.identify.fit``.
+``arc-sitl identify`` can read like any other, and fits it with ``bridge.tools.identify.fit``.
 
 Each run lasts ``DURATION_TAUS`` time constants of the point, as the roll model of the
 scenario predicts them (``roll_first_order``); that only sets how long to record, the fit
@@ -22,10 +22,10 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import contract as c
-from . import scenario as scn
-from .identify import RollModel, fit, series
-from .recorder import Recorder
+from bridge.recorder import Recorder
+from bridge.tools.identify import RollModel, fit, series
+from bridge.wire import contract as c
+from bridge.wire import scenario as scn
 
 # thesis table 4.1: (mass kg, speed m/s, qbar Pa)
 TABLE_4_1 = (
