@@ -1,14 +1,14 @@
 """Hardware in the loop over a serial line: the bridge's side.
 
 With ``arc-bridge --hil DEVICE[:BAUD]`` the bridge stands where the flight software's Zenoh
-link was. Each IMU sample of the plant goes down the line as a MAVLink ``HIL_SENSOR``
-(``imu_to_hil``: body axes FRD, rad/s, m/s^2, hPa, the pitot's differential pressure for a
-gain schedule, ``time_usec`` = the sample's simulated time),
-and the flight computer's frames come back up through ``bridge.wire.ingress.Inbound`` (HEARTBEAT,
-ACTUATOR_OUTPUT_STATUS, SERVO_OUTPUT_RAW, STATUSTEXT, ATTITUDE, PARAM_VALUE, NAMED_VALUE_INT,
-from system 1 component 1 only). Accepted frames are published on ``arc/fsw/mavlink``, where
-the plant takes its fin command from and the recorder logs them, exactly as the flight
-software's own.
+link was. Each sample of the plant goes down the line as its vehicle carries it
+(``VehicleSpec.hil_encode``: the rocket's as HIL_SENSOR, body axes FRD, rad/s, m/s^2, hPa,
+the pitot's differential pressure for a gain schedule; ``time_usec`` = the sample's simulated
+time), and the flight computer's frames come back up through ``bridge.wire.ingress.Inbound``
+(HEARTBEAT, ACTUATOR_OUTPUT_STATUS, SERVO_OUTPUT_RAW, STATUSTEXT, ATTITUDE, PARAM_VALUE,
+NAMED_VALUE_INT, from system 1 component 1 only). Accepted frames are published on
+``arc/fsw/mavlink``, where the plant takes its commands from and the recorder logs them,
+exactly as the flight software's own.
 
 The link is measured, not assumed:
 
@@ -37,17 +37,16 @@ import threading
 import time
 from collections.abc import Callable
 
-from bridge.wire import contract as c
 from bridge.wire.hil_protocol import (
     BRIDGE_COMPONENT,
     END_TEXT,
     PEER_DONE,
     PEER_LOSSES,
-    imu_to_hil,
     open_serial,
 )
 from bridge.wire.ingress import HIL_FROM_FLIGHT_COMPUTER, Inbound
 from bridge.wire.mavlink import Encoder, fin_command_of, mavlink2
+from bridge.wire.vehicle import sample_vector, vector_sample
 
 FIN_COMMANDS = ("ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW")
 
@@ -152,12 +151,13 @@ class HilLink:
     and ``check`` often; everything else happens on the reader thread.
     """
 
-    def __init__(self, device: str, baud: int, sensors, control_period_ns: int,
-                 n_fins: int, max_fin_rad: float, heartbeat_timeout_s: float,
+    def __init__(self, device: str, baud: int, sc, heartbeat_timeout_s: float,
                  publish: Callable[[bytes, int], None], signing_key: bytes | None = None):
-        self.sensors = sensors
+        self.sc, self.spec = sc, sc.vehicle_spec
+        self.sample_type = self.spec.sample
+        control_period_ns = sc.timing.control_period_ns
+        self.limits = [a.limit for a in self.spec.actuators(sc)]
         self.control_period_ns = control_period_ns
-        self.n_fins, self.max_fin_rad = n_fins, max_fin_rad
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.publish = publish
         # what goes down the line; with a key, signed, and only signed frames come up
@@ -181,13 +181,25 @@ class HilLink:
         self._pub_lock = threading.Lock()  # the failsafe flag and every fin command published
         self.line = SerialLine(device, baud, self._on_bytes, name="hil")
 
+    @property
+    def sample_bytes(self) -> int:
+        """Bytes of one sample on the line (MAVLink 2 drops a payload's trailing zeros: the
+        size of a sample of ones is the size that counts)."""
+        n = len(sample_vector(vector_sample(self.sample_type, 0, 0, [1.0] * 64)))
+        one = vector_sample(self.sample_type, 1, 1000, [1.0] * n)
+        return len(self.spec.hil_encode(one, self.sc, Encoder()))
+
+    @property
+    def command_bytes(self) -> int:
+        """Bytes of one command on the line."""
+        return len(Encoder().actuator_command(1, [1.0] * len(self.limits), self.limits))
+
     # --- main loop ------------------------------------------------------------------------
 
-    def send_sample(self, sample: c.ImuSample) -> bytes:
-        """Write one sample as HIL_SENSOR; returns the frame (for the log)."""
-        accel, gyro, p_hpa, alt, temp, dp_hpa = imu_to_hil(sample, self.sensors)
+    def send_sample(self, sample) -> bytes:
+        """Write one sample down the line; returns the frame (for the log)."""
         t_us = sample.t_ns // 1000
-        frame = self.encoder.hil_sensor(t_us, accel, gyro, p_hpa, alt, temp, dp_hpa)
+        frame = self.spec.hil_encode(sample, self.sc, self.encoder)
         control = sample.t_ns % self.control_period_ns == 0
         if control:
             with self._lock:
@@ -206,7 +218,8 @@ class HilLink:
 
     def _neutral(self, t_ns: int) -> None:
         """Publish neutral fins; the caller holds ``_pub_lock``."""
-        cmd = self.encoder.fin_command(t_ns // 1000, [0.0] * self.n_fins, self.max_fin_rad)
+        cmd = self.encoder.actuator_command(t_ns // 1000, [0.0] * len(self.limits),
+                                            self.limits)
         self.publish(cmd, t_ns)
         self.counters["hil_neutral_commands"] += 1
 

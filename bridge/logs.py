@@ -98,15 +98,49 @@ def scenario_of(log: Log, dest: Path):
     return scn.with_overrides(sc, imu_rate_hz=int(rate)) if rate else sc
 
 
-def truth_rows(log: Log, at_least: int = 10) -> list[dict]:
-    """The plant's truth messages of a log, decoded, in sequence order; a LogError when
-    there are fewer than ``at_least``."""
-    import json
+def flight_scenario(log: Log):
+    """The scenario a log was flown with (``scenario_of``), read into a temporary folder."""
+    import tempfile
 
+    with tempfile.TemporaryDirectory() as tmp:
+        return scenario_of(log, Path(tmp))
+
+
+def decoded_one(log: Log, topic: str, cls, data: bytes):
+    """One message of ``topic`` decoded as ``cls``; a LogError naming the topic if it does not
+    match."""
+    from bridge.wire.contract import ContractError
+
+    try:
+        return cls.decode(data)
+    except ContractError as exc:
+        raise LogError(f"{log.path}: {topic}: a message does not match this version's "
+                       f"contract: {exc}") from None
+
+
+def decoded(log: Log, topic: str, cls) -> list:
+    """The messages of ``topic`` decoded as ``cls`` (the contract's structs, so a field that
+    is not there is an error, not a silent None), in ``seq`` order when they have one."""
+    from bridge.wire.contract import ContractError
+
+    try:
+        out = [cls.decode(d) for _, _, d in log.by_topic(topic)]
+    except ContractError as exc:
+        raise LogError(f"{log.path}: {topic}: a message does not match this version's "
+                       f"contract: {exc}") from None
+    if out and hasattr(out[0], "seq"):
+        out.sort(key=lambda m: m.seq)
+    return out
+
+
+def truth_rows(log: Log, topics=None, at_least: int = 10) -> list:
+    """The plant's truth records of a log, decoded with the vehicle's truth type (from the
+    log's scenario unless ``topics`` is given), in sequence order; a LogError when there are
+    fewer than ``at_least``."""
     from bridge.wire import contract as c
 
-    rows = sorted((json.loads(d) for _, _, d in log.by_topic(c.KEY_TRUTH)),
-                  key=lambda r: r["seq"])
+    topics = topics or c.topics(flight_scenario(log))
+    rows = decoded(log, c.KEY_TRUTH, topics.truth)
     if len(rows) < at_least:
         raise LogError(f"{log.path}: too little {c.KEY_TRUTH} ({len(rows)} messages)")
     return rows

@@ -31,13 +31,11 @@ from bridge.wire import contract as c
 from bridge.wire.hil_protocol import BRIDGE_COMPONENT, HilError, line_load, parse_device
 from bridge.wire.ingress import GCS_COMMANDS, Decoder, Inbound
 from bridge.wire.mavlink import Encoder, mavlink2
-from bridge.wire.scenario import ScenarioError
-from bridge.wire.scenario import resolve as resolve_scenario
 from bridge.wire.zenoh_link import LinkError, Node, Signals, add_link_args, pid
 
 REPORT_OF = {c.KEY_PLANT_REPORT: c.NODE_PLANT, c.KEY_FSW_REPORT: c.NODE_FSW}
 WAKE_KEY = "arc/bridge/wake"
-SEQ_CHECKED = (c.KEY_IMU, c.KEY_TRUTH, c.KEY_FSW_CONTROL, c.KEY_FSW_MAVLINK)
+SEQ_CHECKED = (c.KEY_TRUTH, c.KEY_FSW_CONTROL, c.KEY_FSW_MAVLINK)  # and the flight's samples
 STATUS_PERIOD_NS = 1_000_000_000  # the bridge's HEARTBEAT and SYS_STATUS
 DECODED_PREFIX = {c.KEY_FSW_MAVLINK: c.MAVLINK_DECODED_PREFIX,
                   c.KEY_GCS_MAVLINK: f"{c.MAVLINK_DECODED_PREFIX}/gcs",
@@ -51,6 +49,8 @@ class Bridge:
                  hil: str | None = None, scenario=None, hil_heartbeat_timeout_s: float = 3.0,
                  signing_key: bytes | None = None):
         self.node, self.rec = node, recorder
+        self.sample_key = c.topics(scenario).sample_key if scenario is not None else None
+        self.seq_checked = set(SEQ_CHECKED) | {self.sample_key}
         self.flush_every_ns = int(flush_every_s * 1e9)
         self.next_flush_ns = self.flush_every_ns
         self.waiting = set(expect)
@@ -78,10 +78,10 @@ class Bridge:
             device, baud = parse_device(hil)
             self.pub_fsw = node.publisher(c.KEY_FSW_MAVLINK)
             sc = scenario
-            self.hil = HilLink(device, baud, sc.sensors, sc.timing.control_period_ns,
-                               sc.fins.count, sc.fins.max_deflection_rad,
-                               hil_heartbeat_timeout_s, self._publish_fsw, signing_key)
-            down, up = line_load(sc.timing.imu_rate_hz, sc.timing.control_rate_hz, baud)
+            self.hil = HilLink(device, baud, sc, hil_heartbeat_timeout_s, self._publish_fsw,
+                               signing_key)
+            down, up = line_load(sc.timing.imu_rate_hz, sc.timing.control_rate_hz, baud,
+                                 self.hil.sample_bytes, self.hil.command_bytes)
             if max(down, up) > 0.8:
                 print(f"arc-bridge: warning: at {baud} baud the flight's traffic fills "
                       f"{100 * down:.0f} % of the line down and {100 * up:.0f} % up: expect "
@@ -142,7 +142,7 @@ class Bridge:
 
     def _hil_sample(self, t_ns: int, payload: bytes) -> None:
         try:
-            sample = c.ImuSample.decode(payload)
+            sample = self.hil.sample_type.decode(payload)
         except c.ContractError:
             self.counters["dropped_bad_messages"] += 1
             return
@@ -185,7 +185,7 @@ class Bridge:
                 # bound what a crash of this process can lose: the open chunk goes to disk
                 self.rec.flush()
                 self.next_flush_ns = t_ns + self.flush_every_ns
-        if topic in SEQ_CHECKED:
+        if topic in self.seq_checked:
             last = self.last_seq.get(topic)
             if last is not None and seq != last + 1:
                 self.counters["dropped_seq_gaps"] += max(seq - last - 1, 1)
@@ -202,10 +202,10 @@ class Bridge:
             if self.hil is not None:  # the flight computer answers them over its line
                 self.hil.write(payload)
             return
-        if topic not in c.JSON_TOPICS:
+        if topic not in self.rec.topics and self.sample_key is not None:
             return
         self.rec.write_contract(topic, t_ns, payload)
-        if topic == c.KEY_IMU and self.hil is not None:
+        if topic == self.sample_key and self.hil is not None:
             self._hil_sample(t_ns, payload)
         node = REPORT_OF.get(topic)
         if node is not None:
@@ -335,19 +335,20 @@ def main(argv: list[str] | None = None) -> int:
             print(f"arc-bridge: {exc}", file=sys.stderr)
             return 2
     sc = None
-    if args.hil:
+    if args.hil and not args.scenario:
+        print("arc-bridge: --hil needs --scenario (the sensors' units and axes)",
+              file=sys.stderr)
+        return 2
+    if args.hil and args.hil_heartbeat_timeout <= 0:
+        print("arc-bridge: --hil-heartbeat-timeout must be positive", file=sys.stderr)
+        return 2
+    if args.scenario:
         from bridge.wire import scenario as scn
 
-        if not args.scenario:
-            print("arc-bridge: --hil needs --scenario (the sensors' units and axes)",
-                  file=sys.stderr)
-            return 2
-        if args.hil_heartbeat_timeout <= 0:
-            print("arc-bridge: --hil-heartbeat-timeout must be positive", file=sys.stderr)
-            return 2
         try:
             sc = scn.load(args.scenario)
-            parse_device(args.hil)
+            if args.hil:
+                parse_device(args.hil)
         except (scn.ScenarioError, HilError) as exc:
             print(f"arc-bridge: {exc}", file=sys.stderr)
             return 2
@@ -358,14 +359,15 @@ def main(argv: list[str] | None = None) -> int:
         return 3
     with node:
         try:
-            recorder = Recorder(args.out, metadata=meta)
+            recorder = Recorder(args.out, metadata=meta,
+                                topics=c.topics(sc).json if sc is not None else None)
         except OSError as exc:
             print(f"arc-bridge: cannot record to {args.out}: {exc}", file=sys.stderr)
             return 2
         try:
-            if args.scenario:
-                recorder.attach_scenario(resolve_scenario(args.scenario))
-        except (OSError, ScenarioError, ValueError) as exc:  # TOMLDecodeError is a ValueError
+            if sc is not None:
+                recorder.attach_scenario(sc)
+        except (OSError, ValueError) as exc:
             recorder.close()
             print(f"arc-bridge: cannot store the scenario {args.scenario}: {exc}",
                   file=sys.stderr)

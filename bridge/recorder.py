@@ -3,7 +3,8 @@
 Channels:
 
 - every contract topic (``arc/plant/sensors/imu``, ...) as ``json`` with its JSON Schema from
-  ``bridge.wire.contract``: the payload is stored byte for byte as it was on the wire;
+  its message type (``bridge.wire.contract.Topics``): the payload is stored byte for byte as
+  it was on the wire;
 - ``arc/fsw/mavlink``: the raw MAVLink 2 frames byte for byte (message encoding ``mavlink2``,
   no schema; a viewer skips it);
 - ``mavlink/<MESSAGE>``: each frame decoded to JSON with a schema built from pymavlink's field
@@ -69,8 +70,11 @@ class Recorder:
     """
 
     def __init__(self, path: Path | str, metadata: dict[str, str] | None = None,
-                 chunk_size: int = CHUNK_SIZE):
+                 chunk_size: int = CHUNK_SIZE, topics: dict[str, type] | None = None):
         self.path = Path(path)
+        # the message type of each JSON key, for its channel's schema (a key not in it is
+        # recorded without one)
+        self.topics = dict(c.COMMON_TOPICS if topics is None else topics)
         self._ctx = foxglove.Context()
         # LZ4: measured here, zstd's compression of each chunk cost a flight loop running in
         # the same process about 1.5 times what LZ4's did, for a third smaller files.
@@ -114,7 +118,8 @@ class Recorder:
     def write_contract(self, topic: str, t_ns: int, data: bytes) -> None:
         log = self._log.get(topic)
         if log is None:
-            self._channel(topic, "json", c.JSON_TOPICS[topic].json_schema())
+            cls = self.topics.get(topic)
+            self._channel(topic, "json", cls.json_schema() if cls is not None else None)
             log = self._log[topic]
         log(data, t_ns, None)
         self.counts[topic] = self.counts.get(topic, 0) + 1
@@ -125,20 +130,10 @@ class Recorder:
             schema = mavlink_schema(msg) if topic not in self._channels else None
             self.write(topic, t_ns, mavlink_json(msg), "json", schema)
 
-    def attach_scenario(self, sc_path: Path) -> None:
-        """Store the scenario file and the data files it names, so the log alone can be
-        replayed (``bridge.replay``) wherever it is read."""
-        import tomllib
-
-        sc_path = Path(sc_path)
-        files = [sc_path]
-        data = tomllib.loads(sc_path.read_text())
-        from bridge.wire.scenario import DATA_FILES
-
-        for section, key in DATA_FILES:
-            name = data.get(section, {}).get(key)
-            if isinstance(name, str):
-                files.append((sc_path.parent / name).resolve())
+    def attach_scenario(self, sc) -> None:
+        """Store the scenario file and the data files it names (a loaded ``Scenario``), so
+        the log alone can be replayed (``bridge.replay``) wherever it is read."""
+        files = [sc.source, *sc.data_files()]
         for f in files:
             self.attach(f"{SCENARIO_ATTACHMENT}/{f.name}", f.read_bytes())
 

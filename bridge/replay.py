@@ -1,7 +1,8 @@
 """``arc-sitl replay LOG.mcap --verify``: re-fly the current flight software against a
-recorded flight and compare every fin command with the one in the log.
+recorded flight and compare every command with the one in the log. The same for every vehicle
+and law: the sample, info and command types come from the log's own scenario.
 
-The recorded sensor stream (IMU samples, and the clock ticks that stand in for lost ones) is
+The recorded sensor stream (samples, and the clock ticks that stand in for lost ones) is
 fed to ``flightsw.core.control_step`` in recorded order with the recorded timestamps, on the
 recorded control schedule: no wall clock, no Zenoh, the same code as the flight. Unchanged code
 reproduces every command bit for bit, on lockstep and real-time logs alike. A change (another
@@ -25,7 +26,13 @@ from bridge.logs import LogError
 from bridge.recorder import SCENARIO_ATTACHMENT, Recorder
 from bridge.wire import contract as c
 from bridge.wire import scenario as scn
-from flightsw.core import LoopState, control_step, is_control_sample, make_config
+from flightsw.core import (
+    control_step,
+    initial_state,
+    is_control_sample,
+    law_options,
+    make_config,
+)
 from flightsw.params import replay_changes
 
 
@@ -34,8 +41,9 @@ class Divergence:
     step: int  # control step counter
     t_ns: int
     sample_seq: int
-    recorded_rad: float
-    replayed_rad: float
+    actuator: int  # the first command that differs
+    recorded: float  # in the actuator's unit
+    replayed: float
 
 
 @dataclass(frozen=True)
@@ -43,8 +51,9 @@ class VerifyResult:
     steps: int  # control steps re-flown
     compared: int  # of them, with a recorded command to compare against
     first: Divergence | None
-    max_abs_diff_rad: float
+    max_abs_diff: float  # over every command, in the actuators' units
     max_at_t_ns: int
+    unit: str = "rad"  # the first actuator's, for the report
 
     @property
     def identical(self) -> bool:
@@ -55,8 +64,8 @@ class VerifyResult:
 class RecordedFlight:
     scenario: scn.Scenario
     meta: dict[str, str]
-    sensors: list[tuple[int, object]]  # (t_ns, ImuSample or ClockTick) in recorded order
-    control: list[c.ControlInfo]  # what the flight software computed, by step
+    sensors: list[tuple[int, object]]  # (t_ns, sample or ClockTick) in recorded order
+    control: list  # the law's info records: what the flight software computed, by step
     attachments: list[tuple[str, bytes]]  # the scenario files, as stored
     truncated: bool = False  # the log was cut short; what is here is up to its last chunk
     params: list[c.ParamChange] = field(default_factory=list)  # in-flight parameter sets
@@ -74,21 +83,23 @@ def read_flight(path: Path) -> RecordedFlight:
             sc = logs.scenario_of(log, Path(tmp))
         except LogError as exc:
             raise LogError(f"{exc}, cannot re-fly it") from None
+    topics = c.topics(sc)
     sensors: list[tuple[int, int, object]] = []
-    control: list[c.ControlInfo] = []
+    control: list = []
     params: list[c.ParamChange] = []
     seen = set()
-    for topic, _t, data in log.by_topic(c.KEY_IMU, c.KEY_TICK, c.KEY_FSW_CONTROL,
+    for topic, _t, data in log.by_topic(topics.sample_key, c.KEY_TICK, c.KEY_FSW_CONTROL,
                                         c.KEY_FSW_PARAM):
         seen.add(topic)
         if topic == c.KEY_FSW_CONTROL:
-            control.append(_decode(path, c.ControlInfo, data))
+            control.append(_decode(path, topics.info, data))
         elif topic == c.KEY_FSW_PARAM:
             params.append(_decode(path, c.ParamChange, data))
         else:
-            m = _decode(path, c.ImuSample if topic == c.KEY_IMU else c.ClockTick, data)
+            m = _decode(path, topics.sample if topic == topics.sample_key else c.ClockTick,
+                        data)
             sensors.append((m.t_ns, m.seq, m))
-    for need in (c.KEY_IMU, c.KEY_FSW_CONTROL):
+    for need in (topics.sample_key, c.KEY_FSW_CONTROL):
         if need not in seen:
             raise LogError(f"{path}: no {need} channel: not a flight log of this project, "
                            "or one recorded without its flight software")
@@ -134,13 +145,13 @@ def refly(flight: RecordedFlight, controller: str | None = None,
     same = controller in (None, meta.get("controller"))
     fin_deg = float(meta["fin_deg"]) if meta.get("fin_deg") and same else None
     cfg = make_config(flight.scenario, controller or meta.get("controller") or None,
-                      meta.get("anti_windup", "conditional"), fin_deg)
+                      **law_options(meta.get("anti_windup", "conditional"), fin_deg))
     if gains is None and same and meta.get("gains"):  # a re-flown log names its gains
         gains = parse_gains(meta["gains"].split(","))
-    if gains:
-        cfg = cfg._replace(gains=cfg.gains._replace(**gains))
+    for name, value in (gains or {}).items():
+        cfg = cfg.law.override(cfg, name, value)
     if flight.control:
-        by_seq = {m.seq: m for _, m in flight.sensors if isinstance(m, c.ImuSample)}
+        by_seq = {m.seq: m for _, m in flight.sensors if not isinstance(m, c.ClockTick)}
         schedule = [(step.t_ns, by_seq.get(step.sample_seq)) for step in flight.control
                     if step.sample_seq < 0 or step.sample_seq in by_seq]
     else:
@@ -149,7 +160,7 @@ def refly(flight: RecordedFlight, controller: str | None = None,
     at_step: dict[int, list[c.ParamChange]] = {}
     for ch in flight.params:
         at_step.setdefault(ch.step, []).append(ch)
-    state = LoopState()
+    state = initial_state(cfg)
     out = []
     for t_ns, sample in schedule:
         changes = at_step.get(state.steps)
@@ -160,13 +171,14 @@ def refly(flight: RecordedFlight, controller: str | None = None,
     return out
 
 
-def verify(flight: RecordedFlight, replayed: list[c.ControlInfo]) -> VerifyResult:
+def verify(flight: RecordedFlight, replayed: list) -> VerifyResult:
     """Compare step by step, matched by (time, sample used): a recorded step that the log
     lost (a real-time publisher drops rather than blocks) is counted as missing, not as a
     divergence. Time alone is not enough: in real time a period without a new sample and the
     next one that gets it can carry the same time."""
     first = None
     worst, worst_t = 0.0, 0
+    law = flight_law(flight)
     recorded = {(r.t_ns, r.sample_seq): r for r in flight.control}
     compared = 0
     for k, new in enumerate(replayed):
@@ -174,20 +186,32 @@ def verify(flight: RecordedFlight, replayed: list[c.ControlInfo]) -> VerifyResul
         if old is None:
             continue
         compared += 1
-        a, b = old.output_rad, new.output_rad
-        if a != b:
-            if first is None:
-                first = Divergence(k, new.t_ns, new.sample_seq, a, b)
-            if abs(a - b) > worst:
-                worst, worst_t = abs(a - b), new.t_ns
+        for j, (a, b) in enumerate(zip(law.commands_of(old), law.commands_of(new),
+                                       strict=True)):
+            if a != b and not (a != a and b != b):  # NaN equals NaN here
+                if first is None:
+                    first = Divergence(k, new.t_ns, new.sample_seq, j, a, b)
+                if abs(a - b) > worst:
+                    worst, worst_t = abs(a - b), new.t_ns
     steps = len(replayed)
     if flight.truncated:  # steps past the cut were never in the log
         last = max((t for t, _ in recorded), default=0)
         steps = sum(1 for r in replayed if r.t_ns <= last)
-    return VerifyResult(steps, compared, first, worst, worst_t)
+    acts = flight.scenario.vehicle_spec.actuators(flight.scenario)
+    return VerifyResult(steps, compared, first, worst, worst_t, acts[0].unit if acts else "")
 
 
-def write_reflown(flight: RecordedFlight, replayed: list[c.ControlInfo], path: Path,
+def flight_law(flight: RecordedFlight):
+    """The law the log's flight flew: its recorded controller's, else the scenario's."""
+    name = flight.meta.get("controller")
+    sc = flight.scenario
+    section = sc.controllers.get(name, sc.controller) if name else sc.controller
+    from bridge.wire import plugins
+
+    return plugins.law(section.law)
+
+
+def write_reflown(flight: RecordedFlight, replayed: list, path: Path,
                   controller: str | None, gains: dict[str, float]) -> None:
     """A new log with the recorded sensor stream and the re-flown commands."""
     meta = dict(flight.meta, replay_of=flight.meta.get("scenario", ""),
@@ -195,12 +219,13 @@ def write_reflown(flight: RecordedFlight, replayed: list[c.ControlInfo], path: P
                 gains=",".join(f"{k}={v!r}" for k, v in gains.items()))
     if controller not in (None, flight.meta.get("controller")):
         meta["fin_deg"] = ""  # a fixed deflection belonged to the open-loop preset
-    rec = Recorder(path, metadata=meta)
+    topics = c.topics(flight.scenario)
+    rec = Recorder(path, metadata=meta, topics=topics.json)
     for name, data in flight.attachments:
         rec.attach(name, data)
     for t_ns, m in flight.sensors:
-        rec.write_contract(c.KEY_IMU if isinstance(m, c.ImuSample) else c.KEY_TICK, t_ns,
-                           m.encode())
+        rec.write_contract(c.KEY_TICK if isinstance(m, c.ClockTick) else topics.sample_key,
+                           t_ns, m.encode())
     for info in replayed:
         rec.write_contract(c.KEY_FSW_CONTROL, info.t_ns, info.encode())
     for ch in flight.params:
@@ -212,16 +237,17 @@ def report(result: VerifyResult, truncated: bool = False) -> str:
     note = (" (the log was cut short: these are the steps it kept, up to its last complete "
             "chunk)") if truncated else ""
     if result.identical:
-        return f"identical: {result.steps} control steps, every fin command bit for bit{note}"
+        return f"identical: {result.steps} control steps, every command bit for bit{note}"
     lines = [note.strip(" ()")] if note else []
     if result.compared != result.steps:
         lines.append(f"{result.steps - result.compared} of {result.steps} steps have no "
                      "recorded command to compare (lost from the log)")
     d = result.first
     if d is not None:
+        u = result.unit
         lines.append(f"first divergence at step {d.step} (t = {d.t_ns * 1e-9:.3f} s, sample "
-                     f"{d.sample_seq}): recorded {d.recorded_rad!r} rad, now {d.replayed_rad!r} "
-                     f"rad")
-        lines.append(f"largest difference {result.max_abs_diff_rad:.6g} rad at t = "
+                     f"{d.sample_seq}): actuator {d.actuator} recorded {d.recorded!r} {u}, "
+                     f"now {d.replayed!r} {u}")
+        lines.append(f"largest difference {result.max_abs_diff:.6g} {u} at t = "
                      f"{result.max_at_t_ns * 1e-9:.3f} s")
     return "\n".join(lines)

@@ -24,6 +24,7 @@ REPLAY_NODE = "arc-replay"
 def messages(path: Path, only: list[str] | None = None) -> list[tuple[str, int, bytes, bytes]]:
     """(key, t_ns, payload, attachment) to publish, in recorded order."""
     log = logs.read(path)
+    json_topics = {ch.topic for ch in log.channels.values() if ch.message_encoding == "json"}
     out = []
     raw_seq = 0
     for topic, t_ns, data in log.messages:
@@ -31,7 +32,7 @@ def messages(path: Path, only: list[str] | None = None) -> list[tuple[str, int, 
             continue  # decoded copies for viewers (mavlink/...), not traffic
         if only and not any(topic == p or topic.startswith(p.rstrip("/") + "/") for p in only):
             continue
-        if topic in c.JSON_TOPICS:
+        if topic in json_topics:
             d = json.loads(data)
             att = c.stamp(d.get("t_ns", t_ns), d.get("seq", 0))
         else:

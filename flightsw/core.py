@@ -1,119 +1,145 @@
-"""One control cycle of the flight software: IMU sample in, fin command out.
+"""One control period of the flight software: a sample in, actuator commands out.
 
-This is the code the node runs every period, in lockstep, in real time and in replay alike;
-time comes only from the sample. The gyro's unit conversion and axis mapping
-(``roll_rate_of``), the sign correction and the output scaling live here and nowhere else;
-saturation and anti-windup live in ``controller.pid_step``.
+This is the code the node runs every period, in lockstep, in real time, on the HIL flight
+computer and in replay alike; time comes only from the sample. It is the same for every
+vehicle and every law:
+
+1. the law reads its measurements from the sample (``Law.measure``: unit conversion, axis
+   mapping and any estimation live in the law, once);
+2. the failsafe: a non-finite measurement, one beyond its valid range, or ``stale_periods``
+   periods without a sample put the outputs to the law's safe value in that same period and
+   freeze the law; the first good sample resumes it without a kick (``Law.resume``), dt
+   restarting from the nominal period;
+3. dt from the sample timestamps, clamped to ``DT_BAND`` around the nominal period;
+4. the law's step (saturation is in the law, so anti-windup sees the limit applied);
+5. the command slew limit, and float32, MAVLink's wire type, on every output.
+
+A law's configuration and state are NamedTuples of numbers with these fields besides its own:
+configuration ``law`` (the law's ``LAW``), ``control_period_ns``, ``nominal_dt_s``,
+``stale_periods``, ``max_valid`` (per measurement, 0: no limit), ``output_rate`` (slew
+limit per second in the outputs' unit, 0: none); state ``last_t_ns``, ``steps``,
+``invalid_samples``, ``stale_periods``, ``failsafe``, ``outputs``.
 """
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any
 
-from bridge.wire.contract import ControlInfo, ImuSample, float32
-from bridge.wire.scenario import Scenario
-from bridge.wire.units import axis_in_si
-from flightsw import presets
-from flightsw.controller import (
-    GainSchedule,
-    PidGains,
-    PidLimits,
-    PidState,
-    pid_step,
-    retune,
-    scheduled_gains,
-)
+from bridge.wire.contract import float32
+from bridge.wire.vehicle import LawSpec
 
 DT_BAND = (0.5, 2.0)  # dt from timestamps is clamped to this band around the nominal period
 
 
-class LoopConfig(NamedTuple):
-    controller: str
-    gyro_axis: int  # index of the gyro axis that reads the body roll rate
-    gyro_scale: float  # its sign times the unit conversion to rad/s
-    gains: PidGains
-    limits: PidLimits
-    sign: int  # sign correction: fin = sign * u * output_scale_rad
-    output_scale_rad: float
-    reference_rad_s: float
-    control_period_ns: int
-    nominal_dt_s: float
-    stale_periods: int  # failsafe after this many periods without a new gyro sample
-    max_valid_rate_rad_s: float  # failsafe on a reading beyond this (a saturated gyro)
-    output_rate_rad_s: float  # fin command slew limit, rad/s; 0: none
-    fixed_fin_rad: float | None = None  # open loop: this deflection, whatever the gyro says
-    schedule: GainSchedule | None = None  # Kp, Ki over the pitot's dynamic pressure
+class Law(LawSpec):
+    """A control law's runtime, called by ``control_step``; a law module's ``LAW``."""
+
+    def configure(self, sc, **options) -> Any:
+        """The law's configuration for scenario ``sc`` (gains designed here, as numbers).
+        ``options``: ``preset``, ``anti_windup``, ``fin_deg``, ... as the law takes them; an
+        option the law does not take is a ValueError that says so."""
+        raise NotImplementedError
+
+    def initial_state(self, cfg) -> Any:
+        raise NotImplementedError
+
+    def measure(self, cfg, sample) -> tuple[float, ...]:
+        """The measurements the failsafe checks, in SI units, from a sample."""
+        raise NotImplementedError
+
+    def sensor_names(self, cfg) -> tuple[tuple[str, str], ...]:
+        """(noun, unit) per measurement, for the failsafe's texts: ("gyro", "rad/s")."""
+        raise NotImplementedError
+
+    def output_noun(self, cfg) -> str:
+        """What the outputs are called in a failsafe text: "fins"."""
+        return "outputs"
+
+    def safe_outputs(self, cfg, state) -> tuple[float, ...]:
+        """The outputs while the failsafe holds (neutral)."""
+        return (0.0,) * len(state.outputs)
+
+    def step(self, cfg, state, sample, y: tuple[float, ...], dt: float):
+        """(state with the law's own fields advanced, outputs before the slew limit, detail
+        for ``info``)."""
+        raise NotImplementedError
+
+    def resume(self, cfg, state):
+        """The state with which control resumes after a failsafe, without a kick."""
+        return state
+
+    def slews(self, cfg) -> bool:
+        """Whether the slew limit applies (not to a fixed open-loop command)."""
+        return True
+
+    def info(self, cfg, state, t_ns: int, sample_seq: int, y, detail, outputs,
+             failsafe: str = ""):
+        """The law's info record of one period; ``detail`` is None when the law did not run
+        (no sample, or the failsafe)."""
+        raise NotImplementedError
+
+    def commands_of(self, info) -> tuple[float, ...]:
+        """The commands an info record says were sent (replay compares them)."""
+        raise NotImplementedError
+
+    def attitude(self, cfg, info, prev: tuple[float, ...], dt: float
+                 ) -> tuple[float, ...] | None:
+        """(roll, pitch, yaw [rad], rollspeed, pitchspeed, yawspeed [rad/s]) after the step
+        ``info`` records, from the estimate before it (``prev``) and the period ``dt``; None
+        when the law knows no attitude."""
+        return None
+
+    def override(self, cfg, name: str, value: float):
+        """``cfg`` with one gain replaced before the flight (``replay --gain kp=3.5``)."""
+        raise ValueError(f"the {self.name} law takes no gain {name!r}")
+
+    def params(self, cfg) -> tuple:
+        """The parameters a ground station sees (``flightsw.params.Param``)."""
+        return ()
+
+    def apply_param(self, cfg, state, name: str, value: float):
+        """(cfg, state) with parameter ``name`` at ``value`` (already checked)."""
+        raise KeyError(name)
+
+    def refuse_param(self, cfg, name: str, value: float) -> tuple[str, str]:
+        """A law's own reason to refuse a value in range: (full text, STATUSTEXT)."""
+        return "", ""
 
 
-class LoopState(NamedTuple):
-    pid: PidState = PidState()
-    last_t_ns: int = -1  # time of the last sample used, -1 before the first (or after a failsafe)
-    steps: int = 0
-    invalid_samples: int = 0
-    stale_periods: int = 0  # control periods in a row without a new sample
-    failsafe: str = ""  # why the fins are held neutral; "" in normal control
-    fin_rad: float = 0.0  # last command sent
-    gains: PidGains | None = None  # the gains in force when scheduled (None: cfg.gains)
+def controller_name(sc) -> str:
+    """The name of a scenario's default controller: its preset, or its law's name."""
+    return getattr(sc.controller, "preset", None) or sc.controller.law
 
 
-def make_config(sc: Scenario, controller: str | None = None,
-                anti_windup: str = "conditional", fin_deg: float | None = None) -> LoopConfig:
-    """The loop's configuration from a scenario. ``fin_deg`` (open-loop preset only) holds
-    the fins at a fixed deflection, for step responses."""
-    name = controller or sc.controller.preset
-    preset = presets.get(name)
-    g = _gains(sc, preset.gains)
-    if g.form == "thesis" and g.tf <= 0:
-        raise ValueError(f"controller '{name}': the thesis's derivative (Kd/Tf) de/dt needs "
-                         f"tf > 0, got {g.tf}")
-    if fin_deg is not None and name != presets.OPEN_LOOP:
-        raise ValueError(f"a fixed fin deflection goes with --controller {presets.OPEN_LOOP}, "
-                         f"not {name}")
-    limit_rad = math.radians(min(sc.controller.max_deflection_deg, sc.fins.max_deflection_deg))
-    period_ns = sc.timing.control_period_ns
-    gyro_axis, gyro_scale = axis_in_si(sc.controller.gyro_roll_axis, sc.controller.gyro_unit)
-    return LoopConfig(
-        controller=name,
-        gyro_axis=gyro_axis,
-        gyro_scale=gyro_scale,
-        gains=_gains(sc, preset.gains),
-        limits=PidLimits(output_limit=limit_rad / preset.output_scale_rad,
-                         anti_windup=anti_windup),
-        sign=sc.controller.sign,
-        output_scale_rad=preset.output_scale_rad,
-        reference_rad_s=sc.controller.reference_rad_s,
-        control_period_ns=period_ns,
-        nominal_dt_s=period_ns * 1e-9,
-        stale_periods=sc.controller.stale_periods,
-        max_valid_rate_rad_s=sc.controller.max_valid_rate_rad_s,
-        output_rate_rad_s=math.radians(sc.controller.output_rate_limit_deg_s),
-        fixed_fin_rad=None if fin_deg is None else
-        max(-limit_rad, min(limit_rad, math.radians(fin_deg))),
-        schedule=_schedule(sc, name, preset.schedule),
-    )
+def make_config(sc, controller: str | None = None, **options):
+    """The loop's configuration for a scenario: the law of ``[controller]``, or of
+    ``[controllers.<controller>]`` when the scenario has one by that name; otherwise
+    ``controller`` is a preset of the default law (``options["preset"]``)."""
+    name = controller
+    section = sc.controller
+    if name is not None and name in sc.controllers:
+        section = sc.controllers[name]
+    elif name is not None and name != sc.controller.law:
+        options["preset"] = name
+    from bridge.wire import plugins
+
+    law = plugins.law(section.law)
+    return law.configure(sc, section=section, **options)
 
 
-def _schedule(sc: Scenario, name: str, preset: GainSchedule | None) -> GainSchedule | None:
-    """The scenario's [controller] schedule if it gives one, else the preset's."""
-    c = sc.controller
-    if not c.schedule_qbar_pa:
-        return preset
-    if name == presets.OPEN_LOOP:
-        raise ValueError("a gain schedule needs a controller, not open-loop")
-    return GainSchedule(tuple(c.schedule_qbar_pa), tuple(c.schedule_kp), tuple(c.schedule_ki))
+def law_options(anti_windup: str = "conditional", fin_deg: float | None = None,
+                **more) -> dict:
+    """The command line's law options as ``make_config`` takes them: a fixed deflection only
+    when one was given (most laws take none)."""
+    out = dict(anti_windup=anti_windup, **{k: v for k, v in more.items() if v is not None})
+    if fin_deg is not None:
+        out["fin_deg"] = fin_deg
+    return out
 
 
-def _gains(sc: Scenario, preset: PidGains) -> PidGains:
-    """The preset's gains, with any the scenario's [controller] section sets instead."""
-    c = sc.controller
-    return preset._replace(**{k: v for k, v in (("kp", c.kp), ("ki", c.ki), ("kd", c.kd),
-                                                ("tf", c.tf)) if v is not None})
-
-
-def roll_rate_of(cfg: LoopConfig, sample: ImuSample) -> float:
-    """The body roll rate [rad/s] in a sample, from the gyro's own axes and unit."""
-    return sample.gyro[cfg.gyro_axis] * cfg.gyro_scale
+def initial_state(cfg):
+    return cfg.law.initial_state(cfg)
 
 
 def sample_order(last_seq: int, seq: int) -> tuple[str, int]:
@@ -126,100 +152,69 @@ def sample_order(last_seq: int, seq: int) -> tuple[str, int]:
     return "new", seq - last_seq - 1 if last_seq >= 0 else 0
 
 
-def gains_in_force(cfg: LoopConfig, state: LoopState) -> PidGains:
-    """The gains the loop flies: the schedule's of the last step, else the configuration's."""
-    return state.gains or cfg.gains
-
-
-def is_control_sample(cfg: LoopConfig, sample: ImuSample) -> bool:
+def is_control_sample(cfg, sample) -> bool:
     """In lockstep the loop runs on the samples that fall on its own period."""
     return sample.t_ns % cfg.control_period_ns == 0
 
 
-def control_step(cfg: LoopConfig, state: LoopState, sample: ImuSample | None,
-                 t_ns: int | None = None) -> tuple[LoopState, float, ControlInfo, str]:
-    """Run one control period. ``sample`` is the newest gyro sample, or None when none came
-    this period (then ``t_ns`` says when the period is). Returns the new state, the fin command
-    [rad, float32 as on the wire], what the controller computed, and a status text when the
-    failsafe state changed ("" otherwise; at most 50 characters, STATUSTEXT's limit).
+def _why(cfg, law: Law, y) -> str:
+    for (noun, unit), v, lim in zip(law.sensor_names(cfg), y, cfg.max_valid, strict=True):
+        if not math.isfinite(v):
+            return f"{noun} not finite"
+        if lim and abs(v) > lim:
+            return f"{noun} {v:+.0f} {unit} over range"
+    return ""
 
-    Failsafe: a non-finite reading, a reading beyond ``max_valid_rate_rad_s``, or
-    ``stale_periods`` periods without a sample put the fins to neutral in that same period and
-    freeze the controller. The first good sample after it resumes control without a kick: the
-    integrator keeps its value, dt restarts from the nominal period, the derivative from zero.
-    """
+
+def control_step(cfg, state, sample, t_ns: int | None = None):
+    """Run one control period. ``sample`` is the newest sample, or None when none came this
+    period (then ``t_ns`` says when the period is). Returns the new state, the commands
+    (float32 as on the wire, one per actuator), the law's info record, and a status text when
+    the failsafe state changed ("" otherwise; at most 50 characters, STATUSTEXT's limit)."""
+    law: Law = cfg.law
     t = sample.t_ns if sample is not None else t_ns
-    measurement = roll_rate_of(cfg, sample) if sample is not None else math.nan
+    y = law.measure(cfg, sample) if sample is not None else None
     why = ""
     if sample is None:
         stale = state.stale_periods + 1
         if stale >= cfg.stale_periods:
-            why = f"no gyro for {cfg.stale_periods} periods"
+            why = f"no {law.sensor_names(cfg)[0][0]} for {cfg.stale_periods} periods"
     else:
         stale = 0
-        if not math.isfinite(measurement):
-            why = "gyro not finite"
-        elif abs(measurement) > cfg.max_valid_rate_rad_s:
-            why = f"gyro {measurement:+.0f} rad/s over range"
+        why = _why(cfg, law, y)
 
     if sample is None and not why:
-        # no new data, not yet a failsafe: hold the last command, leave the controller alone
+        # no new data, not yet a failsafe: hold the last commands, leave the law alone
         new_state = state._replace(steps=state.steps + 1, stale_periods=stale)
-        return new_state, state.fin_rad, _info(cfg, state, t, -1, measurement, None,
-                                               state.fin_rad), ""
+        return new_state, state.outputs, law.info(cfg, state, t, -1, y, None,
+                                                  state.outputs), ""
     if why:
-        status = "" if state.failsafe else f"FAILSAFE {why}: fins neutral"
+        status = "" if state.failsafe else f"FAILSAFE {why}: {law.output_noun(cfg)} neutral"
+        safe = law.safe_outputs(cfg, state)
         new_state = state._replace(steps=state.steps + 1, stale_periods=stale, failsafe=why,
                                    invalid_samples=state.invalid_samples + (sample is not None),
-                                   fin_rad=0.0)
-        return new_state, 0.0, _info(cfg, state, t, sample.seq if sample else -1, measurement,
-                                     None, 0.0, why), status
+                                   outputs=safe)
+        return new_state, safe, law.info(cfg, state, t, sample.seq if sample else -1, y,
+                                         None, safe, why), status
 
     status = ""
     if state.failsafe:  # good data again: resume without a kick
         status = "FAILSAFE cleared: control resumed"
-        state = state._replace(pid=state.pid._replace(started=False), last_t_ns=-1,
-                               failsafe="")
-    gains = gains_in_force(cfg, state)
-    if cfg.schedule is not None:
-        kp, ki = scheduled_gains(cfg.schedule, sample.diff_pressure_pa)
-        new = gains._replace(kp=kp, ki=ki)
-        if new != gains:  # bumpless: the integrator takes up the change of the P term
-            state = state._replace(pid=retune(gains, new, cfg.limits, state.pid))
-            gains = new
+        state = law.resume(cfg, state)._replace(last_t_ns=-1, failsafe="")
     nominal = cfg.nominal_dt_s
     if state.last_t_ns < 0:
         dt = nominal
     else:
         dt = (sample.t_ns - state.last_t_ns) * 1e-9
         dt = min(max(dt, DT_BAND[0] * nominal), DT_BAND[1] * nominal)
-    pid, info = pid_step(gains, cfg.limits, state.pid, cfg.reference_rad_s, measurement, dt)
-    if cfg.fixed_fin_rad is not None:
-        fin = cfg.fixed_fin_rad
-    else:
-        fin = cfg.sign * info.output * cfg.output_scale_rad
-        if cfg.output_rate_rad_s:
-            step = cfg.output_rate_rad_s * dt
-            fin = min(max(fin, state.fin_rad - step), state.fin_rad + step)
-    fin = float32(fin)
-    new_state = LoopState(pid, sample.t_ns, state.steps + 1, state.invalid_samples, 0, "", fin,
-                          None if cfg.schedule is None else gains)
-    return new_state, fin, _info(cfg, state, t, sample.seq, measurement, info, fin), status
-
-
-def _info(cfg: LoopConfig, state: LoopState, t_ns: int, sample_seq: int, measurement: float,
-          info, fin: float, failsafe: str = "") -> ControlInfo:
-    scale = cfg.sign * cfg.output_scale_rad
-    if info is None:  # the controller did not run this period
-        p = i = d = 0.0
-        error, raw, saturated = math.nan, fin, False
-        i = state.pid.integrator
-    else:
-        p, i, d, error = info.p, info.i, info.d, info.error
-        raw, saturated = info.output_raw * scale, info.saturated
-    return ControlInfo(
-        seq=state.steps, sample_seq=sample_seq, t_ns=t_ns,
-        reference_rad_s=cfg.reference_rad_s, measurement_rad_s=measurement, error_rad_s=error,
-        p=p, i=i, d=d, output_raw_rad=raw, output_rad=fin, saturated=saturated,
-        failsafe=(failsafe or state.failsafe) if info is None else "",
-    )
+    before = state
+    state, raw, detail = law.step(cfg, state, sample, y, dt)
+    rate = cfg.output_rate if law.slews(cfg) else 0.0
+    if rate:
+        lim = rate * dt
+        prev = before.outputs
+        raw = tuple(min(max(u, p - lim), p + lim) for u, p in zip(raw, prev, strict=True))
+    outputs = tuple(float32(u) for u in raw)
+    new_state = state._replace(last_t_ns=sample.t_ns, steps=before.steps + 1, stale_periods=0,
+                               failsafe="", outputs=outputs)
+    return new_state, outputs, law.info(cfg, before, t, sample.seq, y, detail, outputs), status

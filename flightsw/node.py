@@ -1,4 +1,6 @@
-"""The ``flightsw`` process: the roll-rate loop behind Zenoh, its commands out as MAVLink 2.
+"""The ``flightsw`` process: the scenario's control law behind Zenoh, its commands out as
+MAVLink 2. The same for every vehicle: the sample type, the actuators and the HEARTBEAT's
+vehicle type come from the vehicle's declarations, the law from ``[controller]``.
 
 Lockstep (default): every IMU sample is checked for sequence (lost, duplicated, out of order:
 counted, and duplicates and old samples dropped); on each sample that falls on the control
@@ -8,7 +10,7 @@ Realtime: the loop runs on its own absolute deadlines (``t0 + k * period``), tak
 sample that has arrived, and measures its own period error and missed deadlines, the way the
 flight computer's loop would.
 
-Either way HEARTBEAT (MAV_TYPE_ROCKET) goes out at 1 Hz, by simulated time in lockstep and by
+Either way HEARTBEAT (the vehicle's MAV_TYPE) goes out at 1 Hz, by simulated time in lockstep and by
 the wall clock in real time, and ATTITUDE at 25 Hz of simulated time (``telemetry``).
 
 Ground-station commands (the parameter protocol, ``params``) arrive on ``arc/gcs/mavlink``, as
@@ -33,9 +35,15 @@ from bridge.wire import scenario as scn
 from bridge.wire.ingress import GCS_COMMANDS, Inbound
 from bridge.wire.mavlink import Encoder, mavlink2
 from bridge.wire.zenoh_link import LinkError, Node, Signals, add_link_args, pid
-from flightsw import presets
-from flightsw.controller import ANTI_WINDUP_MODES
-from flightsw.core import LoopState, control_step, is_control_sample, make_config, sample_order
+from flightsw.core import (
+    control_step,
+    initial_state,
+    is_control_sample,
+    law_options,
+    make_config,
+    sample_order,
+)
+from flightsw.laws.pid import ANTI_WINDUP_MODES
 from flightsw.params import CommandQueue, ParamServer
 from flightsw.telemetry import Attitude
 
@@ -46,10 +54,11 @@ class FlightSoftware:
     def __init__(self, node: Node, sc: scn.Scenario, controller: str | None, anti_windup: str,
                  fin_deg: float | None = None, mode: str = "lockstep"):
         self.node, self.sc = node, sc
-        self.cfg = make_config(sc, controller, anti_windup, fin_deg)
-        self.state = LoopState()
-        self.max_rad = sc.fins.max_deflection_rad
-        self.n_fins = sc.fins.count
+        self.cfg = make_config(sc, controller, **law_options(anti_windup, fin_deg))
+        self.state = initial_state(self.cfg)
+        self.topics = c.topics(sc)
+        self.limits = [a.limit for a in sc.vehicle_spec.actuators(sc)]
+        self.mav_type = sc.vehicle_spec.mav_type
         self.inbox = node.inbox(c.KEY_SENSORS)  # samples, and lockstep ticks for lost ones
         node.session.declare_subscriber(c.KEY_PLANT_REPORT, self._on_plant_report)
         self.mode = mode
@@ -61,7 +70,7 @@ class FlightSoftware:
         self.gcs_inbox = node.inbox(c.KEY_GCS_MAVLINK, capacity=256)
         self.gcs_in = Inbound(GCS_COMMANDS)
         self.encoder = Encoder()
-        self.params = ParamServer(sc.fins.max_deflection_deg, self.encoder)
+        self.params = ParamServer(self.cfg, self.encoder)
         self.gcs = CommandQueue(self.params, self.gcs_in)
         self.attitude = Attitude(self.encoder, self.cfg.control_period_ns)
         self.last_seq = -1
@@ -78,17 +87,17 @@ class FlightSoftware:
     def interrupt(self, reason: str) -> None:
         if self.stop_reason is None:
             self.stop_reason = reason
-        self.node.wake(c.KEY_IMU)  # the inbox's key expression covers it
+        self.node.wake(self.topics.sample_key)  # the inbox's key expression covers it
 
     def _on_plant_report(self, _sample) -> None:
         self.interrupt("plant_report")
 
     # --- one sample, one cycle ------------------------------------------------------------
 
-    def accept(self, payload: bytes) -> c.ImuSample | None:
+    def accept(self, payload: bytes):
         """Decode and sequence-check a sample; None for one that must not be used."""
         try:
-            sample = c.ImuSample.decode(payload)
+            sample = self.topics.sample.decode(payload)
         except c.ContractError:
             self.counters["dropped_bad_samples"] += 1
             return None
@@ -118,13 +127,13 @@ class FlightSoftware:
                   + (f" (refused: {ch.reason})" if ch.reason else ""), file=sys.stderr)
         return out
 
-    def cycle(self, sample: c.ImuSample | None, t_ns: int, heartbeat_due: bool) -> None:
+    def cycle(self, sample, t_ns: int, heartbeat_due: bool) -> None:
         """One control period: ``sample`` is the newest sample, None when none came."""
-        self.state, fin, info, status = control_step(self.cfg, self.state, sample, t_ns)
-        frames = self.encoder.fin_command(t_ns // 1000, [fin] * self.n_fins, self.max_rad)
+        self.state, outputs, info, status = control_step(self.cfg, self.state, sample, t_ns)
+        frames = self.encoder.actuator_command(t_ns // 1000, outputs, self.limits)
         # between this step and the next: what the ground station asked for takes effect at
         # the next step; the answers go out behind this step's command
-        frames += self.ground_station(t_ns) + self.attitude.step(info)
+        frames += self.ground_station(t_ns) + self.attitude.step(self.cfg, info)
         if status:
             severity = (mavlink2.MAV_SEVERITY_CRITICAL if self.state.failsafe
                         else mavlink2.MAV_SEVERITY_INFO)  # entered, or cleared
@@ -135,7 +144,7 @@ class FlightSoftware:
         if info.failsafe:
             self.counters["failsafe_periods"] += 1
         if heartbeat_due:
-            frames += self.encoder.heartbeat()
+            frames += self.encoder.heartbeat(mav_type=self.mav_type)
             self.counters["heartbeats"] += 1
         stamp = c.stamp(t_ns, info.seq)
         self.pub_mav.put(frames, attachment=stamp)
@@ -180,7 +189,7 @@ class FlightSoftware:
         periods: list[float] = []
         missed = stale = missing = overruns = 0
         cycle_times: list[float] = []
-        newest: c.ImuSample | None = None
+        newest = None
         used_seq = -1
         t0 = time.perf_counter()
         next_hb = t0
@@ -203,7 +212,7 @@ class FlightSoftware:
                 k += skipped
             while (msg := self.inbox.try_recv()) is not None:
                 payload = msg.payload.to_bytes()
-                if payload and str(msg.key_expr) == c.KEY_IMU:
+                if payload and str(msg.key_expr) == self.topics.sample_key:
                     sample = self.accept(payload)
                     if sample is not None:
                         newest = sample
@@ -263,8 +272,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="vanguard", help="scenario name or TOML file")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     p.add_argument("--controller", default=None,
-                   help=f"controller preset (default: the scenario's); one of "
-                        f"{', '.join(sorted(presets.PRESETS))}")
+                   help="a controller of the scenario ([controllers.NAME]) or a preset of its "
+                        "law (default: the scenario's [controller])")
     p.add_argument("--anti-windup", choices=ANTI_WINDUP_MODES, default="conditional")
     p.add_argument("--fin-deg", type=float, default=None, metavar="DEG",
                    help="with --controller open-loop: hold the fins at this deflection")
@@ -295,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     Signals.block()
     try:
         sc = scn.with_overrides(scn.load(args.scenario), imu_rate_hz=args.imu_rate)
-        make_config(sc, args.controller, args.anti_windup, args.fin_deg)
+        make_config(sc, args.controller, **law_options(args.anti_windup, args.fin_deg))
     except (scn.ScenarioError, ValueError) as exc:
         print(f"flightsw: {exc}", file=sys.stderr)
         return 2

@@ -1,31 +1,15 @@
 """The flight software's parameters as a ground station sees them (MAVLink parameter
 protocol), and the one function that changes one.
 
-Names follow the autopilots' habits: a group prefix (``RR_``, roll rate, as PX4's ``FW_RR_*``
-and ArduPilot's ``RLL_RATE_*``), at most 16 characters, the unit in the name where it is not
-the controller's own (the project's rule for every field). Every value travels as
-``MAV_PARAM_TYPE_REAL32``; the integer one (``RR_STALE_PER``) must be whole.
-
-=================  ===============================================  ==================
-name               what                                             range
-=================  ===============================================  ==================
-``RR_KP``          proportional gain (controller units per rad/s)   0 .. 1000
-``RR_KI``          integral gain                                    0 .. 1000
-``RR_KD``          derivative gain                                  0 .. 1000
-``RR_TF``          derivative filter time constant [s]              0 .. 10
-``RR_REF_RAD_S``   roll-rate set point [rad/s]                      -50 .. 50
-``RR_OUT_LIM_DEG`` fin command limit [deg]                          0.1 .. the fins' own
-``RR_SLEW_DEG_S``  fin command slew limit [deg/s], 0 none           0, or 1 .. 100000
-``RR_STALE_PER``   control periods without a gyro sample before     1 .. 1000
-                   the failsafe
-``RR_MAX_RAD_S``   largest valid gyro reading [rad/s]               0.1 .. 1000
-=================  ===============================================  ==================
+Each law declares its parameters (``Law.params``: name, bounds, how to read the value in
+force) and how a set changes its configuration and state (``Law.apply_param``). Names follow
+the autopilots' habits: a group prefix per law (``RR_`` for the rocket's roll rate, as PX4's
+``FW_RR_*``), at most 16 characters, the unit in the name where it is not the law's own.
+Every value travels as ``MAV_PARAM_TYPE_REAL32``; an integer one must be whole.
 
 ``apply`` is pure: the node calls it between two control steps, replay calls it at the step
-the log recorded, and both get the same configuration and state. A gain change goes through
-``controller.retune``, so the fin command does not jump when a gain does. A gain-scheduled
-preset flies ``LoopState.gains`` (the schedule's Kp and Ki at the last step), so that is what
-its gains read as, and what a Kd or Tf set changes.
+the log recorded, and both get the same configuration and state. Gains change without a
+kick: each law says how (the roll loop's integrator takes up the change).
 
 A ground station's frames cost the control loop time, so the loop takes them a few at a
 time: ``CommandQueue`` holds what has arrived and hands ``GCS_FRAMES_PER_STEP`` frames per
@@ -39,13 +23,11 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from bridge.wire import contract as c
 from bridge.wire.ingress import Inbound
 from bridge.wire.mavlink import COMPONENT_ID, SYSTEM_ID, Encoder, mavlink2, split_frames
-from flightsw.controller import retune
-from flightsw.core import LoopConfig, LoopState, gains_in_force
 
 STATUSTEXT_LEN = 50  # bytes in a STATUSTEXT's text
 GCS_FRAMES_PER_STEP = 4  # ground-station frames the loop handles in one control step
@@ -57,70 +39,33 @@ class Param(NamedTuple):
     name: str
     lo: float
     hi: float
-    get: Callable[[LoopConfig, LoopState], float]  # the value in force
+    get: Callable[[Any, Any], float]  # (cfg, state) -> the value in force
     integer: bool = False
     zero_off: bool = False  # 0 is accepted too, and means "no limit"
+    read_only: bool = False  # shown, never set (a gain the law computes)
 
     def bounds(self) -> str:
         """The accepted values, as a ground station is told them."""
         return ("0 or " if self.zero_off else "") + f"{self.lo:g}..{self.hi:g}"
 
 
-def _deg(rad: float) -> float:
-    return math.degrees(rad)
+def table(cfg) -> tuple[Param, ...]:
+    """The parameter list of a loop configuration, in ``param_index`` order."""
+    return cfg.law.params(cfg)
 
 
-def table(fin_limit_deg: float) -> tuple[Param, ...]:
-    """The parameter list, in ``param_index`` order. ``fin_limit_deg`` bounds the command
-    limit: the fins cannot go further than they go. A slew limit below 1 deg/s would hold the
-    fins wherever they are, so it is off (0) or at least that."""
-    return (
-        Param("RR_KP", 0.0, 1000.0, lambda k, s: gains_in_force(k, s).kp),
-        Param("RR_KI", 0.0, 1000.0, lambda k, s: gains_in_force(k, s).ki),
-        Param("RR_KD", 0.0, 1000.0, lambda k, s: gains_in_force(k, s).kd),
-        Param("RR_TF", 0.0, 10.0, lambda k, s: gains_in_force(k, s).tf),
-        Param("RR_REF_RAD_S", -50.0, 50.0, lambda k, s: k.reference_rad_s),
-        Param("RR_OUT_LIM_DEG", 0.1, fin_limit_deg,
-              lambda k, s: _deg(k.limits.output_limit * k.output_scale_rad)),
-        Param("RR_SLEW_DEG_S", 1.0, 100_000.0, lambda k, s: _deg(k.output_rate_rad_s),
-              zero_off=True),
-        Param("RR_STALE_PER", 1.0, 1000.0, lambda k, s: float(k.stale_periods), integer=True),
-        Param("RR_MAX_RAD_S", 0.1, 1000.0, lambda k, s: k.max_valid_rate_rad_s),
-    )
+def apply(cfg, state, name: str, value: float):
+    """The configuration and state with parameter ``name`` at ``value`` (already checked)."""
+    return cfg.law.apply_param(cfg, state, name, value)
 
 
-def apply(cfg: LoopConfig, state: LoopState, name: str,
-          value: float) -> tuple[LoopConfig, LoopState]:
-    """The configuration and state with parameter ``name`` at ``value`` (already checked).
-    Gains change bumplessly: the integrator takes up the change (``controller.retune``), from
-    the gains in force. A scheduled preset keeps those in the state, and the loop flies them,
-    so a Kd or Tf set goes there as well as into the configuration."""
-    gain = {"RR_KP": "kp", "RR_KI": "ki", "RR_KD": "kd", "RR_TF": "tf"}.get(name)
-    if gain is not None:
-        old = gains_in_force(cfg, state)
-        new = old._replace(**{gain: value})
-        state = state._replace(pid=retune(old, new, cfg.limits, state.pid),
-                               gains=None if state.gains is None else new)
-        return cfg._replace(gains=cfg.gains._replace(**{gain: value})), state
-    if name == "RR_REF_RAD_S":
-        return cfg._replace(reference_rad_s=value), state
-    if name == "RR_OUT_LIM_DEG":
-        limit = math.radians(value) / cfg.output_scale_rad
-        return cfg._replace(limits=cfg.limits._replace(output_limit=limit)), state
-    if name == "RR_SLEW_DEG_S":
-        return cfg._replace(output_rate_rad_s=math.radians(value)), state
-    if name == "RR_STALE_PER":
-        return cfg._replace(stale_periods=int(value)), state
-    if name == "RR_MAX_RAD_S":
-        return cfg._replace(max_valid_rate_rad_s=value), state
-    raise KeyError(name)
-
-
-def refusal(p: Param, cfg: LoopConfig, value: float) -> tuple[str, str]:
+def refusal(p: Param, cfg, value: float) -> tuple[str, str]:
     """Why ``value`` cannot be set, in full (for ``ParamChange.reason``) and as the STATUSTEXT
     a ground station shows, which must fit its 50 bytes whole: a cut text showed ranges that
     were not the ones checked (``0..100`` for ``0..100000``). ("", "") when it can be set."""
     head = f"PARAM_SET refused {p.name}"
+    if p.read_only:
+        return f"{p.name} is read-only", f"{head}: read-only"
     if not math.isfinite(value):
         return f"{p.name} {value} not finite", _fit(f"{head} {value:g}: not finite",
                                                     f"{head}: not finite")
@@ -130,11 +75,7 @@ def refusal(p: Param, cfg: LoopConfig, value: float) -> tuple[str, str]:
     if p.integer and value != int(value):
         return f"{p.name} {value!r} must be whole", _fit(f"{head} {value:g}: not whole",
                                                          f"{head}: not whole")
-    if p.name in ("RR_KP", "RR_KI") and cfg.schedule is not None:
-        return f"{p.name} follows the gain schedule", f"{head}: set by the schedule"
-    if p.name == "RR_TF" and cfg.gains.form == "thesis" and value <= 0:
-        return "RR_TF must be > 0 for the thesis PID", f"{head}: must be > 0 (thesis)"
-    return "", ""
+    return cfg.law.refuse_param(cfg, p.name, value)
 
 
 def _fit(text: str, shorter: str) -> str:
@@ -154,9 +95,9 @@ class ParamServer:
     ground station that asks again and again costs the loop no more than one that asks once.
     """
 
-    def __init__(self, fin_limit_deg: float, encoder: Encoder, system_id: int = SYSTEM_ID,
+    def __init__(self, cfg, encoder: Encoder, system_id: int = SYSTEM_ID,
                  component_id: int = COMPONENT_ID):
-        self.params = table(fin_limit_deg)
+        self.params = table(cfg)
         self.index = {p.name: i for i, p in enumerate(self.params)}
         self.encoder = encoder
         self.ids = (system_id, component_id)
@@ -166,7 +107,7 @@ class ParamServer:
                          "param_not_for_us": 0, "param_lists_restarted": 0,
                          "param_values_streamed": 0}
 
-    def _value(self, i: int, cfg: LoopConfig, state: LoopState) -> bytes:
+    def _value(self, i: int, cfg, state) -> bytes:
         p = self.params[i]
         return self.encoder.param_value(p.name, p.get(cfg, state), len(self.params), i)
 
@@ -177,7 +118,7 @@ class ParamServer:
             self.counters["param_not_for_us"] += 1
         return ok
 
-    def stream(self, cfg: LoopConfig, state: LoopState,
+    def stream(self, cfg, state,
                n: int = PARAM_VALUES_PER_STEP) -> bytes:
         """The next ``n`` values of a requested list, with the values in force now; b"" when
         no list is being sent. Called once per control step."""
@@ -188,8 +129,8 @@ class ParamServer:
         self.counters["param_values_streamed"] += end - start
         return b"".join(self._value(i, cfg, state) for i in range(start, end))
 
-    def handle(self, msg, cfg: LoopConfig, state: LoopState, t_ns: int,
-               ) -> tuple[LoopConfig, LoopState, bytes, list[c.ParamChange]]:
+    def handle(self, msg, cfg, state, t_ns: int,
+               ) -> tuple[Any, Any, bytes, list[c.ParamChange]]:
         kind = msg.get_type()
         if kind not in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             return cfg, state, b"", []
@@ -246,8 +187,8 @@ def _name(raw) -> str:
     return raw.split("\x00", 1)[0]
 
 
-def replay_changes(cfg: LoopConfig, state: LoopState, changes: list[c.ParamChange],
-                   ) -> tuple[LoopConfig, LoopState]:
+def replay_changes(cfg, state, changes: list[c.ParamChange],
+                   ) -> tuple[Any, Any]:
     """Apply the accepted ones of ``changes`` (recorded at one step), in recorded order."""
     for ch in changes:
         if ch.accepted:
@@ -289,8 +230,8 @@ class CommandQueue:
         k = self.counters
         k["gcs_frames_pending_max"] = max(k["gcs_frames_pending_max"], len(self.frames))
 
-    def step(self, cfg: LoopConfig, state: LoopState, t_ns: int,
-             ) -> tuple[LoopConfig, LoopState, bytes, list[c.ParamChange]]:
+    def step(self, cfg, state, t_ns: int,
+             ) -> tuple[Any, Any, bytes, list[c.ParamChange]]:
         """Between two control steps (the one at ``t_ns`` done): the configuration and state
         with what the next few frames set, the answers to send, the changes to publish."""
         out, changes = b"", []

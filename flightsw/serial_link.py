@@ -1,9 +1,10 @@
 """``flightsw --serial DEVICE[:BAUD]``: the flight software as the flight computer runs it in
 hardware in the loop, with nothing but a serial MAVLink line to the world.
 
-Sensors come in as HIL_SENSOR (body axes, SI units); ``bridge.hil.hil_to_imu`` turns each back
-into the scenario's gyro unit and axes, so the loop is exactly ``flightsw.core.control_step``
-with its one conversion (``roll_rate_of``). The loop runs when a control-period sample arrives,
+Sensors come in as the vehicle carries its samples on a MAVLink line (the rocket's as
+HIL_SENSOR, body axes, SI units; ``VehicleSpec.hil_decode`` turns each back into the
+scenario's sensor units and axes), so the loop is exactly ``flightsw.core.control_step`` with
+the law's one conversion. The loop runs when a control-period sample arrives,
 as a flight computer's rate loop runs on its gyro's data-ready, and answers at once with the
 usual ACTUATOR_OUTPUT_STATUS (``time_usec`` = the sample's time) and SERVO_OUTPUT_RAW, plus
 ATTITUDE at 25 Hz; a timer stands in for a sample that does not come by 1.5 periods after the
@@ -27,10 +28,17 @@ import time
 
 from bridge.wire import contract as c
 from bridge.wire import scenario as scn
-from bridge.wire.hil_protocol import END_TEXT, PEER_DONE, hil_to_imu, open_serial, parse_device
+from bridge.wire.hil_protocol import END_TEXT, PEER_DONE, open_serial, parse_device
 from bridge.wire.ingress import HIL_TO_FLIGHT_COMPUTER, Inbound
 from bridge.wire.mavlink import Encoder, mavlink2
-from flightsw.core import LoopState, control_step, is_control_sample, make_config, sample_order
+from flightsw.core import (
+    control_step,
+    initial_state,
+    is_control_sample,
+    law_options,
+    make_config,
+    sample_order,
+)
 from flightsw.params import ParamServer
 from flightsw.telemetry import Attitude
 
@@ -52,13 +60,14 @@ class SerialFlightComputer:
                  startup_timeout_s: float, signing_key: bytes | None = None):
 
         self.sc = sc
-        self.cfg = make_config(sc, controller, anti_windup, fin_deg)
-        self.state = LoopState()
-        self.n_fins, self.max_rad = sc.fins.count, sc.fins.max_deflection_rad
+        self.cfg = make_config(sc, controller, **law_options(anti_windup, fin_deg))
+        self.state = initial_state(self.cfg)
+        self.spec = sc.vehicle_spec
+        self.limits = [a.limit for a in self.spec.actuators(sc)]
         self.imu_period_ns = sc.timing.imu_period_ns
         self.encoder = Encoder(signing_key=signing_key)
         self.inbound = Inbound(HIL_TO_FLIGHT_COMPUTER, signing_key=signing_key)
-        self.params = ParamServer(sc.fins.max_deflection_deg, self.encoder)
+        self.params = ParamServer(self.cfg, self.encoder)
         self.attitude = Attitude(self.encoder, self.cfg.control_period_ns)
         self.data_timeout_s, self.startup_timeout_s = data_timeout_s, startup_timeout_s
         self.port = open_serial(device, baud, write_timeout_s=0.05)
@@ -82,10 +91,10 @@ class SerialFlightComputer:
 
     # --- one cycle --------------------------------------------------------------------------
 
-    def cycle(self, sample: c.ImuSample | None, t_ns: int) -> None:
-        self.state, fin, info, status = control_step(self.cfg, self.state, sample, t_ns)
-        frames = self.encoder.fin_command(t_ns // 1000, [fin] * self.n_fins, self.max_rad)
-        frames += self.params.stream(self.cfg, self.state) + self.attitude.step(info)
+    def cycle(self, sample, t_ns: int) -> None:
+        self.state, outputs, info, status = control_step(self.cfg, self.state, sample, t_ns)
+        frames = self.encoder.actuator_command(t_ns // 1000, outputs, self.limits)
+        frames += self.params.stream(self.cfg, self.state) + self.attitude.step(self.cfg, info)
         if status:
             severity = (mavlink2.MAV_SEVERITY_CRITICAL if self.state.failsafe
                         else mavlink2.MAV_SEVERITY_INFO)  # entered, or cleared
@@ -110,13 +119,13 @@ class SerialFlightComputer:
             return
         self.counters["lost"] += lost
         self.last_seq = seq
-        sample = hil_to_imu(msg, self.sc.sensors, seq, t_ns)
+        sample = self.spec.hil_decode(msg, self.sc, seq, t_ns)
         if is_control_sample(self.cfg, sample):
             self.cycle(sample, t_ns)
 
     def on_message(self, msg) -> None:
         kind = msg.get_type()
-        if kind == "HIL_SENSOR":
+        if kind in self.spec.hil_types:
             self.on_sample(msg)
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
@@ -142,7 +151,7 @@ class SerialFlightComputer:
         while self.stop_reason is None:
             now = time.monotonic()
             if now >= next_hb:
-                self.write(self.encoder.heartbeat())
+                self.write(self.encoder.heartbeat(mav_type=self.spec.mav_type))
                 self.counters["heartbeats"] += 1
                 next_hb = max(next_hb + 1.0, now)
             waits = [next_hb - now, 0.1]

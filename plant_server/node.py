@@ -1,14 +1,15 @@
-"""The ``plant-server`` process: steps the plant and talks to the flight software over Zenoh.
+"""The ``plant-server`` process: steps the scenario's vehicle and talks to the flight software
+over Zenoh. The same for every vehicle (``VehicleSpec.plant`` builds the simulation).
 
-Lockstep (default): publish the IMU sample of time t; if it falls on a control period, block
+Lockstep (default): publish the sensor sample of time t; if it falls on a control period, block
 until the flight software's ACTUATOR_OUTPUT_STATUS for exactly that sample arrives
 (``time_usec`` == the sample's time); then integrate to the next sample. Answers for older
 samples are counted and dropped; a missing answer ends the run after ``answer_timeout_s``.
 A sample lost to an ``imu:drop`` fault is not waited for; its sequence number is skipped, so
 the flight software sees the gap.
 
-Realtime: the plant integrates one IMU period ahead, sleeps until the wall clock reaches it,
-publishes, and applies the newest fin command that has arrived by then.
+Realtime: the plant integrates one sample period ahead, sleeps until the wall clock reaches it,
+publishes, and applies the newest command that has arrived by then.
 """
 
 from __future__ import annotations
@@ -23,7 +24,6 @@ from bridge.wire import scenario as scn
 from bridge.wire.ingress import Decoder
 from bridge.wire.mavlink import fin_command_of
 from bridge.wire.zenoh_link import LinkError, Node, Signals, Watchdog, add_link_args, pid
-from plant_server.dynamics import Plant
 
 
 class Flight:
@@ -32,16 +32,20 @@ class Flight:
     def __init__(self, node: Node, sc: scn.Scenario, mode: str, peers: list[str]):
         self.node, self.sc, self.mode = node, sc, mode
         self.peers = set(peers)  # the nodes the flight needs; others may come and go
-        self.plant = Plant(sc)
+        self.plant = sc.vehicle_spec.plant(sc)
+        self.until = scn.until(sc)
+        self.n_actuators = len(sc.vehicle_spec.actuators(sc))
         self.answers = node.inbox(c.KEY_FSW_MAVLINK)
-        self.pub_imu = node.publisher(c.KEY_IMU)
+        self.pub_sample = node.publisher(c.topics(sc).sample_key)
+        self.pub_event = node.publisher(c.KEY_PLANT_EVENT)
         self.pub_truth = node.publisher(c.KEY_TRUTH)
         self.pub_report = node.publisher(c.KEY_PLANT_REPORT)
         self.pub_fault = node.publisher(c.KEY_FAULT)
         self.pub_tick = node.publisher(c.KEY_TICK)
         self.decoder = Decoder(track_seq=False)  # the bridge watches the link's sequence
         self.counters = {"answers": 0, "dropped_stale_answers": 0, "dropped_future_answers": 0,
-                         "dropped_missing_answers": 0, "imu_dropped_by_fault": 0}
+                         "dropped_missing_answers": 0, "dropped_bad_commands": 0,
+                         "imu_dropped_by_fault": 0}
         self.stop_reason: str | None = None
         node.on_peer_lost(self._peer_lost)
 
@@ -58,14 +62,17 @@ class Flight:
 
     # ------------------------------------------------------------------------------------------
 
-    def _publish(self) -> c.ImuSample | None:
-        """Publish the sample of now (None if a fault drops it), the truth, fault events."""
+    def _publish(self):
+        """Publish the sample of now (None if a fault drops it), the truth, the fault and
+        vehicle events."""
         plant = self.plant
         for ev in plant.update_faults():
             self.pub_fault.put(ev.encode(), attachment=c.stamp(ev.t_ns, ev.seq))
-        sample = plant.imu_sample()
+        for ev in plant.events():
+            self.pub_event.put(ev.encode(), attachment=c.stamp(ev.t_ns, ev.seq))
+        sample = plant.sample()
         if sample is not None:
-            self.pub_imu.put(sample.encode(), attachment=c.stamp(sample.t_ns, sample.seq))
+            self.pub_sample.put(sample.encode(), attachment=c.stamp(sample.t_ns, sample.seq))
         else:
             self.counters["imu_dropped_by_fault"] += 1
         self._publish_truth()
@@ -75,22 +82,25 @@ class Flight:
         truth = self.plant.truth()
         self.pub_truth.put(truth.encode(), attachment=c.stamp(truth.t_ns, truth.seq))
 
-    def _fins(self, payload: bytes, expected_us: int | None) -> float | None:
-        """Fin command in a MAVLink payload; with expected_us, only the answer to that sample."""
-        fin = None
+    def _commands(self, payload: bytes, expected_us: int | None) -> tuple | None:
+        """The actuator commands in a MAVLink payload; with expected_us, only the answer to
+        that sample. A command for another number of actuators is counted and dropped."""
+        out = None
         for msg in self.decoder.feed_first(payload):
             cmd = fin_command_of(msg)
             if cmd is None:
                 continue
-            t_us, fins = cmd
-            if expected_us is None or t_us == expected_us:
-                fin = sum(fins) / len(fins) if fins else 0.0
+            t_us, values = cmd
+            if len(values) != self.n_actuators:
+                self.counters["dropped_bad_commands"] += 1
+            elif expected_us is None or t_us == expected_us:
+                out = tuple(values)
                 self.counters["answers"] += 1
             elif t_us < expected_us:
                 self.counters["dropped_stale_answers"] += 1
             else:
                 self.counters["dropped_future_answers"] += 1
-        return fin
+        return out
 
     def run_lockstep(self) -> str:
         plant, t = self.plant, self.sc.timing
@@ -98,13 +108,13 @@ class Flight:
         ctl = t.control_period_ns
         watchdog = Watchdog(t.answer_timeout_s, lambda: self.interrupt(
             f"error: no fin command within {t.answer_timeout_s:g} s (answer_timeout_s)"))
-        fin = 0.0
+        cmds = (0.0,) * self.n_actuators
         try:
             while True:
                 sample = self._publish()
                 if plant.t_ns % ctl == 0:
                     if sample is None:  # lost to a fault: the flight software's timer still fires
-                        tick = c.ClockTick(seq=plant.imu_seq - 1, t_ns=plant.t_ns)
+                        tick = c.ClockTick(seq=plant.sample_seq - 1, t_ns=plant.t_ns)
                         self.pub_tick.put(tick.encode(), attachment=c.stamp(tick.t_ns, tick.seq))
                     expected_us = plant.t_ns // 1000
                     got = None
@@ -115,11 +125,11 @@ class Flight:
                                 self.counters["dropped_missing_answers"] += 1
                                 return self.stop_reason
                             continue
-                        got = self._fins(payload, expected_us)
-                    fin = got
+                        got = self._commands(payload, expected_us)
+                    cmds = got
                     watchdog.kick()
-                plant.advance(fin, steps)
-                reason = plant.ended(t.until)
+                plant.advance(cmds, steps)
+                reason = plant.ended(self.until)
                 if reason or self.stop_reason:
                     self._publish_truth()
                     return reason or self.stop_reason
@@ -130,21 +140,21 @@ class Flight:
         plant, t = self.plant, self.sc.timing
         steps = t.imu_period_ns // t.physics_step_ns
         lateness: list[float] = []
-        fin = 0.0
+        cmds = (0.0,) * self.n_actuators
         self._publish()
         t0 = time.perf_counter()
         while True:
             while (msg := self.answers.try_recv()) is not None:
                 payload = msg.payload.to_bytes()
                 if payload:
-                    got = self._fins(payload, None)
+                    got = self._commands(payload, None)
                     if got is not None:
-                        fin = got
+                        cmds = got
             if self.stop_reason:
                 reason = self.stop_reason
                 break
-            plant.advance(fin, steps)
-            reason = plant.ended(t.until)
+            plant.advance(cmds, steps)
+            reason = plant.ended(self.until)
             if reason:
                 break
             deadline = t0 + plant.t_ns * 1e-9
@@ -173,8 +183,8 @@ class Flight:
                         dropped_bad_frames=st.bad_frames)
         report = c.NodeReport(
             node=c.NODE_PLANT, pid=pid(), reason=reason, sim_time_s=self.plant.t_ns * 1e-9,
-            wall_time_s=wall, steps=self.plant.imu_seq, counters=counters,
-            stats=dict(self.pacing, apogee_m=self.plant.apogee_m),
+            wall_time_s=wall, steps=self.plant.sample_seq, counters=counters,
+            stats=dict(self.pacing, **self.plant.stats()),
         )
         self.pub_report.put(report.encode(), attachment=c.stamp(self.plant.t_ns, 0))
         print(f"plant-server: {reason} at {report.sim_time_s:.2f} s simulated, "
@@ -187,8 +197,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="plant-server", description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="vanguard", help="scenario name or TOML file")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
-    p.add_argument("--until", choices=("apogee", "landing"), default=None,
-                   help="end of flight (default: the scenario's)")
+    p.add_argument("--until", default=None, metavar="END",
+                   help="end of flight, one of the vehicle's (default: the scenario's)")
     p.add_argument("--imu-rate", type=int, default=None, metavar="HZ",
                    help="IMU sample rate (default: the scenario's)")
     p.add_argument("--max-time", type=float, default=None, metavar="S",

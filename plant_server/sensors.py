@@ -1,9 +1,11 @@
-"""The vehicle's sensors as the flight computer sees them: gyroscope, accelerometer,
-barometer and pitot probe, each with the mounting, unit, noise, bias, scale error,
-quantisation, range and delay of its scenario section, and the gyro faults of fault injection.
+"""Sensor models any vehicle can mount: a three-axis gyroscope or accelerometer, a barometer,
+a pitot probe and a single-axis ``Channel`` (an encoder, a position fix), each with the
+mounting, unit, noise, bias, scale error, quantisation, range and delay its scenario section
+gives (any object with those fields), and the sensor faults of fault injection.
 
-All randomness comes from generators seeded by ``[sensors] seed``, one stream per sensor, so a
-flight is reproducible sample for sample and one sensor's settings never change another's noise.
+All randomness comes from generators seeded by the scenario's ``[sensors] seed``, one stream per
+sensor (``streams``), so a flight is reproducible sample for sample and one sensor's settings
+never change another's noise.
 The order of operations is that of a real part: true value in body axes -> mounting (axis
 mapping and sign) -> scale error -> bias -> noise -> range limit -> quantisation.
 """
@@ -15,7 +17,6 @@ from collections import deque
 
 import numpy as np
 
-from bridge.wire.scenario import Barometer, InertialSensor, Pitot, Scenario
 from bridge.wire.units import FROM_SI, mounting
 
 
@@ -50,7 +51,7 @@ class Noise:
 class Inertial:
     """A three-axis gyroscope or accelerometer."""
 
-    def __init__(self, m: InertialSensor, rng: np.random.Generator, imu_period_s: float):
+    def __init__(self, m, rng: np.random.Generator, imu_period_s: float):
         self.m = m
         self.map = mounting(m.axes)
         (self.i0, s0), (self.i1, s1), (self.i2, s2) = self.map
@@ -92,7 +93,7 @@ class Inertial:
 
 
 class Baro:
-    def __init__(self, b: Barometer, rng: np.random.Generator, imu_period_s: float):
+    def __init__(self, b, rng: np.random.Generator, imu_period_s: float):
         self.b = b
         self.noise = Noise(rng)
         self.history: deque = deque(maxlen=round(b.delay_s / imu_period_s) + 1)
@@ -118,7 +119,7 @@ def impact_pressure(qbar_pa: float, mach: float) -> float:
 
 
 class PitotProbe:
-    def __init__(self, m: Pitot, rng: np.random.Generator):
+    def __init__(self, m, rng: np.random.Generator):
         self.m = m
         self.noise = Noise(rng)
 
@@ -132,13 +133,7 @@ class PitotProbe:
         return v
 
 
-class Sensors:
-    def __init__(self, sc: Scenario):
-        # one stream per sensor; adding a sensor at the end leaves the others' noise as it was
-        streams = [np.random.default_rng(s)
-                   for s in np.random.SeedSequence(sc.sensors.seed).spawn(4)]
-        period = 1.0 / sc.timing.imu_rate_hz
-        self.gyro = Inertial(sc.sensors.gyro, streams[0], period)
-        self.accel = Inertial(sc.sensors.accel, streams[1], period)
-        self.baro = Baro(sc.sensors.baro, streams[2], period)
-        self.pitot = PitotProbe(sc.sensors.pitot, streams[3])
+def streams(seed: int, n: int) -> list[np.random.Generator]:
+    """``n`` independent generators from one seed; adding a sensor at the end leaves the
+    others' noise as it was."""
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n)]

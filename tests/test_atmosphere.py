@@ -9,7 +9,7 @@ import pytest
 
 from bridge.wire import atmosphere as atm
 from bridge.wire.atmosphere import isa
-from plant_server import kernel
+from plant_server.vehicles import _rocket_kernel as kernel
 
 # U.S. Standard Atmosphere 1976, geometric altitude: T [K], P [Pa], rho [kg/m^3]
 USSA_1976 = [

@@ -13,17 +13,15 @@ import numpy as np
 import pytest
 
 from bridge.wire import contract as c
-from bridge.wire.contract import (
-    JSON_TOPICS,
-    ContractError,
-    ControlInfo,
-    ImuSample,
-    NodeReport,
-    VehicleTruth,
-    float32,
-    stamp,
-    unstamp,
-)
+from bridge.wire.contract import ContractError, NodeReport, float32, stamp, unstamp
+from bridge.wire.scenario import builtin_names, load
+from flightsw.laws.roll import ControlInfo
+from plant_server.vehicles.rocket import ImuSample, VehicleTruth
+
+JSON_TOPICS = c.topics(load("vanguard")).json
+# every message type of every built-in flight, whatever its vehicle and law
+ALL_TYPES = sorted({cls for name in builtin_names() for cls in c.topics(load(name)).json.values()},
+                   key=lambda k: (k.__module__, k.__name__))
 
 
 def bits(x: float) -> bytes:
@@ -387,7 +385,7 @@ def types_of(node: dict[str, Any]) -> list[str]:
     return [t] if isinstance(t, str) else list(t)
 
 
-@pytest.mark.parametrize("cls", sorted(set(JSON_TOPICS.values()), key=lambda k: k.__name__))
+@pytest.mark.parametrize("cls", ALL_TYPES, ids=lambda k: k.__name__)
 def test_schema_properties_are_exactly_the_struct_fields(cls):
     schema = cls.json_schema()
     assert schema["type"] == "object"
@@ -397,7 +395,7 @@ def test_schema_properties_are_exactly_the_struct_fields(cls):
     json.dumps(schema)  # the recorder writes it as JSON
 
 
-@pytest.mark.parametrize("cls", sorted(set(JSON_TOPICS.values()), key=lambda k: k.__name__))
+@pytest.mark.parametrize("cls", ALL_TYPES, ids=lambda k: k.__name__)
 def test_schema_number_types_allow_null(cls):
     schema = cls.json_schema()
     numbers = [n for n in walk(schema) if "number" in types_of(n)]

@@ -11,9 +11,10 @@ import pytest
 from scipy import signal
 
 from bridge.wire import scenario as scn
-from bridge.wire.contract import ControlInfo, ImuSample, float32
-from flightsw import core, presets
-from flightsw.controller import (
+from bridge.wire.contract import float32
+from flightsw import core
+from flightsw.laws import roll as presets
+from flightsw.laws.pid import (
     ANTI_WINDUP_MODES,
     PidGains,
     PidLimits,
@@ -22,6 +23,8 @@ from flightsw.controller import (
     retune,
     saturate,
 )
+from flightsw.laws.roll import ControlInfo
+from plant_server.vehicles.rocket import ImuSample
 
 DT = 0.01
 
@@ -335,8 +338,8 @@ def test_sign_correction_flips_fin_command(vanguard):
     flipped = core.make_config(dataclasses.replace(
         vanguard, controller=dataclasses.replace(vanguard.controller, sign=1)))
     s = sample(0, 0.05)  # rolling at +0.05 rad/s: error -0.05, controller output negative
-    _, fin, info, _ = core.control_step(cfg, core.LoopState(), s)
-    _, fin_flipped, info_flipped, _ = core.control_step(flipped, core.LoopState(), s)
+    _, (fin, *_), info, _ = core.control_step(cfg, core.initial_state(cfg), s)
+    _, (fin_flipped, *_), info_flipped, _ = core.control_step(flipped, core.initial_state(cfg), s)
     assert fin_flipped < 0.0
     assert fin > 0.0  # sign -1 turns it into a positive deflection
     assert fin == -fin_flipped
@@ -348,10 +351,10 @@ def test_sign_correction_flips_fin_command(vanguard):
 
 def test_fin_command_is_limited_to_the_scenario_deflection(vanguard):
     cfg = core.make_config(vanguard)
-    state = core.LoopState()
+    state = core.initial_state(cfg)
     limit = float32(math.radians(10.0))
     for k, p in enumerate([10.0, 10.0, -10.0, -10.0]):
-        state, fin, info, _ = core.control_step(cfg, state, sample(k * 10_000_000, p, seq=k))
+        state, (fin, *_), info, _ = core.control_step(cfg, state, sample(k * 10_000_000, p, seq=k))
         assert abs(fin) == limit
         assert info.saturated
         assert fin == math.copysign(limit, p)  # error = -p, and sign -1 flips the output
@@ -363,7 +366,7 @@ def test_dt_from_timestamps_is_clamped_to_band(vanguard):
     times = [0, 1, 12_000_001, 1_000_000_000, 1_000_000_000 + 3_000_000]
     expected_dt = [nominal, core.DT_BAND[0] * nominal, 0.012, core.DT_BAND[1] * nominal,
                    core.DT_BAND[0] * nominal]
-    state = core.LoopState()
+    state = core.initial_state(cfg)
     prev_i = 0.0
     for k, (t, dt) in enumerate(zip(times, expected_dt, strict=True)):
         state, _, info, _ = core.control_step(cfg, state, sample(t, -e, seq=k))
@@ -375,11 +378,11 @@ def test_dt_from_timestamps_is_clamped_to_band(vanguard):
 
 def test_fin_command_is_float32(vanguard):
     cfg = core.make_config(vanguard)
-    state = core.LoopState()
+    state = core.initial_state(cfg)
     rounded = 0
     for k in range(50):
         p = 0.01 * math.sin(0.3 * k) + 0.0002 * k
-        state, fin, info, _ = core.control_step(cfg, state, sample(k * 10_000_000, p, seq=k))
+        state, (fin, *_), info, _ = core.control_step(cfg, state, sample(k * 10_000_000, p, seq=k))
         assert type(fin) is float
         assert fin == float(np.float32(fin))
         assert info.output_rad == fin
@@ -391,8 +394,8 @@ def test_fin_command_is_float32(vanguard):
 
 def test_control_info_describes_the_step(vanguard):
     cfg = core.make_config(vanguard)
-    state, _, _, _ = core.control_step(cfg, core.LoopState(), sample(0, 0.01, seq=4))
-    state, fin, info, _ = core.control_step(cfg, state, sample(10_000_000, 0.02, seq=5))
+    state, _, _, _ = core.control_step(cfg, core.initial_state(cfg), sample(0, 0.01, seq=4))
+    state, (fin, *_), info, _ = core.control_step(cfg, state, sample(10_000_000, 0.02, seq=5))
     assert isinstance(info, ControlInfo)
     assert info.seq == 1
     assert info.sample_seq == 5
@@ -406,8 +409,9 @@ def test_control_info_describes_the_step(vanguard):
 
 def test_invalid_sample_puts_fins_neutral_then_resumes_without_a_kick(vanguard):
     cfg = core.make_config(vanguard)
-    state, _, _, _ = core.control_step(cfg, core.LoopState(), sample(0, 0.05))
-    bad, fin, info, status = core.control_step(cfg, state, sample(10_000_000, math.nan, seq=1))
+    state, _, _, _ = core.control_step(cfg, core.initial_state(cfg), sample(0, 0.05))
+    bad, (fin, *_), info, status = core.control_step(cfg, state,
+                                                     sample(10_000_000, math.nan, seq=1))
     assert fin == 0.0
     assert info.output_rad == 0.0
     assert not info.saturated
@@ -438,9 +442,9 @@ def test_is_control_sample(vanguard):
 
 def test_open_loop_preset_holds_fins_neutral(vanguard):
     cfg = core.make_config(vanguard, controller="open-loop")
-    state = core.LoopState()
+    state = core.initial_state(cfg)
     for k in range(20):
-        state, fin, _, _ = core.control_step(cfg, state, sample(k * 10_000_000, 1.0, seq=k))
+        state, (fin, *_), _, _ = core.control_step(cfg, state, sample(k * 10_000_000, 1.0, seq=k))
         assert fin == 0.0
 
 

@@ -147,7 +147,7 @@ def test_a_sign_that_makes_positive_feedback_is_refused(tmp_path):
 @pytest.mark.parametrize("name", ["ksp", "vanguard"])
 def test_scenario_files_survive_the_toml_writer(name):
     data = tomllib.loads(scn.load(name).source.read_text())
-    assert tomllib.loads(verify.to_toml(data)) == data
+    assert tomllib.loads(scn.to_toml(data)) == data
 
 
 def test_the_step_copy_takes_out_everything_but_the_step(tmp_path):

@@ -9,7 +9,7 @@ import pytest
 
 from bridge.tools.fixed_runs import TABLE_4_1, TABLE_4_2, average, fixed_scenario, identify_points
 from bridge.wire import scenario as scn
-from plant_server.dynamics import Plant
+from plant_server.vehicles._rocket_plant import RocketPlant as Plant
 
 from sitl_helpers import arc_sitl, scenario_copy
 
@@ -45,7 +45,7 @@ def test_the_average_time_constant_is_the_thesis_s_but_not_its_gain(fixed_points
 def test_a_fixed_condition_holds_speed_height_and_qbar():
     sc = fixed_scenario(scn.load("vanguard"), *TABLE_4_1[1])
     plant = Plant(sc)
-    plant.advance(math.radians(5), 2000)
+    plant.advance((math.radians(5),), 2000)
     truth = plant.truth()
     assert (truth.altitude_m, truth.downrange_m) == (0.0, 0.0)
     assert truth.speed_m_s == 198.4 and truth.qbar_pa == 23372.0 and truth.mass_kg == 5.0

@@ -13,6 +13,7 @@ from mcap.reader import make_reader
 from bridge.wire import contract as c
 from bridge.wire.ingress import Decoder
 from bridge.wire.mavlink import fin_command_of
+from bridge.wire.scenario import load
 
 from sitl_helpers import arc_sitl, fin_commands, free_port_pair, read_messages
 
@@ -58,6 +59,7 @@ def test_three_process_flight_drops_nothing_and_every_process_exits_cleanly(flig
 
 def test_every_channel_has_a_schema_and_every_message_decodes(flights):
     path, _ = flights["a"]
+    json_topics = c.topics(load("vanguard")).json
     with open(path, "rb") as fh:
         reader = make_reader(fh)
         summary = reader.get_summary()
@@ -70,8 +72,8 @@ def test_every_channel_has_a_schema_and_every_message_decodes(flights):
                 assert channel.topic == c.KEY_FSW_MAVLINK
                 assert channel.message_encoding == "mavlink2"
         for _schema, channel, msg in reader.iter_messages():
-            if channel.topic in c.JSON_TOPICS:
-                c.JSON_TOPICS[channel.topic].decode(msg.data)  # raises if it does not fit
+            if channel.topic in json_topics:
+                json_topics[channel.topic].decode(msg.data)  # raises if it does not fit
             elif channel.message_encoding == "json":
                 assert isinstance(json.loads(msg.data), dict)
 
@@ -185,7 +187,7 @@ def test_ksp_open_loop_step_follows_the_identified_transfer_function(tmp_path):
     simulation of -2.4 / ((2.25 s + 1)(0.4 s + 1)) per 10 deg, disturbance included."""
     from scipy import signal
 
-    from bridge.wire.scenario import load
+
 
     s = _fly(tmp_path, "--scenario", "ksp", "--controller", "open-loop", "--fin-deg", "10")
     rows = sorted((json.loads(d) for _, d in read_messages(tmp_path / "flight.mcap")

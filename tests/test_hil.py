@@ -16,6 +16,7 @@ import pytest
 
 from bridge.wire import contract as c
 from bridge.wire.ingress import Decoder
+from plant_server.vehicles.rocket import ImuSample
 
 from sitl_helpers import ROOT, arc_sitl, free_port_pair, read_messages
 
@@ -302,12 +303,11 @@ def test_only_commands_that_answer_a_sample_of_this_flight_reach_the_fins(tmp_pa
     runner.start()
     published: list[int] = []
     sc = scn.load("ksp")
-    hil = HilLink(link.names[0], BAUD, sc.sensors, sc.timing.control_period_ns, 2,
-                  math.radians(10), 3.0, lambda payload, t_ns: published.append(t_ns))
+    hil = HilLink(link.names[0], BAUD, sc, 3.0, lambda payload, t_ns: published.append(t_ns))
     fd = os.open(link.names[1], os.O_RDWR | os.O_NOCTTY)
     try:
-        sample = c.ImuSample(seq=0, t_ns=20_000_000, gyro=(0.1, 0.0, 0.0),
-                             accel=(9.8, 0.0, 0.0), baro_alt_m=0.0, diff_pressure_pa=0.0)
+        sample = ImuSample(seq=0, t_ns=20_000_000, gyro=(0.1, 0.0, 0.0),
+                           accel=(9.8, 0.0, 0.0), baro_alt_m=0.0, diff_pressure_pa=0.0)
         hil.send_sample(sample)
         fc = Encoder()  # the flight computer, system 1 component 1
         os.write(fd, fc.fin_command(999_000, [0.1, 0.1], math.radians(10)))  # never sent

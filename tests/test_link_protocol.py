@@ -15,6 +15,7 @@ from bridge.wire import contract as c
 from bridge.wire.ingress import Decoder
 from bridge.wire.mavlink import Encoder, fin_command_of
 from bridge.wire.zenoh_link import Node, tcp
+from plant_server.vehicles.rocket import ImuSample
 
 from sitl_helpers import ROOT, arc_sitl, fin_commands, scenario_copy
 
@@ -26,8 +27,8 @@ def _start(module: str, *args: str) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def _sample(seq: int) -> c.ImuSample:
-    return c.ImuSample(seq=seq, t_ns=seq * 10_000_000, gyro=(0.1, 0.0, 0.0),
+def _sample(seq: int) -> ImuSample:
+    return ImuSample(seq=seq, t_ns=seq * 10_000_000, gyro=(0.1, 0.0, 0.0),
                        accel=(0.0, 0.0, 0.0), baro_alt_m=0.0)
 
 
@@ -74,7 +75,7 @@ def test_plant_drops_stale_answers_and_waits_for_the_right_one(port):
             node.announce()
             seen = []
             while len(seen) < 5:
-                s = c.ImuSample.decode(samples.recv().payload.to_bytes())
+                s = ImuSample.decode(samples.recv().payload.to_bytes())
                 seen.append(s.seq)
                 t_us = s.t_ns // 1000
                 if s.seq >= 1:  # first an answer to the previous sample: must be ignored

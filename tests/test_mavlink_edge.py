@@ -9,14 +9,15 @@ import math
 import pytest
 
 from bridge.gcs import Decimator, resequence
-from bridge.wire import contract as c
-from bridge.wire.hil_protocol import HilError, hil_to_imu, imu_to_hil, line_load, parse_device
+from bridge.wire.hil_protocol import HilError, line_load, parse_device
 from bridge.wire.ingress import GCS_COMMANDS, Decoder, Inbound
 from bridge.wire.mavlink import Encoder, split_frames
 from bridge.wire.scenario import load
-from flightsw.controller import pid_step
-from flightsw.core import LoopState, control_step, make_config
+from flightsw.core import control_step, make_config
+from flightsw.laws.pid import pid_step
+from flightsw.laws.roll import LoopState
 from flightsw.params import ParamServer, apply, table
+from plant_server.vehicles.rocket import ImuSample, hil_to_imu, imu_to_hil
 
 # --- inbound --------------------------------------------------------------------------------
 
@@ -124,7 +125,7 @@ def ksp():
 
 def test_parameter_names_fit_mavlink_and_read_the_configuration(ksp):
     cfg = make_config(ksp)
-    params = table(ksp.fins.max_deflection_deg)
+    params = table(cfg)
     assert all(len(p.name) <= 16 for p in params)
     values = {p.name: p.get(cfg, LoopState()) for p in params}
     assert values["RR_KP"] == 1.11 and values["RR_KI"] == 0.666
@@ -134,7 +135,7 @@ def test_parameter_names_fit_mavlink_and_read_the_configuration(ksp):
 
 def test_every_writable_parameter_round_trips_through_apply(ksp):
     cfg, state = make_config(ksp), LoopState()
-    for p in table(ksp.fins.max_deflection_deg):
+    for p in table(cfg):
         value = p.lo + (p.hi - p.lo) / 4
         value = float(round(value)) if p.integer else value
         new_cfg, new_state = apply(cfg, state, p.name, value)
@@ -145,9 +146,9 @@ def test_a_gain_change_through_apply_is_bumpless(ksp):
     cfg = make_config(ksp)
     state = LoopState()
     for k in range(50):
-        sample = c.ImuSample(seq=k, t_ns=k * 10_000_000, gyro=(0.05, 0.0, 0.0),
+        sample = ImuSample(seq=k, t_ns=k * 10_000_000, gyro=(0.05, 0.0, 0.0),
                              accel=(0.0, 0.0, 0.0), baro_alt_m=0.0)
-        state, fin, info, _ = control_step(cfg, state, sample)
+        state, (fin, *_), info, _ = control_step(cfg, state, sample)
     new_cfg, new_state = apply(cfg, state, "RR_KP", 3.0)
     # the same error once more: exactly the output the old gains give
     _, kept = pid_step(new_cfg.gains, new_cfg.limits, new_state.pid, 0.0, 0.05, 0.01)
@@ -158,7 +159,7 @@ def test_a_gain_change_through_apply_is_bumpless(ksp):
 
 
 def _server(sc):
-    return ParamServer(sc.fins.max_deflection_deg, Encoder())
+    return ParamServer(make_config(sc), Encoder())
 
 
 def test_param_set_is_applied_answered_and_recorded(ksp):
@@ -211,7 +212,7 @@ def test_requests_for_another_vehicle_are_ignored(ksp):
 
 def test_hil_sensor_is_body_si_and_converts_back_to_the_sensors_own_units():
     sc = load("vanguard")  # gyro in deg/s, accelerometer in g
-    sample = c.ImuSample(seq=7, t_ns=70_000_000, gyro=(57.29577951308232, 0.0, -5.0),
+    sample = ImuSample(seq=7, t_ns=70_000_000, gyro=(57.29577951308232, 0.0, -5.0),
                          accel=(1.0, 0.0, 0.0), baro_alt_m=100.0)
     accel, gyro, p_hpa, alt, temp, dp = imu_to_hil(sample, sc.sensors)
     assert gyro[0] == pytest.approx(1.0) and gyro[2] == pytest.approx(-math.radians(5.0))
@@ -235,7 +236,7 @@ def test_a_remapped_gyro_survives_the_trip():
     sc = load("ksp")
     gyro = replace(sc.sensors.gyro, axes=["-z", "+x", "+y"])
     sensors = replace(sc.sensors, gyro=gyro)
-    sample = c.ImuSample(seq=0, t_ns=0, gyro=(0.1, 0.2, 0.3), accel=(0.0, 0.0, -9.8),
+    sample = ImuSample(seq=0, t_ns=0, gyro=(0.1, 0.2, 0.3), accel=(0.0, 0.0, -9.8),
                          baro_alt_m=0.0)
     _, body, *_ = imu_to_hil(sample, sensors)
     assert body == pytest.approx((0.2, 0.3, -0.1))  # sensor x reads -body z, ...

@@ -18,8 +18,9 @@ from bridge.wire.contract import float32
 from bridge.wire.ingress import GCS_COMMANDS, Decoder, Inbound
 from bridge.wire.mavlink import Encoder
 from bridge.wire.scenario import load
-from flightsw.controller import retune
-from flightsw.core import LoopState, control_step, make_config
+from flightsw.core import control_step, make_config
+from flightsw.laws.pid import retune
+from flightsw.laws.roll import LoopState
 from flightsw.params import (
     GCS_FRAMES_PER_STEP,
     PARAM_VALUES_PER_STEP,
@@ -28,6 +29,7 @@ from flightsw.params import (
     apply,
     table,
 )
+from plant_server.vehicles.rocket import ImuSample
 
 from sitl_helpers import ROOT
 
@@ -40,7 +42,7 @@ def _one(frame: bytes):
 
 
 def _server(sc) -> ParamServer:
-    return ParamServer(sc.fins.max_deflection_deg, Encoder())
+    return ParamServer(make_config(sc), Encoder())
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +60,7 @@ def _fly(cfg, state, steps: int, qbar_pa: float = 5000.0, start: int = 0):
     roll rate that changes (so a derivative term has something to act on)."""
     infos = []
     for k in range(start, start + steps):
-        sample = c.ImuSample(seq=k, t_ns=k * cfg.control_period_ns,
+        sample = ImuSample(seq=k, t_ns=k * cfg.control_period_ns,
                              gyro=(20.0 + 5.0 * math.sin(0.3 * k), 0.0, 0.0),
                              accel=(0.0, 0.0, 0.0), baro_alt_m=0.0, diff_pressure_pa=qbar_pa)
         state, _fin, info, _ = control_step(cfg, state, sample)
@@ -116,7 +118,7 @@ def test_param_value_of_a_scheduled_gain_is_the_gain_in_force(vanguard):
 
 def test_before_the_first_step_a_scheduled_preset_reads_its_configured_gains(vanguard):
     cfg = make_config(vanguard, SCHEDULED)
-    values = {p.name: p.get(cfg, LoopState()) for p in table(10.0)}
+    values = {p.name: p.get(cfg, LoopState()) for p in table(cfg)}
     assert values["RR_KP"] == cfg.gains.kp and values["RR_KI"] == cfg.gains.ki
 
 
@@ -124,7 +126,7 @@ def test_before_the_first_step_a_scheduled_preset_reads_its_configured_gains(van
 
 def _refusals(sc, cfg):
     """A refused set of every parameter, each way it can be refused."""
-    for p in table(sc.fins.max_deflection_deg):
+    for p in table(cfg):
         for value in (p.lo - 1.5, p.hi + 1.0, -123456789.0, 1e30, math.nan, math.inf):
             yield p, value
         if p.integer:
@@ -382,7 +384,7 @@ def test_at_640_hz_every_control_sample_runs_the_loop(tmp_path):
     control_ns = 1_000_000_000 // 160
     cfg = make_config(load("vanguard"))._replace(control_period_ns=control_ns)
     control = [s for s in range(640)
-               if is_control_sample(cfg, c.ImuSample(
+               if is_control_sample(cfg, ImuSample(
                    seq=s, t_ns=sample_time(s * period_ns // 1000, period_ns)[1],
                    gyro=(0.0, 0.0, 0.0), accel=(0.0, 0.0, 0.0), baro_alt_m=0.0))]
     assert control == list(range(0, 640, 4))

@@ -8,8 +8,9 @@ import math
 import pytest
 
 from bridge.wire import scenario
-from plant_server import kernel as kn
-from plant_server.dynamics import Plant, roll_first_order
+from plant_server.vehicles import _rocket_kernel as kn
+from plant_server.vehicles._rocket_plant import RocketPlant as Plant
+from plant_server.vehicles._rocket_plant import roll_first_order
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +21,7 @@ def vanguard():
 @pytest.fixture(scope="module")
 def ideal(vanguard):
     """The Vanguard with perfect sensors and fins that are where they are told."""
-    from bridge.wire.scenario import Sensors, Servo
+    from plant_server.vehicles.rocket import Sensors, Servo
 
     return dataclasses.replace(vanguard, sensors=Sensors(), servo=Servo())
 
@@ -33,7 +34,7 @@ def _fly_open_loop(sc, fin=0.0):
     pl = Plant(sc)
     rows = []
     while not pl.ended("apogee"):
-        pl.advance(fin, 10)
+        pl.advance((fin,), 10)
         rows.append(pl.truth())
     return pl, rows
 
@@ -82,8 +83,8 @@ def test_misalignment_spins_the_uncontrolled_rocket_up(flight):
 
 def test_positive_fin_deflection_reads_as_negative_roll_rate(vanguard):
     pl = Plant(_without_misalignment(vanguard))
-    pl.advance(0.0, 1000)
-    pl.advance(math.radians(5), 200)
+    pl.advance((0.0,), 1000)
+    pl.advance((math.radians(5),), 200)
     assert pl.imu_sample().gyro[0] < -0.1
 
 
@@ -92,14 +93,14 @@ def test_roll_damping_opposes_the_roll_rate(vanguard):
         sc = _without_misalignment(vanguard)
         sc = dataclasses.replace(sc, roll=dataclasses.replace(sc.roll, initial_roll_rate_rad_s=p0))
         pl = Plant(sc)
-        pl.advance(0.0, 3000)  # fast, dense air: the damping has something to work with
+        pl.advance((0.0,), 3000)  # fast, dense air: the damping has something to work with
         p = pl.y[kn.Y_P]
         assert 0 < abs(p) < abs(p0) and math.copysign(1, p) == math.copysign(1, p0)
 
 
 def test_fin_command_is_limited_to_the_fins_travel(ideal, vanguard):
     pl = Plant(ideal)
-    pl.advance(1.0, 1)
+    pl.advance((1.0,), 1)
     assert pl.fin_cmd_rad == 1.0
     assert pl.fin_pos_rad == pytest.approx(vanguard.fins.max_deflection_rad)
 
@@ -108,14 +109,14 @@ def test_same_inputs_give_the_same_trajectory_bit_for_bit(vanguard):
     a, b = Plant(vanguard), Plant(vanguard)
     for k in range(300):
         fin = 0.1 * math.sin(k / 7)
-        a.advance(fin, 10)
-        b.advance(fin, 10)
+        a.advance((fin,), 10)
+        b.advance((fin,), 10)
     assert a.truth() == b.truth()
 
 
 def test_imu_gyro_is_the_true_roll_rate_and_time_is_exact(ideal):
     pl = Plant(ideal)
-    pl.advance(0.0, 2500)
+    pl.advance((0.0,), 2500)
     s, t = pl.imu_sample(), pl.truth()
     assert s.gyro[0] == t.roll_rate_rad_s
     assert s.t_ns == t.t_ns == 2_500_000_000
@@ -169,7 +170,7 @@ def test_kernel_integrates_the_same_roll_equation_as_the_first_order_model(vangu
 def test_trajectory_does_not_depend_on_how_the_flight_is_cut_into_steps(vanguard):
     whole, pieces = Plant(vanguard), Plant(vanguard)
     for _ in range(200):
-        whole.advance(0.05, 10)
+        whole.advance((0.05,), 10)
         for _ in range(10):
-            pieces.advance(0.05, 1)
+            pieces.advance((0.05,), 1)
     assert whole.truth() == pieces.truth()

@@ -19,6 +19,7 @@ from bridge.recorder import Recorder
 from bridge.tools.bench import pids_with, wait_for_flight_time
 from bridge.wire import contract as c
 from bridge.wire.zenoh_link import Node, tcp
+from plant_server.vehicles.rocket import ImuSample
 
 from sitl_helpers import ROOT, arc_sitl, fin_commands, free_port_pair, start_flight
 
@@ -109,7 +110,7 @@ def test_publish_keeps_the_recorded_pace(flight, tmp_path):
     short = tmp_path / "short.mcap"
     rec = Recorder(short)
     for k in range(50):  # half a second of IMU samples
-        s = c.ImuSample(seq=k, t_ns=k * 10_000_000, gyro=(0.0, 0.0, 0.0),
+        s = ImuSample(seq=k, t_ns=k * 10_000_000, gyro=(0.0, 0.0, 0.0),
                         accel=(0.0, 0.0, 0.0), baro_alt_m=0.0)
         rec.write_contract(c.KEY_IMU, s.t_ns, s.encode())
     rec.close()

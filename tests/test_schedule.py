@@ -10,9 +10,10 @@ import pytest
 
 from bridge.tools.schedule import design_schedule, points_from_identification
 from bridge.wire import scenario as scn
-from bridge.wire.contract import ImuSample
-from flightsw import core, presets
-from flightsw.controller import GainSchedule, scheduled_gains
+from flightsw import core
+from flightsw.laws import roll as presets
+from flightsw.laws.pid import GainSchedule, scheduled_gains
+from plant_server.vehicles.rocket import ImuSample
 
 from sitl_helpers import arc_sitl, read_messages, scenario_copy
 
@@ -44,18 +45,18 @@ def test_the_loop_follows_qbar_without_a_kick():
     sc = scn.load("vanguard")
     cfg = core.make_config(sc, "pi-vanguard-scheduled")
     assert cfg.schedule == presets.get("pi-vanguard-scheduled").schedule
-    state = core.LoopState()
+    state = core.initial_state(cfg)
     fins = []
     for k in range(50):
         qbar = 2561.0 if k < 25 else 23372.0  # a step in qbar: Kp falls by 9x at once
-        state, fin, info, _ = core.control_step(cfg, state, sample(k, 5.0, qbar))
+        state, (fin, *_), info, _ = core.control_step(cfg, state, sample(k, 5.0, qbar))
         fins.append(fin)
     assert state.gains.kp == pytest.approx(cfg.schedule.kp[-1])
     # the same error before and after: the command moves by the integral only, no jump
     steps = [abs(b - a) for a, b in zip(fins, fins[1:], strict=False)]
     assert max(steps[20:30]) < 2 * max(steps[10:20])
     # and with a fixed-gain preset the state carries no gains
-    state, *_ = core.control_step(core.make_config(sc, "pi-vanguard"), core.LoopState(),
+    state, *_ = core.control_step(core.make_config(sc, "pi-vanguard"), core.initial_state(cfg),
                                   sample(0, 5.0, 2561.0))
     assert state.gains is None
 

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 from bridge.wire import scenario
-from bridge.wire.contract import ImuSample
-from bridge.wire.scenario import InertialSensor, Sensors
 from bridge.wire.units import mounting
-from flightsw.core import make_config, roll_rate_of
-from plant_server import kernel as kn
-from plant_server.dynamics import Plant
+from flightsw.core import make_config
+from flightsw.laws.roll import roll_rate_of
 from plant_server.sensors import Inertial
+from plant_server.vehicles import _rocket_kernel as kn
+from plant_server.vehicles._rocket_plant import RocketPlant as Plant
+from plant_server.vehicles.rocket import ImuSample, InertialSensor, Sensors
 
 
 @pytest.fixture(scope="module")
@@ -65,8 +65,8 @@ def test_sensor_seed_changes_the_noise_but_not_the_flight(vanguard):
     other = dataclasses.replace(vanguard,
                                 sensors=dataclasses.replace(vanguard.sensors, seed=2))
     a, b = Plant(vanguard), Plant(other)
-    a.advance(0.0, 2000)
-    b.advance(0.0, 2000)
+    a.advance((0.0,), 2000)
+    b.advance((0.0,), 2000)
     assert a.truth() == b.truth()
     assert a.imu_sample().gyro != b.imu_sample().gyro
 
@@ -91,10 +91,10 @@ def test_flight_software_converts_the_gyro_in_one_place(vanguard):
 def test_default_vanguard_gyro_is_noisy_and_in_degrees(vanguard):
     assert isinstance(vanguard.sensors, Sensors)
     pl = Plant(vanguard)
-    pl.advance(0.0, 500)
+    pl.advance((0.0,), 500)
     reads = []
     for _ in range(200):
-        pl.advance(0.0, 10)
+        pl.advance((0.0,), 10)
         s, t = pl.imu_sample(), pl.truth()
         reads.append(s.gyro[0] - math.degrees(t.roll_rate_rad_s) * 1.005)
     err = np.array(reads)
@@ -113,37 +113,37 @@ def _servo_plant(vanguard, **servo):
 def test_servo_target_is_quantised_to_its_position_steps(vanguard):
     pl = _servo_plant(vanguard, time_constant_s=0.0, max_rate_deg_s=0.0, deadband_steps=0)
     step = 2 * math.pi / 4096
-    pl.advance(0.0123, 1)
+    pl.advance((0.0123,), 1)
     assert pl.fin_pos_rad == pytest.approx(round(0.0123 / step) * step, abs=1e-15)
     assert pl.truth().fin_cmd_rad == 0.0123
 
 
 def test_servo_speed_is_limited(vanguard):
     pl = _servo_plant(vanguard, time_constant_s=0.0)
-    pl.advance(math.radians(10), 10)  # 10 ms at 270 deg/s: 2.7 deg
+    pl.advance((math.radians(10),), 10)  # 10 ms at 270 deg/s: 2.7 deg
     assert math.degrees(pl.fin_pos_rad) == pytest.approx(2.7, abs=0.01)
 
 
 def test_servo_lags_like_a_first_order_system(vanguard):
     pl = _servo_plant(vanguard, max_rate_deg_s=0.0, deadband_steps=0, time_constant_s=0.02)
     target = 2 * math.pi / 4096 * 100
-    pl.advance(target, 20)  # one time constant
+    pl.advance((target,), 20)  # one time constant
     assert pl.fin_pos_rad / target == pytest.approx(1 - math.exp(-1), abs=0.01)
 
 
 def test_servo_does_not_move_inside_its_dead_band(vanguard):
     pl = _servo_plant(vanguard, deadband_steps=3, time_constant_s=0.0, max_rate_deg_s=0.0)
     step = 2 * math.pi / 4096
-    pl.advance(2 * step, 50)
+    pl.advance((2 * step,), 50)
     assert pl.fin_pos_rad == 0.0
-    pl.advance(5 * step, 1)
+    pl.advance((5 * step,), 1)
     assert pl.fin_pos_rad == pytest.approx(5 * step)
 
 
 def test_plant_applies_the_servo_position_not_the_command(vanguard):
     pl = Plant(vanguard)
-    pl.advance(0.0, 3000)
-    pl.advance(math.radians(10), 3)
+    pl.advance((0.0,), 3000)
+    pl.advance((math.radians(10),), 3)
     assert pl.truth().fin_pos_rad < math.radians(2)
     assert pl.y[kn.Y_FIN] == pl.truth().fin_pos_rad
 
@@ -159,9 +159,9 @@ def test_the_pitot_probe_reads_impact_pressure():
 
 def test_a_flight_s_samples_carry_the_pitot_reading():
     from bridge.wire import scenario as scn
-    from plant_server.dynamics import Plant
+    from plant_server.vehicles._rocket_plant import RocketPlant as Plant
 
     plant = Plant(scn.load("vanguard"))
-    plant.advance(0.0, 3000)  # 3 s: near burnout, Mach about 0.55
+    plant.advance((0.0,), 3000)  # 3 s: near burnout, Mach about 0.55
     truth, sample = plant.truth(), plant.imu_sample()
     assert 1.05 < sample.diff_pressure_pa / truth.qbar_pa < 1.10

@@ -101,13 +101,13 @@ def wait_for_flight_time(port: int, seconds: float, timeout_s: float = 60.0) -> 
     from bridge.wire.zenoh_link import Node, tcp
 
     with Node("observer", connect=[tcp(port)]) as node:
-        imu = node.inbox(c.KEY_IMU)
+        samples = node.inbox(c.KEY_SENSORS)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            msg = imu.try_recv()
+            msg = samples.try_recv()
             if msg is None:
                 time.sleep(0.001)
-            elif c.ImuSample.decode(msg.payload.to_bytes()).t_ns >= seconds * 1e9:
+            elif c.unstamp(msg.attachment.to_bytes())[0] >= seconds * 1e9:
                 return
     raise TimeoutError("the flight never got going")
 

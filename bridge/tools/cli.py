@@ -18,8 +18,8 @@ from bridge.wire import scenario as scn
 
 
 def _run_parser(sub) -> None:
-    from flightsw.controller import ANTI_WINDUP_MODES
-    from flightsw.presets import PRESETS
+    from flightsw.laws.pid import ANTI_WINDUP_MODES
+    from flightsw.laws.roll import PRESETS
 
     p = sub.add_parser("run", help="fly one SITL flight and summarise it",
                        description="Fly one SITL flight: plant-server, flightsw and arc-bridge "
@@ -27,7 +27,12 @@ def _run_parser(sub) -> None:
     p.add_argument("--scenario", default="vanguard",
                    help=f"built-in scenario ({', '.join(scn.builtin_names())}) or a TOML file")
     p.add_argument("--controller", default=None,
-                   help=f"controller preset, default the scenario's ({', '.join(PRESETS)})")
+                   help="a controller of the scenario ([controllers.NAME]) or a preset of its "
+                        f"law (the rocket's roll law: {', '.join(PRESETS)}); default the "
+                        "scenario's [controller]")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="PATH=VALUE",
+                   help="override a scenario value by its TOML path, the value parsed as TOML, "
+                        "e.g. --set initial.theta_rad=-0.1 (repeatable)")
     p.add_argument("--anti-windup", choices=ANTI_WINDUP_MODES, default="conditional",
                    help="integrator protection of the controller (none shows the windup)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default=None,
@@ -35,8 +40,9 @@ def _run_parser(sub) -> None:
                         "answered; realtime (default with --hil): paced by the wall clock")
     p.add_argument("--in-process", action="store_true",
                    help="step plant and flight software in this process, without Zenoh")
-    p.add_argument("--until", choices=("apogee", "landing"), default=None,
-                   help="end of the flight (default: the scenario's, apogee)")
+    p.add_argument("--until", default=None, metavar="END",
+                   help="end of the flight, one the vehicle has (the rocket: apogee or "
+                        "landing; default: the scenario's)")
     p.add_argument("--imu-rate", type=int, default=None, metavar="HZ",
                    help="IMU sample rate, up to 1000 (default: the scenario's)")
     p.add_argument("--fin-deg", type=float, default=None, metavar="DEG",
@@ -431,7 +437,7 @@ def _main(argv: list[str] | None = None) -> int:
                           in_process=args.in_process, until=args.until, imu_rate=args.imu_rate,
                           max_time=args.max_time, fin_deg=args.fin_deg, faults=args.fault,
                           out=args.out, port=args.port, mavlink_out=args.mavlink_out,
-                          plot=args.plot)
+                          plot=args.plot, sets=args.sets)
         from bridge.wire.signing import SigningKeyError
 
         try:

@@ -28,8 +28,7 @@ import tempfile
 from pathlib import Path
 
 from bridge.tools.launcher import RunOptions, run
-from bridge.tools.summary import read_log
-from bridge.wire import contract as c
+from bridge.tools.summary import FlightLog
 
 STUDIES: dict[str, tuple[str, ...]] = {
     "ksp": ("p-ksp", "pd-ksp", "pi-ksp", "pid-ksp", "pid-ksp-thesis"),
@@ -45,36 +44,35 @@ SETTLE_BAND_RAD_S = 0.05
 
 def metrics(mcap: Path) -> tuple[dict[str, float], dict[str, list[float]]]:
     """The study's figures of one flight, and the series behind them for the plot."""
-    topics = read_log(mcap)["topics"]
-    truth = sorted(topics[c.KEY_TRUTH], key=lambda r: r["seq"])
-    control = sorted(topics[c.KEY_FSW_CONTROL], key=lambda r: r["seq"])
-    t_end = truth[-1]["t_ns"]
-    tail = [r for r in truth if r["t_ns"] >= 0.75 * t_end]
-    ref = control[-1]["reference_rad_s"]
-    fins = [math.degrees(r["output_rad"]) for r in control]
-    duration = (control[-1]["t_ns"] - control[0]["t_ns"]) * 1e-9 or 1.0
-    err = [r["roll_rate_rad_s"] - ref for r in truth]
-    times = [r["t_ns"] * 1e-9 for r in truth]
+    flight = FlightLog(mcap)
+    truth, control = flight.truth, flight.control
+    t_end = truth[-1].t_ns
+    tail = [r for r in truth if r.t_ns >= 0.75 * t_end]
+    ref = control[-1].reference_rad_s
+    fins = [math.degrees(r.output_rad) for r in control]
+    duration = (control[-1].t_ns - control[0].t_ns) * 1e-9 or 1.0
+    err = [r.roll_rate_rad_s - ref for r in truth]
+    times = [r.t_ns * 1e-9 for r in truth]
     outside = [t for t, e in zip(times, err, strict=True) if abs(e) > SETTLE_BAND_RAD_S]
     first = next((e for e in err if abs(e) > SETTLE_BAND_RAD_S), 0.0)
     same = max((e * math.copysign(1.0, first) for e in err), default=0.0)
     other = max((-e * math.copysign(1.0, first) for e in err), default=0.0)
     figures = {
-        "final_abs_roll_rate_rad_s": abs(truth[-1]["roll_rate_rad_s"]),
-        "steady_state_error_rad_s": abs(sum(ref - r["roll_rate_rad_s"] for r in tail)
+        "final_abs_roll_rate_rad_s": abs(truth[-1].roll_rate_rad_s),
+        "steady_state_error_rad_s": abs(sum(ref - r.roll_rate_rad_s for r in tail)
                                         / len(tail)),
         "peak_abs_fin_deg": max(abs(f) for f in fins),
         "rms_fin_deg": math.sqrt(sum(f * f for f in fins) / len(fins)),
-        "saturated_fraction": sum(r["saturated"] for r in control) / len(control),
+        "saturated_fraction": sum(r.saturated for r in control) / len(control),
         "chatter": sum(abs(b - a) for a, b in zip(fins, fins[1:], strict=False)) / duration,
         "peak_abs_roll_rate_rad_s": max(abs(e) for e in err),
         "rms_roll_rate_rad_s": math.sqrt(sum(e * e for e in err) / len(err)),
         "settling_time_s": outside[-1] if outside else 0.0,
         "reverse_overshoot_pct": 100.0 * other / same if first and same > 0 else 0.0,
     }
-    series = {"t_s": [r["t_ns"] * 1e-9 for r in truth],
-              "roll_rate_rad_s": [r["roll_rate_rad_s"] for r in truth],
-              "tc_s": [r["t_ns"] * 1e-9 for r in control], "fin_deg": fins}
+    series = {"t_s": [r.t_ns * 1e-9 for r in truth],
+              "roll_rate_rad_s": [r.roll_rate_rad_s for r in truth],
+              "tc_s": [r.t_ns * 1e-9 for r in control], "fin_deg": fins}
     return figures, series
 
 

@@ -24,9 +24,7 @@ roll channel carries a 0.4 s lag the first-order design leaves out), and the fli
 
 from __future__ import annotations
 
-import json
 import math
-import shutil
 import tomllib
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -131,7 +129,7 @@ def first_order_part(model) -> tuple[float, float]:
 
 def output_unit_deg(sc: scn.Scenario) -> float:
     """What one controller output unit is at the fin for the scenario's preset [deg]."""
-    from flightsw.presets import get
+    from flightsw.laws.roll import get
 
     return math.degrees(get(sc.controller.preset).output_scale_rad)
 
@@ -162,7 +160,7 @@ def loop_plant(sc: scn.Scenario) -> control.TransferFunction | None:
     whose gain changes over the flight."""
     if sc.roll_tf is None:
         return None
-    from flightsw.presets import get
+    from flightsw.laws.roll import get
 
     tf = sc.roll_tf
     k = sc.controller.sign * get(sc.controller.preset).output_scale_rad \
@@ -192,13 +190,6 @@ def write_step_scenario(sc: scn.Scenario, dest_dir: Path, kp: float, ki: float,
     """A copy of the scenario that flies a reference step with these gains (preset units),
     its data files beside it; returns its path."""
     data = tomllib.loads(sc.source.read_text())
-    dest_dir.mkdir(parents=True, exist_ok=True)
-    for section, key in scn.DATA_FILES:
-        src = getattr(getattr(sc, section), key)
-        target = dest_dir / src.name
-        if src.resolve() != target.resolve():
-            shutil.copyfile(src, target)
-        data[section][key] = src.name
     data["description"] = (f"{sc.name}: roll-rate reference step of {reference_rad_s:.6g} rad/s "
                            f"from rest, PI Kp = {kp:.6g}, Ki = {ki:.6g}; no disturbance, "
                            "noise or faults")
@@ -216,44 +207,7 @@ def write_step_scenario(sc: scn.Scenario, dest_dir: Path, kp: float, ki: float,
         if name in sensors:
             sensors[name].update({k: 0.0 for k in keys})
     data.pop("faults", None)
-    path = dest_dir / f"{sc.source.stem}-step.toml"
-    path.write_text(to_toml(data))
-    scn.load(str(path))  # the copy must be a valid scenario
-    return path
-
-
-def _value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
-def to_toml(data: dict) -> str:
-    """TOML text of nested tables of scalars and lists (what scenario files hold)."""
-    return _toml_body(data, "").lstrip("\n") + "\n"
-
-
-def _toml_body(data: dict, prefix: str) -> str:
-    lines = [f"{k} = {_value(v)}" for k, v in data.items()
-             if not isinstance(v, dict) and not _is_table_array(v)]
-    for k, v in data.items():
-        name = f"{prefix}{k}"
-        if isinstance(v, dict):
-            lines += [f"\n[{name}]", _toml_body(v, f"{name}.")]
-        elif _is_table_array(v):
-            for item in v:
-                lines += [f"\n[[{name}]]", _toml_body(item, f"{name}.")]
-    return "\n".join(ln for ln in lines if ln)
-
-
-def _is_table_array(v) -> bool:
-    return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+    return scn.write(data, sc.source, dest_dir / f"{sc.source.stem}-step.toml")
 
 
 # --- measuring the flight ------------------------------------------------------------------
@@ -261,15 +215,16 @@ def _is_table_array(v) -> bool:
 def measure(mcap: Path, reference_rad_s: float) -> dict:
     """Overshoot, settling, saturation of a flown reference step, from its log."""
     log = logs.read(mcap)
-    control_rows = [json.loads(d) for _, _, d in log.by_topic(c.KEY_FSW_CONTROL)]
+    topics = c.topics(logs.flight_scenario(log))
+    control_rows = logs.decoded(log, c.KEY_FSW_CONTROL, topics.info)
     try:
-        truth = logs.truth_rows(log)
+        truth = logs.truth_rows(log, topics)
     except logs.LogError:
         truth = []
     if not truth or not control_rows:
         raise logs.LogError(f"{mcap}: too short a flight to measure a step response")
-    t = np.array([r["t_ns"] * 1e-9 for r in truth])
-    y = np.array([r["roll_rate_rad_s"] for r in truth]) * math.copysign(1.0, reference_rad_s)
+    t = np.array([r.t_ns * 1e-9 for r in truth])
+    y = np.array([r.roll_rate_rad_s for r in truth]) * math.copysign(1.0, reference_rad_s)
     r = abs(reference_rad_s)
     tail = y[-max(1, len(y) // 10):]
     return {
@@ -278,9 +233,9 @@ def measure(mcap: Path, reference_rad_s: float) -> dict:
         "peak_rad_s": float(np.max(y)) * math.copysign(1.0, reference_rad_s),
         "final_rad_s": float(np.mean(tail)) * math.copysign(1.0, reference_rad_s),
         "duration_s": float(t[-1]),
-        "saturated_steps": sum(1 for row in control_rows if row["saturated"]),
+        "saturated_steps": sum(1 for row in control_rows if row.saturated),
         "control_steps": len(control_rows),
-        "peak_fin_deg": max(math.degrees(abs(row["output_rad"])) for row in control_rows),
+        "peak_fin_deg": max(math.degrees(abs(row.output_rad)) for row in control_rows),
     }
 
 

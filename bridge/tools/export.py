@@ -10,8 +10,6 @@ NaN; text fields are left out. ``--csv`` writes the same columns, one file per c
 from __future__ import annotations
 
 import csv
-import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -19,8 +17,7 @@ import numpy as np
 from bridge import logs
 from bridge.wire import contract as c
 
-CHANNEL_NAMES = {
-    c.KEY_IMU: "imu",
+COMMON_CHANNELS = {
     c.KEY_TRUTH: "truth",
     c.KEY_FSW_CONTROL: "control",
     c.KEY_FAULT: "fault",
@@ -28,39 +25,45 @@ CHANNEL_NAMES = {
 }
 
 
-def _columns(rows: list[dict]) -> list[str]:
+def _columns(msg) -> list[str]:
     cols = []
-    for k, v in rows[0].items():
-        if isinstance(v, list):
-            cols += [f"{k}_{axis}" for axis in "xyz"[:len(v)]]
-        elif isinstance(v, bool | int | float) or v is None:
+    for k, v in msg.to_dict().items():
+        if isinstance(v, list | tuple):
+            cols += [f"{k}_{axis}" for axis in ("xyz" if len(v) <= 3 else range(len(v)))][
+                :len(v)]
+        elif isinstance(v, bool | int | float):
             cols.append(k)
-    return cols
+    return [str(x) for x in cols]
 
 
-def _row(d: dict) -> list[float]:
+def _row(msg) -> list[float]:
     out = []
-    for v in d.values():
-        if isinstance(v, list):
-            out += [math.nan if x is None else float(x) for x in v]
-        elif isinstance(v, bool | int | float) or v is None:
-            out.append(math.nan if v is None else float(v))
+    for v in msg.to_dict().values():
+        if isinstance(v, list | tuple):
+            out += [float(x) for x in v]
+        elif isinstance(v, bool | int | float):
+            out.append(float(v))
     return out
 
 
 def tables(path: Path) -> dict[str, tuple[list[str], np.ndarray, np.ndarray]]:
-    """name -> (column names, time vector [s], data matrix), for each contract channel."""
+    """name -> (column names, time vector [s], data matrix), for each contract channel: the
+    vehicle's samples (named as its sample key, ``imu`` for the rocket), ``truth``,
+    ``control``, ``fault``, ``tick``. Messages are decoded with the flight's own types."""
     log = logs.read(path)
+    topics = c.topics(logs.flight_scenario(log))
+    names = {topics.sample_key: topics.vehicle.sample_name, **COMMON_CHANNELS}
     out = {}
-    for topic, name in CHANNEL_NAMES.items():
+    for topic, name in names.items():
         msgs = log.by_topic(topic)
         if not msgs:
             continue
-        rows = [json.loads(d) for _, _, d in msgs]
+        cls = topics.json[topic]
+        rows = [logs.decoded_one(log, topic, cls, d) for _, _, d in msgs]
         t = np.array([ti * 1e-9 for _, ti, _ in msgs])
         order = np.argsort(t, kind="stable")
         data = np.array([_row(r) for r in rows], dtype=float)[order]
-        out[name] = (_columns(rows), t[order], data)
+        out[name] = (_columns(rows[0]), t[order], data)
     return out
 
 

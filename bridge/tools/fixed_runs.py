@@ -3,10 +3,11 @@
 The thesis froze its simulation at six points of the Vanguard's flight (table 4.1: mass,
 speed, dynamic pressure), stepped the fins by 5 deg and fitted ``A / (tau s + 1)`` to each roll
 response (table 4.2). ``arc-sitl identify --fixed-points`` does the same: for each point it
-flies the plant (``plant_server.dynamics.Plant``, the same physics, servo and kernel as every
-flight) with the scenario's ``[fixed_condition]`` set to the point, the misalignment moment
-off and the fins stepped at ``STEP_AT_S``; it records the plant's truth to an MCAP log, which
-``arc-sitl identify`` can read like any other, and fits it with ``bridge.tools.identify.fit``.
+flies the plant (``plant_server.vehicles._rocket_plant.RocketPlant``, the same physics, servo
+and kernel as every flight) with the scenario's ``[fixed_condition]`` set to the point, the
+misalignment moment off and the fins stepped at ``STEP_AT_S``; it records the plant's truth to
+an MCAP log, which ``arc-sitl identify`` can read like any other, and fits it with
+``bridge.tools.identify.fit``.
 
 Each run lasts ``DURATION_TAUS`` time constants of the point, as the roll model of the
 scenario predicts them (``roll_first_order``); that only sets how long to record, the fit
@@ -26,6 +27,7 @@ from bridge.recorder import Recorder
 from bridge.tools.identify import RollModel, fit, series
 from bridge.wire import contract as c
 from bridge.wire import scenario as scn
+from plant_server.vehicles.rocket import FixedCondition
 
 # thesis table 4.1: (mass kg, speed m/s, qbar Pa)
 TABLE_4_1 = (
@@ -78,17 +80,17 @@ def fixed_scenario(sc: scn.Scenario, mass_kg: float, speed_m_s: float,
                                  control_rate_hz=RATE_HZ)
     out = dataclasses.replace(
         sc, timing=timing,
-        fixed_condition=scn.FixedCondition(mass_kg, speed_m_s, qbar_pa),
+        fixed_condition=FixedCondition(mass_kg, speed_m_s, qbar_pa),
         roll=dataclasses.replace(sc.roll, misalignment=0.0, initial_roll_rate_rad_s=0.0),
         faults=())
-    scn._validate(out)
+    scn.validate(out)
     return out
 
 
 def fly_point(sc: scn.Scenario, out: Path, duration_s: float) -> Path:
     """Fly one fixed-condition step and record the plant's truth (and faults, none) to
     ``out``. ``sc`` must already be fixed (``fixed_scenario``)."""
-    from plant_server.dynamics import Plant
+    from plant_server.vehicles._rocket_plant import RocketPlant as Plant
 
     plant = Plant(sc)
     step_ns = sc.timing.physics_step_ns
@@ -96,16 +98,16 @@ def fly_point(sc: scn.Scenario, out: Path, duration_s: float) -> Path:
     n_total = math.ceil(duration_s * 1e9 / (step_ns * every)) * every  # equal spacing
     step_at = round(STEP_AT_S * 1e9 / step_ns)
     fin = math.radians(STEP_DEG)
-    rec = Recorder(out, metadata={"kind": "fixed-condition step",
-                                  "condition": f"{sc.fixed_condition}",
-                                  "step_deg": f"{STEP_DEG}"})
+    rec = Recorder(out, topics=c.topics(sc).json,
+                   metadata={"kind": "fixed-condition step",
+                             "condition": f"{sc.fixed_condition}", "step_deg": f"{STEP_DEG}"})
     try:
-        rec.attach_scenario(sc.source)
+        rec.attach_scenario(sc)
         done = 0
         while done < n_total:
             truth = plant.truth()
             rec.write_contract(c.KEY_TRUTH, truth.t_ns, truth.encode())
-            plant.advance(fin if done >= step_at else 0.0, every)
+            plant.advance((fin if done >= step_at else 0.0,), every)
             done += every
         truth = plant.truth()
         rec.write_contract(c.KEY_TRUTH, truth.t_ns, truth.encode())
@@ -116,7 +118,7 @@ def fly_point(sc: scn.Scenario, out: Path, duration_s: float) -> Path:
 
 def identify_points(sc: scn.Scenario, out_dir: Path, points=TABLE_4_1) -> list[PointResult]:
     """Fly and identify every point; the gains are per ``STEP_DEG`` of fin."""
-    from plant_server.dynamics import roll_first_order
+    from plant_server.vehicles._rocket_plant import roll_first_order
 
     out_dir.mkdir(parents=True, exist_ok=True)
     unit = math.radians(STEP_DEG)

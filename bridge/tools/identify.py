@@ -49,9 +49,9 @@ class RollModel:
 def series(log: Path | logs.Log) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """t [s], fin position [rad], true roll rate [rad/s] of a log (a path, or one read)."""
     rows = logs.truth_rows(log if isinstance(log, logs.Log) else logs.read(log))
-    t = np.array([r["t_ns"] * 1e-9 for r in rows])
-    u = np.array([r["fin_pos_rad"] for r in rows])
-    y = np.array([r["roll_rate_rad_s"] for r in rows])
+    t = np.array([r.t_ns * 1e-9 for r in rows])
+    u = np.array([r.fin_pos_rad for r in rows])
+    y = np.array([r.roll_rate_rad_s for r in rows])
     return t, u, y
 
 

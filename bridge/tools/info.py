@@ -29,8 +29,11 @@ def info(path: Path) -> dict[str, Any]:
     for ch in channels:
         ch["messages"] = counts.get(ch["topic"], 0)
     gaps: dict[str, int] = {}
-    for topic in (c.KEY_IMU, c.KEY_TRUTH, c.KEY_FSW_CONTROL):
-        seqs = sorted(json.loads(d)["seq"] for _, _, d in log.by_topic(topic))
+    samples = sorted({t for t, _, _ in log.messages
+                      if t.startswith(c.KEY_SENSOR_PREFIX + "/") and t != c.KEY_TICK})
+    for topic in (*samples, c.KEY_TRUTH, c.KEY_FSW_CONTROL):
+        # every stream's messages count up by one: the common field, whatever the message
+        seqs = sorted(c.ClockTick.decode(d).seq for _, _, d in log.by_topic(topic))
         missing = sum(b - a - 1 for a, b in zip(seqs, seqs[1:], strict=False) if b > a + 1)
         if missing:
             gaps[topic] = missing

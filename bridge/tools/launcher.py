@@ -17,6 +17,7 @@ once the flight computer's first HEARTBEAT has come, so the flight starts then.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import socket
 import subprocess
@@ -52,6 +53,7 @@ class RunOptions:
     hil_heartbeat_timeout: float | None = None
     signing_key: Path | None = None  # MAVLink 2 signing on the bridge's MAVLink links
     plot: bool = True
+    sets: list[str] = field(default_factory=list)  # --set PATH=VALUE scenario overrides
     extra: dict[str, list[str]] = field(default_factory=dict)  # more flags per node
 
 
@@ -233,17 +235,19 @@ def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
 def run(opts: RunOptions) -> tuple[dict, Path]:
     """Fly one run as the options say; returns the summary and the output folder."""
     from bridge.tools import inprocess, summary
-    from flightsw.core import make_config
+    from flightsw.core import controller_name, law_options, make_config
 
     if opts.signing_key:  # a configured key that cannot be read is an error, before any start
         from bridge.wire.signing import load_signing_key
 
         load_signing_key(opts.signing_key)
     faults = tuple(scn.parse_fault(f) for f in opts.faults)
-    sc = scn.with_overrides(scn.load(opts.scenario), faults=faults, until=opts.until,
-                            imu_rate_hz=opts.imu_rate, max_time_s=opts.max_time)
-    controller = opts.controller or sc.controller.preset
-    make_config(sc, opts.controller, opts.anti_windup, opts.fin_deg)  # names a bad choice
+    sc = scn.with_overrides(scn.load(opts.scenario, opts.sets), faults=faults,
+                            until=opts.until, imu_rate_hz=opts.imu_rate,
+                            max_time_s=opts.max_time)
+    controller = opts.controller or controller_name(sc)
+    # names a bad choice before anything starts
+    make_config(sc, opts.controller, **law_options(opts.anti_windup, opts.fin_deg))
     if opts.in_process and opts.mode != "lockstep":
         raise LaunchError("--in-process runs in lockstep only (there is no wall clock to pace)")
     if opts.hil:
@@ -264,6 +268,11 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
                               "250, 500 or 1000 Hz)")
     out = Path(opts.out) if opts.out else default_out_dir(sc.name)
     out.mkdir(parents=True, exist_ok=True)
+    if opts.sets:  # every process, and the log, gets the scenario as overridden
+        path, data = scn.read(opts.scenario)
+        flown = scn.write(scn.apply_sets(data, opts.sets, path), path,
+                          out / "scenario" / path.name)
+        sc = dataclasses.replace(sc, source=flown)
     mode = opts.mode + (" in-process" if opts.in_process else "") + (" hil" if opts.hil else "")
     meta = {"scenario": sc.name, "controller": controller, "mode": mode,
             "anti_windup": opts.anti_windup, "scenario_file": sc.source.name,
@@ -285,5 +294,5 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
     if opts.plot:
         from bridge.tools.plot import plot_flight
 
-        plot_flight(mcap, out / "flight.png", sc.fins.max_deflection_deg)
+        plot_flight(mcap, out / "flight.png")
     return result, out

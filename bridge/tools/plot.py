@@ -1,59 +1,70 @@
-"""``flight.png``: the roll loop beside the flight it flew in, from the MCAP log."""
+"""``flight.png``: the control loop beside the flight it flew in, from the MCAP log.
+
+The panels are the vehicle's (``VehicleSpec.panels``): series of the truth record
+(``truth``), of the law's info record (``control``), or the commands sent (``commands``, the
+field an actuator's index). Injected faults and the vehicle's own events (staging, ...) are
+marked on every panel.
+"""
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
 
-from bridge.tools.summary import read_log
+from bridge.tools.summary import FlightLog
 from bridge.wire import contract as c
 
 
-def plot_flight(mcap_path: Path, png_path: Path, max_fin_deg: float | None = None) -> None:
+def _series(flight: FlightLog, channel: str, field: str, scale: float):
+    if channel == "truth":
+        rows = flight.truth
+        return [r.t_ns * 1e-9 for r in rows], [getattr(r, field) * scale for r in rows]
+    rows = flight.control
+    if channel == "commands":
+        law = flight.scenario.law_spec
+        return ([r.t_ns * 1e-9 for r in rows],
+                [law.commands_of(r)[int(field)] * scale for r in rows])
+    return [r.t_ns * 1e-9 for r in rows], [getattr(r, field) * scale for r in rows]
+
+
+def plot_flight(mcap_path: Path, png_path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    log = read_log(mcap_path)
-    topics, meta = log["topics"], log["meta"]
-    truth = sorted(topics.get(c.KEY_TRUTH, []), key=lambda d: d["seq"])
-    control = sorted(topics.get(c.KEY_FSW_CONTROL, []), key=lambda d: d["seq"])
-
-    def col(rows, key, scale=1.0):
-        return [(math.nan if r[key] is None else r[key] * scale) for r in rows]
-
-    tt = [r["t_ns"] * 1e-9 for r in truth]
-    tc = [r["t_ns"] * 1e-9 for r in control]
-    fig, ax = plt.subplots(5, 1, figsize=(10, 12), sharex=True)
-    ax[0].plot(tt, col(truth, "roll_rate_rad_s"), label="roll rate (truth)")
-    if control:
-        ax[0].plot(tc, col(control, "reference_rad_s"), "--", label="reference")
-    ax[0].set_ylabel("roll rate [rad/s]")
-    ax[0].legend(loc="upper right")
-    deg = 180.0 / math.pi
-    if control:
-        ax[1].step(tc, col(control, "output_rad", deg), where="post", label="fin command")
-    ax[1].plot(tt, col(truth, "fin_pos_rad", deg), alpha=0.7, label="fin position")
-    if max_fin_deg:
-        for s in (1, -1):
-            ax[1].axhline(s * max_fin_deg, color="r", ls=":", lw=1)
-    ax[1].set_ylabel("fin [deg]")
-    ax[1].legend(loc="upper right")
-    ax[2].plot(tt, col(truth, "altitude_m"))
-    ax[2].set_ylabel("altitude [m]")
-    ax[3].plot(tt, col(truth, "speed_m_s"))
-    ax[3].set_ylabel("speed [m/s]")
-    ax[4].plot(tt, col(truth, "qbar_pa", 1e-3))
-    ax[4].set_ylabel("qbar [kPa]")
-    ax[4].set_xlabel("simulated time [s]")
-    for f in topics.get(c.KEY_FAULT, []):
+    flight = FlightLog(mcap_path)
+    sc, meta = flight.scenario, flight.meta
+    panels = sc.vehicle_spec.panels(sc)
+    fig, axes = plt.subplots(len(panels), 1, figsize=(10, 2.4 * len(panels) + 0.5),
+                             sharex=True, squeeze=False)
+    ax = [a[0] for a in axes]
+    for a, panel in zip(ax, panels, strict=True):
+        for label, channel, field, scale, kind in panel.series:
+            t, v = _series(flight, channel, field, scale)
+            v = [math.nan if x is None else x for x in v]
+            if not t:
+                continue
+            if kind == "step":
+                a.step(t, v, where="post", label=label)
+            else:
+                a.plot(t, v, "--" if kind == "dash" else "-", label=label,
+                       alpha=0.7 if kind == "line" and len(panel.series) > 1 else 1.0)
+        if panel.limits:
+            for s in (1, -1):
+                a.axhline(s * panel.limits, color="r", ls=":", lw=1)
+        a.set_ylabel(panel.ylabel)
+        if len(panel.series) > 1:
+            a.legend(loc="upper right")
+    ax[-1].set_xlabel("simulated time [s]")
+    marks = [(f.t_ns * 1e-9, f"{f.target}:{f.kind} {f.phase}", "--" if f.phase == "start"
+              else ":", "purple") for f in flight.of(c.KEY_FAULT)]
+    marks += [(e.t_ns * 1e-9, e.kind, "-.", "darkgreen") for e in flight.of(c.KEY_PLANT_EVENT)]
+    for t, text, ls, colour in marks:
         for a in ax:
-            a.axvline(f["t_ns"] * 1e-9, color="purple", ls="--" if f["phase"] == "start"
-                      else ":", lw=1)
-        ax[0].annotate(f"{f['target']}:{f['kind']} {f['phase']}", (f["t_ns"] * 1e-9, 1.0),
-                       xycoords=("data", "axes fraction"), rotation=90, va="top", fontsize=7,
-                       color="purple")
+            a.axvline(t, color=colour, ls=ls, lw=1)
+        ax[0].annotate(text, (t, 1.0), xycoords=("data", "axes fraction"), rotation=90,
+                       va="top", fontsize=7, color=colour)
     for a in ax:
         a.grid(True, alpha=0.3)
     fig.suptitle(f"{meta.get('scenario', '')} / {meta.get('controller', '')} / "

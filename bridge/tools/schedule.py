@@ -6,7 +6,7 @@ in A / tau through the flight, and one PI designed on an average is far too stro
 point (``arc-sitl identify --fixed-points``: the thesis's table 4.1 conditions flown through
 the plant) gets its own analytical design (``bridge.tools.design``) for the same overshoot and
 settling request; the flight software interpolates the gains over the pitot's dynamic
-pressure (``flightsw.controller.GainSchedule``).
+pressure (``flightsw.laws.pid.GainSchedule``).
 
 By default each point takes the gains that meet the request with the closed-loop zero
 included (``design.meeting``); ``formulas=True`` takes the thesis's formulas as they are.
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bridge.tools.design import evaluate, meeting
-from flightsw.controller import GainSchedule
+from flightsw.laws.pid import GainSchedule
 
 
 @dataclass(frozen=True)

@@ -1,17 +1,20 @@
-"""The wire contract: every Zenoh key, every message, its units, and its encoding.
+"""The wire contract: every Zenoh key, the messages every flight has, their units, and the
+encoding of all messages.
 
-Nothing else in the project spells a key or a field by hand. Each process imports the keys
-and the message classes from here; the recorder takes each MCAP channel's JSON Schema from
-here too, so what a viewer shows is exactly what was on the wire.
+Nothing else in the project spells a key or a field by hand. A vehicle's sample and truth
+record and a law's info record are the vehicle's and the law's own ``Message`` types (declared
+with them, ``bridge.wire.vehicle``); ``Topics`` puts a flight's together. The recorder takes
+each MCAP channel's JSON Schema from the message type, so what a viewer shows is exactly what
+was on the wire.
 
 Conventions
 -----------
 - Time is simulated time in integer nanoseconds (``t_ns``), owned by the plant.
 - Every stream carries a ``seq`` that counts up by one per message, so a receiver can tell a
   lost, duplicated or reordered message from a good one.
-- Body axes are FRD (x forward along the rocket's axis, y right, z down); the roll rate is
-  about x. IMU samples are in the sensors' own axes and units, as a flight computer reads them
-  (scenario ``[sensors.*]``); the flight software maps them to the body roll rate.
+- Body axes are FRD (x forward along the vehicle's axis, y right, z down; ``units``).
+  Samples are in the sensors' own axes and units, as a flight computer reads them (scenario
+  ``[sensors.*]``); turning them into what a law needs is the flight software's job.
 - Contract messages are msgspec Structs and travel as compact UTF-8 JSON. Floats are written
   in their shortest exact form and so survive the trip bit for bit. A non-finite float travels
   as ``null`` (JSON has no NaN) and is read back as NaN: a consumer that needs finite values
@@ -37,13 +40,16 @@ import msgspec
 KEY_ROOT = "arc"
 KEY_ALL = "arc/**"
 KEY_SENSORS = "arc/plant/sensors/*"  # what the flight software subscribes to
-KEY_IMU = "arc/plant/sensors/imu"  # ImuSample, plant -> flight software
+KEY_SENSOR_PREFIX = "arc/plant/sensors"  # + /<the vehicle's sample_name>: its samples
+KEY_IMU = "arc/plant/sensors/imu"  # the rocket's ImuSample, plant -> flight software
 KEY_TICK = "arc/plant/sensors/tick"  # ClockTick, lockstep, in place of a lost sample
-KEY_TRUTH = "arc/plant/truth"  # VehicleTruth, plant -> recorder (never read by flight software)
+KEY_TRUTH = "arc/plant/truth"  # the vehicle's truth record, plant -> recorder (never read by
+#                                the flight software)
+KEY_PLANT_EVENT = "arc/plant/event"  # PlantEvent: staging, burnout, ... as the vehicle has them
 KEY_FAULT = "arc/plant/fault"  # FaultEvent, when an injected fault starts or ends
 KEY_PLANT_REPORT = "arc/plant/report"  # NodeReport, sent once when the plant ends the flight
 KEY_FSW_MAVLINK = "arc/fsw/mavlink"  # raw MAVLink 2 frames, flight software -> plant, bridge
-KEY_FSW_CONTROL = "arc/fsw/control"  # ControlInfo, what the controller computed each step
+KEY_FSW_CONTROL = "arc/fsw/control"  # the law's info record: what it computed each step
 KEY_FSW_REPORT = "arc/fsw/report"  # NodeReport, sent once when the flight software stops
 KEY_BRIDGE_REPORT = "arc/bridge/report"  # NodeReport of the recorder, written to the log only
 KEY_GCS_MAVLINK = "arc/gcs/mavlink"  # raw MAVLink 2: accepted ground-station commands -> flightsw
@@ -94,7 +100,7 @@ class ContractError(ValueError):
 _ENCODER = msgspec.json.Encoder()  # NaN and infinities are written as null
 
 
-def _doc(text: str) -> Any:
+def doc(text: str) -> Any:
     return msgspec.Meta(description=text)
 
 
@@ -202,79 +208,25 @@ def _from_wire(cls: type, obj: Any):
     return cls(*values)
 
 
-class ImuSample(Message, frozen=True):
-    """One IMU sample as the flight computer's sensors deliver it: in the sensors' own axes
-    and units (scenario ``[sensors.*]``), not the body frame. Turning it into a body roll rate
-    is the flight software's job (``flightsw.core``)."""
-
-    seq: Annotated[int, _doc("sample counter, +1 per sample")]
-    t_ns: Annotated[int, _doc("simulated time of the sample [ns]")]
-    gyro: Annotated[Vec3, _doc("angular rate, sensor axes, in the gyro's unit "
-                               "(rad/s or deg/s, scenario [sensors.gyro])")]
-    accel: Annotated[Vec3, _doc("specific force, sensor axes, in the accelerometer's unit "
-                                "(m/s^2 or g)")]
-    baro_alt_m: Annotated[float, _doc("barometric altitude above the launch site [m]")]
-    diff_pressure_pa: Annotated[float, _doc("pitot-static differential (impact) pressure "
-                                            "[Pa]")] = 0.0
-
-
-class VehicleTruth(Message, frozen=True):
-    """The plant's true state, for the log and the summary. Flight software never reads it."""
-
-    seq: int
-    t_ns: Annotated[int, _doc("simulated time [ns]")]
-    altitude_m: Annotated[float, _doc("height above the launch site [m]")]
-    downrange_m: Annotated[float, _doc("horizontal distance from the launch site [m]")]
-    speed_m_s: Annotated[float, _doc("airspeed (no wind) [m/s]")]
-    flight_path_deg: Annotated[float, _doc("flight-path angle above the horizon [deg]")]
-    mach: float
-    qbar_pa: Annotated[float, _doc("dynamic pressure [Pa]")]
-    mass_kg: float
-    thrust_n: Annotated[float, _doc("thrust, back-pressure corrected [N]")]
-    drag_n: Annotated[float, _doc("axial drag [N]")]
-    roll_rate_rad_s: Annotated[float, _doc("true roll rate about the body x axis [rad/s]")]
-    roll_angle_rad: Annotated[float, _doc("roll angle since launch [rad]")]
-    fin_cmd_rad: Annotated[float, _doc("last fin deflection command received [rad]")]
-    fin_pos_rad: Annotated[float, _doc("fin deflection the plant applies [rad]")]
-
-
-class ControlInfo(Message, frozen=True):
-    """What the controller computed in one step (ArduPilot's AP_PIDInfo, in spirit)."""
-
-    seq: Annotated[int, _doc("control step counter")]
-    sample_seq: Annotated[int, _doc("seq of the IMU sample this step answered")]
-    t_ns: Annotated[int, _doc("simulated time of that sample [ns]")]
-    reference_rad_s: float
-    measurement_rad_s: float
-    error_rad_s: float
-    p: Annotated[float, _doc("proportional term, controller units")]
-    i: Annotated[float, _doc("integral term, controller units")]
-    d: Annotated[float, _doc("derivative term, controller units")]
-    output_raw_rad: Annotated[float, _doc("fin command before saturation [rad]")]
-    output_rad: Annotated[float, _doc("fin command sent [rad]")]
-    saturated: Annotated[bool, _doc("true when the command was limited")]
-    failsafe: Annotated[str, _doc("why the fins are held neutral; empty in normal control")]
-
-
 class ClockTick(Message, frozen=True):
     """Lockstep time for the flight software when a control-period IMU sample was lost (an
     imu:drop fault): the flight computer's timer still fires although no data came, so its
     failsafe can act. Sent in place of the lost sample, answered like one."""
 
-    seq: Annotated[int, _doc("seq the lost sample had")]
-    t_ns: Annotated[int, _doc("simulated time of the control period [ns]")]
+    seq: Annotated[int, doc("seq the lost sample had")]
+    t_ns: Annotated[int, doc("simulated time of the control period [ns]")]
 
 
 class FaultEvent(Message, frozen=True):
     """An injected fault starting or ending (plant fault injection)."""
 
     seq: int
-    t_ns: Annotated[int, _doc("simulated time the fault took effect [ns]")]
-    target: Annotated[str, _doc("gyro, imu or servo")]
-    kind: Annotated[str, _doc("off, stuck, noise, nan, delay, drop, jam, slow")]
-    phase: Annotated[str, _doc("start or end")]
+    t_ns: Annotated[int, doc("simulated time the fault took effect [ns]")]
+    target: Annotated[str, doc("gyro, imu or servo")]
+    kind: Annotated[str, doc("off, stuck, noise, nan, delay, drop, jam, slow")]
+    phase: Annotated[str, doc("start or end")]
     start_s: float
-    duration_s: Annotated[float, _doc("0: to the end of the flight")]
+    duration_s: Annotated[float, doc("0: to the end of the flight")]
     value: float
 
 
@@ -283,15 +235,15 @@ class NodeReport(Message, frozen=True):
 
     node: str
     pid: int
-    reason: Annotated[str, _doc("why the node stopped: apogee, landing, max_time, "
+    reason: Annotated[str, doc("why the node stopped: apogee, landing, max_time, "
                                 "plant_report, reports_complete, error: ...")]
     sim_time_s: float
-    wall_time_s: Annotated[float, _doc("wall-clock time of the flight loop, startup "
+    wall_time_s: Annotated[float, doc("wall-clock time of the flight loop, startup "
                                        "excluded [s]")]
     steps: int
-    counters: Annotated[dict[str, int], _doc("event counts; keys starting with 'dropped_' "
+    counters: Annotated[dict[str, int], doc("event counts; keys starting with 'dropped_' "
                                              "count lost or bad messages")] = {}
-    stats: Annotated[dict[str, float], _doc("measured figures, e.g. loop period error "
+    stats: Annotated[dict[str, float], doc("measured figures, e.g. loop period error "
                                             "[s]")] = {}
 
     def dropped(self) -> int:
@@ -306,18 +258,18 @@ class ParamChange(Message, frozen=True):
     and ``t_ns`` is the time of the step before that one.
     Replay applies the accepted changes at exactly those steps."""
 
-    seq: Annotated[int, _doc("change counter, +1 per PARAM_SET handled")]
-    t_ns: Annotated[int, _doc("simulated time of the last control step before the change "
+    seq: Annotated[int, doc("change counter, +1 per PARAM_SET handled")]
+    t_ns: Annotated[int, doc("simulated time of the last control step before the change "
                               "[ns]")]
-    step: Annotated[int, _doc("control steps run before the change took effect")]
-    name: Annotated[str, _doc("MAVLink parameter name, e.g. RR_KP")]
-    old: Annotated[float, _doc("value in force before")]
-    new: Annotated[float, _doc("value in force after, as applied (the old one when "
+    step: Annotated[int, doc("control steps run before the change took effect")]
+    name: Annotated[str, doc("MAVLink parameter name, e.g. RR_KP")]
+    old: Annotated[float, doc("value in force before")]
+    new: Annotated[float, doc("value in force after, as applied (the old one when "
                                "rejected)")]
-    requested: Annotated[float, _doc("value the PARAM_SET asked for")]
+    requested: Annotated[float, doc("value the PARAM_SET asked for")]
     accepted: bool
-    source: Annotated[str, _doc("who asked: 'mavlink SYSID/COMPID'")]
-    reason: Annotated[str, _doc("why it was rejected; empty when accepted")] = ""
+    source: Annotated[str, doc("who asked: 'mavlink SYSID/COMPID'")]
+    reason: Annotated[str, doc("why it was rejected; empty when accepted")] = ""
 
 
 class LinkEvent(Message, frozen=True):
@@ -325,20 +277,29 @@ class LinkEvent(Message, frozen=True):
     held neutral) or back."""
 
     seq: int
-    t_ns: Annotated[int, _doc("simulated time when the bridge noticed [ns]")]
-    link: Annotated[str, _doc("hil or gcs")]
-    kind: Annotated[str, _doc("heartbeat_lost or heartbeat_back")]
+    t_ns: Annotated[int, doc("simulated time when the bridge noticed [ns]")]
+    link: Annotated[str, doc("hil or gcs")]
+    kind: Annotated[str, doc("heartbeat_lost or heartbeat_back")]
     detail: str = ""
 
 
-# Which message each JSON key carries; the recorder and the log reader use this.
-JSON_TOPICS: dict[str, type[Message]] = {
-    KEY_IMU: ImuSample,
+class PlantEvent(Message, frozen=True):
+    """Something the vehicle itself did, at its simulated time: a stage separating, an engine
+    lighting, burnout. Logged on its own channel and marked in ``flight.png``."""
+
+    seq: int
+    t_ns: Annotated[int, doc("simulated time of the event [ns]")]
+    kind: Annotated[str, doc("e.g. staging, ignition, burnout")]
+    detail: str = ""
+
+
+# The JSON keys every flight has, whatever flies; a flight's own (sample, truth, control info)
+# come from its vehicle and law: ``topics(vehicle, law)``.
+COMMON_TOPICS: dict[str, type[Message]] = {
     KEY_TICK: ClockTick,
-    KEY_TRUTH: VehicleTruth,
     KEY_FAULT: FaultEvent,
+    KEY_PLANT_EVENT: PlantEvent,
     KEY_PLANT_REPORT: NodeReport,
-    KEY_FSW_CONTROL: ControlInfo,
     KEY_FSW_REPORT: NodeReport,
     KEY_BRIDGE_REPORT: NodeReport,
     KEY_FSW_PARAM: ParamChange,
@@ -346,3 +307,23 @@ JSON_TOPICS: dict[str, type[Message]] = {
 }
 RAW_MAVLINK_TOPICS = (KEY_FSW_MAVLINK, KEY_GCS_MAVLINK, KEY_BRIDGE_MAVLINK, KEY_HIL_MAVLINK)
 MAVLINK_DECODED_PREFIX = "mavlink"  # decoded frames are logged on mavlink/<MESSAGE_NAME>
+
+
+class Topics:
+    """The keys and message types of one flight: the common ones and its vehicle's sample and
+    truth and its law's info record (``vehicle``, ``law``: their declarations)."""
+
+    def __init__(self, vehicle, law):
+        self.vehicle, self.law = vehicle, law
+        self.sample_key = f"{KEY_SENSOR_PREFIX}/{vehicle.sample_name}"
+        self.sample = vehicle.sample
+        self.truth = vehicle.truth
+        self.info = law.info_type
+        self.json: dict[str, type[Message]] = {self.sample_key: vehicle.sample,
+                                               KEY_TRUTH: vehicle.truth,
+                                               KEY_FSW_CONTROL: law.info_type, **COMMON_TOPICS}
+
+
+def topics(sc) -> Topics:
+    """The topics of a scenario's flight."""
+    return Topics(sc.vehicle_spec, sc.law_spec)

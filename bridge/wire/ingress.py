@@ -406,8 +406,9 @@ GCS_COMMANDS = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET
 HIL_FROM_FLIGHT_COMPUTER = frozenset({"HEARTBEAT", "ACTUATOR_OUTPUT_STATUS",
                                       "SERVO_OUTPUT_RAW", "STATUSTEXT", "ATTITUDE",
                                       "PARAM_VALUE", "NAMED_VALUE_INT", "SYS_STATUS"})
-HIL_TO_FLIGHT_COMPUTER = frozenset({"HIL_SENSOR", "STATUSTEXT", "PARAM_REQUEST_LIST",
-                                    "PARAM_REQUEST_READ", "PARAM_SET", "HEARTBEAT"})
+HIL_TO_FLIGHT_COMPUTER = frozenset({"HIL_SENSOR", "DEBUG_FLOAT_ARRAY", "STATUSTEXT",
+                                    "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
+                                    "HEARTBEAT"})
 
 
 class Inbound:

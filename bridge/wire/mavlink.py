@@ -1,14 +1,16 @@
 """MAVLink 2 on the wire, with pymavlink (common dialect).
 
-The flight software's fin command is the pair PX4 and ArduPilot use for outputs:
+The flight software's commands are the pair PX4 and ArduPilot use for outputs, for any
+vehicle:
 
-- ``ACTUATOR_OUTPUT_STATUS``: ``time_usec`` = simulated time of the IMU sample the command
+- ``ACTUATOR_OUTPUT_STATUS``: ``time_usec`` = simulated time of the sample the command
   answers (this is how lockstep matches an answer to its sample), ``active`` = bitmask of the
-  fins, ``actuator[i]`` = fin i deflection command [rad], float32.
-- ``SERVO_OUTPUT_RAW``: the same command as servo pulse widths for ground stations,
-  1500 us at neutral and 1500 +- 500 us at the deflection limit.
+  actuators, ``actuator[i]`` = actuator i's command in its unit (a fin's deflection [rad], a
+  torque [N m]), float32; up to 32.
+- ``SERVO_OUTPUT_RAW``: the first 8 as servo pulse widths for ground stations, 1500 us at
+  neutral and 1500 +- 500 us at the actuator's limit.
 
-plus ``HEARTBEAT`` at 1 Hz with ``MAV_TYPE_ROCKET``.
+plus ``HEARTBEAT`` at 1 Hz with the vehicle's ``MAV_TYPE`` (the rocket's ``MAV_TYPE_ROCKET``).
 
 Inbound bytes from outside never meet pymavlink's parser: they go through
 ``bridge.wire.ingress``, which finds, checks and filters frames itself.
@@ -49,8 +51,9 @@ _TYPE_NAMES: dict[int, str] = {mid: name for name, mid in _TYPE_IDS.items()}
 _crc16 = fastcrc.crc16.mcrf4xx
 
 
-def pwm_us(fin_rad: float, max_rad: float) -> int:
-    x = max(-1.0, min(1.0, fin_rad / max_rad))
+def pwm_us(value: float, limit: float) -> int:
+    """A command as a servo pulse width: 1500 us at 0, 1500 +- 500 us at +-limit."""
+    x = max(-1.0, min(1.0, value / limit)) if value == value else 0.0
     return int(round(PWM_NEUTRAL_US + PWM_SPAN_US * x))
 
 
@@ -75,14 +78,22 @@ class Encoder:
             sg.sign_outgoing = True
             sg.timestamp = clock()
 
-    def fin_command(self, time_usec: int, fins_rad: list[float], max_rad: float) -> bytes:
-        n = len(fins_rad)
-        actuators = list(fins_rad) + self._pad[n:]
+    def actuator_command(self, time_usec: int, values: list[float] | tuple[float, ...],
+                         limits: list[float] | tuple[float, ...]) -> bytes:
+        """ACTUATOR_OUTPUT_STATUS (``values``, float32, in the actuators' units) and
+        SERVO_OUTPUT_RAW (the first 8 as pulse widths, full scale at ``limits``)."""
+        n = len(values)
+        actuators = list(values) + self._pad[n:]
         mav = self.mav
         a = self._pack(mav.actuator_output_status_encode(time_usec, (1 << n) - 1, actuators))
-        servos = [pwm_us(f, max_rad) for f in fins_rad] + [0] * (8 - n)
-        b = self._pack(mav.servo_output_raw_encode(time_usec & 0xFFFFFFFF, 0, *servos[:8]))
+        servos = [pwm_us(v, lim) for v, lim in zip(values, limits, strict=True)][:8]
+        servos += [0] * (8 - len(servos))
+        b = self._pack(mav.servo_output_raw_encode(time_usec & 0xFFFFFFFF, 0, *servos))
         return a + b
+
+    def fin_command(self, time_usec: int, fins_rad: list[float], max_rad: float) -> bytes:
+        """The rocket's fin commands: ``actuator_command`` with every fin's limit ``max_rad``."""
+        return self.actuator_command(time_usec, fins_rad, [max_rad] * len(fins_rad))
 
     def _pack(self, msg) -> bytes:
         # pack() stamps the current sequence number; MAVLink.send() would advance it, but we
@@ -103,10 +114,11 @@ class Encoder:
         """STATUSTEXT, the text cut to the field's 50 characters."""
         return self._pack(self.mav.statustext_encode(severity, text.encode()[:50]))
 
-    def heartbeat(self, armed: bool = True) -> bytes:
+    def heartbeat(self, armed: bool = True, mav_type: int = mavlink2.MAV_TYPE_ROCKET) -> bytes:
+        """The flight software's HEARTBEAT, as the vehicle type it flies."""
         mode = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
         return self._pack(self.mav.heartbeat_encode(
-            mavlink2.MAV_TYPE_ROCKET,
+            mav_type,
             mavlink2.MAV_AUTOPILOT_GENERIC,
             mode | mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
             0,
@@ -148,6 +160,11 @@ class Encoder:
         return self._pack(self.mav.hil_sensor_encode(
             time_usec, *accel, *gyro, 0.0, 0.0, 0.0, abs_pressure_hpa, diff_pressure_hpa,
             pressure_alt_m, temperature_c, updated, 0))
+
+    def debug_float_array(self, time_usec: int, name: str, data: list[float]) -> bytes:
+        """DEBUG_FLOAT_ARRAY: up to 58 float32 values, ``name`` at most 10 characters."""
+        return self._pack(self.mav.debug_float_array_encode(
+            time_usec, name.encode()[:10], 0, list(data) + [0.0] * (58 - len(data))))
 
     def named_value_int(self, time_boot_ms: int, name: str, value: int) -> bytes:
         """NAMED_VALUE_INT, ``name`` at most 10 characters."""
@@ -222,7 +239,8 @@ def type_name(msgid: int) -> str | None:
 
 
 def fin_command_of(msg) -> tuple[int, list[float]] | None:
-    """(time_usec, fins) of an ACTUATOR_OUTPUT_STATUS message, None for any other message."""
+    """(time_usec, commands) of an ACTUATOR_OUTPUT_STATUS message, None for any other
+    message."""
     if msg.get_type() != "ACTUATOR_OUTPUT_STATUS":
         return None
     n = bin(msg.active).count("1")

@@ -1,26 +1,40 @@
 """Scenario files: one TOML file per flight, parsed into frozen dataclasses.
 
 Every physical parameter lives in the scenario file with its unit in its name; nothing in the
-plant or the flight software hard-codes a vehicle. The plant reads the vehicle sections, the
-flight software reads ``[controller]`` and ``[timing]``; both get the same file from the
-launcher, so they can never disagree about rates.
+plant or the flight software hard-codes a vehicle. A file names its vehicle at the top
+(``plant = "pendulum"``; a file that names none is the rocket of the thesis) and its control
+law in ``[controller] law`` (default: the vehicle's). The vehicle's module declares the
+sections it reads (``VehicleSpec.scenario``, a subclass of ``Scenario``), the law's module the
+fields of ``[controller]`` (``LawSpec.controller``); this module only parses them, so a new
+vehicle brings its own schema and changes nothing here. The common parts are ``[timing]``,
+``[[faults]]``, ``name``, ``description`` and ``plant``.
 
+All processes get the same file from the launcher, so they can never disagree about rates.
 A malformed file raises ``ScenarioError`` whose message names the file and the field, e.g.
 ``vanguard.toml: [roll] fin_area_m2: expected a number, got 'big'``.
+
+``--set PATH=VALUE`` overrides any value by its TOML path before parsing (``apply_sets``); the
+flown file is written out with the overrides in it (``write``), so every process and the log
+see the same scenario.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 import tomllib
+import types
+import typing
 from dataclasses import MISSING, dataclass, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from bridge.wire.units import ACCEL_UNITS, AXES, RATE_UNITS
+from bridge.wire import plugins
 
 BUILTIN_DIR = Path(str(resources.files("bridge") / "scenarios"))
+DEFAULT_PLANT = "rocket"  # what a file that names no plant flies (every file before plug-ins)
 
 
 class ScenarioError(ValueError):
@@ -30,11 +44,11 @@ class ScenarioError(ValueError):
 @dataclass(frozen=True)
 class Timing:
     physics_rate_hz: int  # fixed integration step of the plant
-    imu_rate_hz: int  # IMU sample rate
+    imu_rate_hz: int  # sensor sample rate
     control_rate_hz: int  # flight software loop rate
     max_time_s: float  # hard stop whatever happens
-    until: str  # "apogee" or "landing"
-    answer_timeout_s: float  # lockstep: how long the plant waits for a fin command
+    answer_timeout_s: float  # lockstep: how long the plant waits for a command
+    until: str = ""  # end of flight, one of the vehicle's (``VehicleSpec.until``); "": its first
 
     @property
     def physics_step_ns(self) -> int:
@@ -49,161 +63,19 @@ class Timing:
         return 1_000_000_000 // self.control_rate_hz
 
 
-@dataclass(frozen=True)
-class Vehicle:
-    length_m: float
-    outer_diameter_m: float
-    reference_area_m2: float  # frontal cross-section used with the drag coefficient
-    dry_mass_kg: float
-    wet_mass_kg: float
-    launch_angle_deg: float  # flight-path angle on the rail
-    heading_deg: float
-    launch_rail_m: float  # gamma is held while the rocket is on the rail
-
-
-# the fields that name data files beside the scenario: (section, field)
-DATA_FILES = (("motor", "thrust_curve"), ("aero", "drag_table"))
-
-
-@dataclass(frozen=True)
-class Motor:
-    thrust_curve: Path  # RASP .eng file, sea-level thrust
-    burn_time_s: float  # mass falls linearly from wet to dry over this time
-    nozzle_exit_area_m2: float  # for the back-pressure correction
-
-
-@dataclass(frozen=True)
-class Aero:
-    drag_table: Path  # CSV: mach,cd
-
-
-@dataclass(frozen=True)
-class Roll:
-    stabiliser_area_m2: float  # S in the roll-damping derivative
-    root_chord_m: float
-    taper_ratio: float
-    cl_alpha_per_rad: float
-    cd0_per_rad: float
-    reference_length_m: float  # l in the damping term
-    fin_arm_m: float  # l_a, control-surface moment arm
-    fin_area_m2: float  # S_a, control-surface area (all movable fins together)
-    cl_delta_per_rad: float  # control-surface effectiveness Cl_da
-    fin_moment_sign: int  # +1: positive deflection gives positive roll rate; -1: negative
-    misalignment: float  # constant disturbance ("error" in the thesis's roll equation)
-    initial_roll_rate_rad_s: float
-
-
-@dataclass(frozen=True)
-class Fins:
-    count: int
-    max_deflection_deg: float
-
-    @property
-    def max_deflection_rad(self) -> float:
-        return math.radians(self.max_deflection_deg)
-
-
-@dataclass(frozen=True)
-class RollTransferFunction:
-    """The roll channel as an identified transfer function instead of physics: roll rate
-    [rad/s] = num(s)/den(s) * (fin + disturbance) / input_unit (coefficients in descending
-    powers of s). The thesis's KSP rocket: -2.4 / ((2.25 s + 1)(0.4 s + 1)) per 10 deg."""
-
-    num: list[float]
-    den: list[float]
-    input_unit_deg: float  # the fin deflection that the transfer function's unit input means
-    disturbance_deg: float = 0.0  # constant moment, as the fin deflection it equals
-    initial_roll_rate_rad_s: float = 0.0
-
-
-@dataclass(frozen=True)
-class FixedCondition:
-    """Hold the vehicle at one flight condition: mass, speed and dynamic pressure fixed, the
-    flight path frozen, only roll and the fins moving (the thesis's identification runs,
-    its table 4.1). Needs the physics roll model ([roll])."""
-
-    mass_kg: float
-    speed_m_s: float
-    qbar_pa: float
-
-
-@dataclass(frozen=True)
-class Atmosphere:
-    model: str = "isa"  # "isa" (ISO 2533) or "exponential" (rho0 exp(-h / H), KSP's)
-    rho0_kg_m3: float = 1.225
-    scale_height_m: float = 7000.0
-    p0_pa: float = 101_325.0
-    speed_of_sound_m_s: float = 340.29  # exponential model only
-
-
-
-
-
-@dataclass(frozen=True)
-class InertialSensor:
-    """A gyroscope or accelerometer as mounted on the vehicle. Values in the sensor's unit."""
-
-    unit: str  # gyro: "rad/s" or "deg/s"; accelerometer: "m/s^2" or "g"
-    axes: list[str] = ("+x", "+y", "+z")  # body axis (and sign) each sensor axis measures
-    noise_std: float = 0.0  # white noise, one sigma per sample
-    bias: float = 0.0  # constant offset on every axis
-    scale_error: float = 0.0  # reading = (1 + scale_error) * true
-    resolution: float = 0.0  # quantisation step (LSB); 0: none
-    range: float = 0.0  # saturation, +-range; 0: none
-    delay_s: float = 0.0  # reading is this old (a whole number of IMU periods)
-
-
-@dataclass(frozen=True)
-class Barometer:
-    noise_std_m: float = 0.0
-    bias_m: float = 0.0
-    resolution_m: float = 0.0
-    delay_s: float = 0.0
-
-
-@dataclass(frozen=True)
-class Pitot:
-    """A pitot-static probe's differential pressure: the impact pressure
-    ``q_c = p ((1 + 0.2 M^2)^3.5 - 1)``, which is qbar at low Mach and about 9 % more at
-    Mach 0.6. A scheduled controller reads its dynamic pressure from it."""
-
-    noise_std_pa: float = 0.0
-    bias_pa: float = 0.0
-    resolution_pa: float = 0.0
-
-
-@dataclass(frozen=True)
-class Sensors:
-    seed: int = 1  # every noise source draws from generators seeded from this
-    gyro: InertialSensor = InertialSensor(unit="rad/s")
-    accel: InertialSensor = InertialSensor(unit="m/s^2")
-    baro: Barometer = Barometer()
-    pitot: Pitot = Pitot()
-
-
-@dataclass(frozen=True)
-class Servo:
-    """A position servo per fin (the Vanguard flies Waveshare ST3215 serial-bus servos)."""
-
-    model: str = "ideal"  # "ideal": the fin is where it is commanded
-    steps_per_turn: int = 4096  # position resolution of the target
-    max_rate_deg_s: float = 0.0  # speed limit; 0: none
-    time_constant_s: float = 0.0  # first-order response lag; 0: none
-    deadband_steps: int = 0  # the servo does not move for an error below this
-
-
-FAULT_KINDS = {
-    "gyro": ("off", "stuck", "noise", "nan", "delay"),
-    "imu": ("drop",),
-    "servo": ("jam", "slow"),
-}
+# Fault kinds by what they act on; a vehicle says which of its parts are which
+# (``VehicleSpec.fault_targets``).
+SENSOR_FAULTS = ("off", "stuck", "noise", "nan", "delay")
+SAMPLE_FAULTS = ("drop",)
+ACTUATOR_FAULTS = ("jam", "slow")
+FAULT_KINDS_ANY = SENSOR_FAULTS + SAMPLE_FAULTS + ACTUATOR_FAULTS
 
 
 @dataclass(frozen=True)
 class Fault:
     """A fault injected at ``start_s`` for ``duration_s`` (0: to the end of the flight).
-    ``value``: noise sigma [gyro unit] for gyro:noise, extra delay [s] for gyro:delay, rate
-    factor for servo:slow; unused otherwise."""
+    ``value``: noise sigma [sensor unit] for noise, extra delay [s] for delay, rate factor for
+    slow; unused otherwise."""
 
     target: str
     kind: str
@@ -216,63 +88,53 @@ class Fault:
         return f"{self.target}:{self.kind}"
 
 
-@dataclass(frozen=True)
-class ControllerConfig:
-    preset: str  # name of a preset in flightsw.presets
-    reference_rad_s: float  # roll-rate set point
-    sign: int  # sign correction applied to the controller output (-1 on the thesis vehicles)
-    max_deflection_deg: float  # output saturation
-    gyro_unit: str = "rad/s"  # what the flight software believes its gyro reports
-    gyro_roll_axis: str = "+x"  # the sensor axis (and sign) that reads the body roll rate
-    stale_periods: int = 3  # failsafe after this many control periods without a gyro sample
-    max_valid_rate_rad_s: float = 30.0  # failsafe on a reading beyond this
-    output_rate_limit_deg_s: float = 0.0  # fin command slew limit; 0: none
-    kp: float | None = None  # gains: the preset's unless given here
-    ki: float | None = None
-    kd: float | None = None
-    tf: float | None = None
-    # a gain schedule (all three lists, the same length, qbar increasing): Kp and Ki over the
-    # pitot's dynamic pressure, in place of the preset's gains or schedule
-    schedule_qbar_pa: list[float] = ()
-    schedule_kp: list[float] = ()
-    schedule_ki: list[float] = ()
-
-
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Scenario:
+    """The common part of every scenario; a vehicle's subclass adds its sections as fields
+    (a field of a dataclass type is a table, ``X | None = None`` an optional one)."""
+
     name: str
     description: str
     source: Path
+    plant: str = DEFAULT_PLANT
     timing: Timing
-    vehicle: Vehicle
-    motor: Motor
-    aero: Aero
-    fins: Fins
-    controller: ControllerConfig
-    roll: Roll | None = None  # exactly one of roll and roll_tf
-    roll_tf: RollTransferFunction | None = None
-    fixed_condition: FixedCondition | None = None
-    atmosphere: Atmosphere = Atmosphere()
-    sensors: Sensors = Sensors()
-    servo: Servo = Servo()
+    controller: Any  # the law's own dataclass (``LawSpec.controller``)
+    # more controllers the scenario can fly, by name (``[controllers.NAME]``, each a
+    # [controller] section with its own law): ``arc-sitl run --controller NAME``, ``compare``
+    controllers: dict[str, Any] = dataclasses.field(default_factory=dict)
     faults: tuple[Fault, ...] = ()
 
+    @property
+    def vehicle_spec(self):
+        """The vehicle's declarations (``bridge.wire.vehicle.VehicleSpec``)."""
+        return plugins.vehicle(self.plant)
 
-_SECTIONS: dict[str, type] = {
-    "timing": Timing,
-    "vehicle": Vehicle,
-    "motor": Motor,
-    "aero": Aero,
-    "fins": Fins,
-    "controller": ControllerConfig,
-}
-_OPTIONAL: dict[str, type] = {
-    "roll": Roll,
-    "roll_tf": RollTransferFunction,
-    "fixed_condition": FixedCondition,
-    "atmosphere": Atmosphere,
-    "servo": Servo,
-}
+    @property
+    def law_spec(self):
+        """The control law's declarations (``bridge.wire.vehicle.LawSpec``)."""
+        return plugins.law(self.controller.law)
+
+    def data_files(self) -> list[Path]:
+        """The files beside the scenario that it names (thrust curves, tables), in order."""
+        return [v for v in _walk_values(self) if isinstance(v, Path) and v != self.source]
+
+
+BASE_FIELDS = frozenset(f.name for f in fields(Scenario))
+TOP_LEVEL = ("name", "description", "plant")
+
+
+def _walk_values(obj) -> list:
+    out = []
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v):
+            out += _walk_values(v)
+        elif isinstance(v, tuple | list):
+            for x in v:
+                out += _walk_values(x) if dataclasses.is_dataclass(x) else [x]
+        else:
+            out.append(v)
+    return out
 
 
 def builtin_names() -> list[str]:
@@ -295,248 +157,245 @@ def resolve(name_or_path: str) -> Path:
     )
 
 
-def load(name_or_path: str) -> Scenario:
+def read(name_or_path: str) -> tuple[Path, dict[str, Any]]:
+    """The file a name stands for and its TOML, unparsed."""
     path = resolve(name_or_path)
     try:
         with path.open("rb") as fh:
-            data = tomllib.load(fh)
+            return path, tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path.name}: not valid TOML: {exc}") from None
+
+
+def load(name_or_path: str, sets: list[str] | tuple[str, ...] = ()) -> Scenario:
+    """Read, override (``sets``: ``PATH=VALUE`` items, see ``apply_sets``), parse, validate."""
+    path, data = read(name_or_path)
+    if sets:
+        data = apply_sets(data, sets, path)
     return parse(data, path)
 
 
-def _convert(path: Path, section: str, name: str, typ: Any, raw: Any) -> Any:
-    where = f"{path.name}: [{section}] {name}"
-    if typ in ("float | None",):
-        return _convert(path, section, name, float, raw)
-    if typ in ("float", float):
+# --- field conversion ------------------------------------------------------------------------
+
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _is_optional(typ: Any) -> tuple[bool, Any]:
+    if isinstance(typ, types.UnionType) or typing.get_origin(typ) is typing.Union:
+        args = [a for a in typing.get_args(typ) if a is not type(None)]
+        if len(args) == 1 and len(typing.get_args(typ)) == 2:
+            return True, args[0]
+    return False, typ
+
+
+def convert(path: Path, where: str, typ: Any, raw: Any) -> Any:
+    """``raw`` (as TOML gave it) as a value of ``typ``; ``where`` names it in an error, e.g.
+    ``[roll] fin_area_m2``. Handles numbers, strings, booleans, file names (relative to the
+    scenario), lists and lists of lists, nested tables (dataclasses) and ``X | None``."""
+    err = f"{path.name}: {where}"
+    optional, typ = _is_optional(typ)
+    if typ is float:
         if isinstance(raw, bool) or not isinstance(raw, int | float):
-            raise ScenarioError(f"{where}: expected a number, got {raw!r}")
+            raise ScenarioError(f"{err}: expected a number, got {raw!r}")
         if not math.isfinite(raw):
-            raise ScenarioError(f"{where}: must be finite, got {raw!r}")
+            raise ScenarioError(f"{err}: must be finite, got {raw!r}")
         return float(raw)
-    if typ in ("int", int):
+    if typ is int:
         if isinstance(raw, bool) or not isinstance(raw, int):
-            raise ScenarioError(f"{where}: expected a whole number, got {raw!r}")
+            raise ScenarioError(f"{err}: expected a whole number, got {raw!r}")
         return raw
-    if typ in ("str", str):
-        if not isinstance(raw, str):
-            raise ScenarioError(f"{where}: expected a string, got {raw!r}")
+    if typ is bool:
+        if not isinstance(raw, bool):
+            raise ScenarioError(f"{err}: expected true or false, got {raw!r}")
         return raw
-    if typ in ("Path", Path):
+    if typ is str:
         if not isinstance(raw, str):
-            raise ScenarioError(f"{where}: expected a file name, got {raw!r}")
+            raise ScenarioError(f"{err}: expected a string, got {raw!r}")
+        return raw
+    if typ is Path:
+        if not isinstance(raw, str):
+            raise ScenarioError(f"{err}: expected a file name, got {raw!r}")
         p = (path.parent / raw).resolve()
         if not p.is_file():
-            raise ScenarioError(f"{where}: file not found: {raw}")
+            raise ScenarioError(f"{err}: file not found: {raw}")
         return p
-    if typ in ("list[float]",):
-        if not isinstance(raw, list) or not raw:
-            raise ScenarioError(f"{where}: expected a list of numbers, got {raw!r}")
-        return [_convert(path, section, f"{name}[{i}]", float, x) for i, x in enumerate(raw)]
-    if typ in ("list[str]",):
-        if not isinstance(raw, list) or not all(isinstance(x, str) for x in raw):
-            raise ScenarioError(f"{where}: expected a list of strings, got {raw!r}")
-        return list(raw)
+    origin = typing.get_origin(typ)
+    if origin in (list, tuple):
+        args = typing.get_args(typ)
+        item = args[0] if args else Any
+        if not isinstance(raw, list) or (not raw and origin is list):
+            what = {float: "numbers", str: "strings"}.get(item, "values")
+            raise ScenarioError(f"{err}: expected a list of {what}, got {raw!r}")
+        if item is str and not all(isinstance(x, str) for x in raw):
+            raise ScenarioError(f"{err}: expected a list of strings, got {raw!r}")
+        out = [convert(path, f"{where}[{i}]", item, x) for i, x in enumerate(raw)]
+        return out if origin is list else tuple(out)
+    if dataclasses.is_dataclass(typ):
+        return parse_table(path, where, typ, raw)
+    if typ is Any:
+        return raw
     raise AssertionError(f"unhandled field type {typ!r}")
 
 
-def _section(path: Path, data: dict[str, Any], section: str, cls: type,
-             raw: Any = None) -> Any:
-    raw = data.get(section) if raw is None else raw
-    if raw is None:
-        raise ScenarioError(f"{path.name}: missing section [{section}]")
+def parse_table(path: Path, section: str, cls: type, raw: Any) -> Any:
+    """One table as a ``cls`` (a dataclass): every field converted, unknown fields refused,
+    a missing field without a default named. ``section`` is its dotted TOML path."""
     if not isinstance(raw, dict):
         raise ScenarioError(f"{path.name}: [{section}] must be a table")
+    hints = _hints(cls)
     known = {f.name for f in fields(cls)}
     unknown = sorted(set(raw) - known)
     if unknown:
         raise ScenarioError(f"{path.name}: [{section}] unknown field '{unknown[0]}'")
     values = {}
     for f in fields(cls):
+        if not f.init:
+            continue
         if f.name not in raw:
-            if f.default is MISSING:
+            if f.default is MISSING and f.default_factory is MISSING:
                 raise ScenarioError(f"{path.name}: [{section}] missing field '{f.name}'")
             continue
-        values[f.name] = _convert(path, section, f.name, f.type, raw[f.name])
+        typ = hints[f.name]
+        _, inner = _is_optional(typ)
+        if dataclasses.is_dataclass(inner):
+            values[f.name] = parse_table(path, f"{section}.{f.name}", inner, raw[f.name])
+        else:
+            values[f.name] = convert(path, f"[{section}] {f.name}", typ, raw[f.name])
     return cls(**values)
 
 
-def _sensors(path: Path, data: dict[str, Any]) -> Sensors:
-    raw = data.get("sensors", {})
-    if not isinstance(raw, dict):
-        raise ScenarioError(f"{path.name}: [sensors] must be a table")
-    unknown = sorted(set(raw) - {"seed", "gyro", "accel", "baro", "pitot"})
-    if unknown:
-        raise ScenarioError(f"{path.name}: [sensors] unknown field '{unknown[0]}'")
-    out: dict[str, Any] = {}
-    if "seed" in raw:
-        out["seed"] = _convert(path, "sensors", "seed", int, raw["seed"])
-    for name, cls, default_unit in (("gyro", InertialSensor, "rad/s"),
-                                    ("accel", InertialSensor, "m/s^2"),
-                                    ("baro", Barometer, None),
-                                    ("pitot", Pitot, None)):
-        if name in raw:
-            sub = dict(raw[name]) if isinstance(raw[name], dict) else raw[name]
-            if default_unit and isinstance(sub, dict):
-                sub.setdefault("unit", default_unit)
-            out[name] = _section(path, {}, f"sensors.{name}", cls, raw=sub)
-    return Sensors(**out)
+# --- the whole file --------------------------------------------------------------------------
 
-
-def _faults(path: Path, data: dict[str, Any]) -> tuple[Fault, ...]:
-    raw = data.get("faults", [])
+def _faults(path: Path, raw: Any) -> tuple[Fault, ...]:
     if not isinstance(raw, list):
         raise ScenarioError(f"{path.name}: faults must be an array of tables ([[faults]])")
-    return tuple(_section(path, {}, f"faults.{i}", Fault, raw=f) for i, f in enumerate(raw))
-
-
-def _check(path: Path, cond: bool, field_name: str, why: str) -> None:
-    if not cond:
-        raise ScenarioError(f"{path.name}: {field_name}: {why}")
+    return tuple(parse_table(path, f"faults.{i}", Fault, f) for i, f in enumerate(raw))
 
 
 def parse(data: dict[str, Any], path: Path) -> Scenario:
-    sections = {s: _section(path, data, s, cls) for s, cls in _SECTIONS.items()}
-    for s, cls in _OPTIONAL.items():
-        if s in data:
-            sections[s] = _section(path, data, s, cls)
-    sections["sensors"] = _sensors(path, data)
-    sections["faults"] = _faults(path, data)
     for key in ("name", "description"):
         if not isinstance(data.get(key), str):
             raise ScenarioError(f"{path.name}: top-level field '{key}' must be a string")
-    known_top = {"name", "description", "sensors", "faults", *_SECTIONS, *_OPTIONAL}
+    plant = data.get("plant", DEFAULT_PLANT)
+    if not isinstance(plant, str):
+        raise ScenarioError(f"{path.name}: top-level field 'plant' must be a string")
+    try:
+        spec = plugins.vehicle(plant)
+    except plugins.PluginError as exc:
+        raise ScenarioError(f"{path.name}: plant: {exc}") from None
+    cls = spec.scenario
+    hints = _hints(cls)
+    sections: dict[str, Any] = {}
+    for f in fields(cls):
+        if f.name in BASE_FIELDS and f.name not in ("timing", "controller", "controllers"):
+            continue
+        raw = data.get(f.name)
+        if raw is None:
+            if f.default is MISSING and f.default_factory is MISSING:
+                raise ScenarioError(f"{path.name}: missing section [{f.name}]")
+            continue
+        if f.name == "controller":
+            sections[f.name] = _controller(path, spec, raw)
+            continue
+        if f.name == "controllers":
+            if not isinstance(raw, dict):
+                raise ScenarioError(f"{path.name}: [controllers] must be a table of "
+                                    "[controllers.NAME] tables")
+            sections[f.name] = {k: _controller(path, spec, v, f"controllers.{k}")
+                                for k, v in raw.items()}
+            continue
+        _, inner = _is_optional(hints[f.name])
+        if typing.get_origin(inner) is tuple:  # an array of tables
+            item = typing.get_args(inner)[0]
+            if not isinstance(raw, list):
+                raise ScenarioError(f"{path.name}: {f.name} must be an array of tables "
+                                    f"([[{f.name}]])")
+            sections[f.name] = tuple(parse_table(path, f"{f.name}.{i}", item, x)
+                                     for i, x in enumerate(raw))
+        else:
+            sections[f.name] = parse_table(path, f.name, inner, raw)
+    sections["faults"] = _faults(path, data.get("faults", []))
+    known_top = {*TOP_LEVEL, "faults", *(f.name for f in fields(cls))} - {"source"}
     unknown = sorted(set(data) - known_top)
     if unknown:
         raise ScenarioError(f"{path.name}: unknown top-level field '{unknown[0]}'")
-    sc = Scenario(name=data["name"], description=data["description"], source=path, **sections)
-    _validate(sc)
+    sc = cls(name=data["name"], description=data["description"], source=path, plant=plant,
+             **sections)
+    validate(sc)
     return sc
 
 
-def _validate(sc: Scenario) -> None:
-    p, t, v = sc.source, sc.timing, sc.vehicle
+def _controller(path: Path, spec, raw: Any, section: str = "controller"):
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{path.name}: [{section}] must be a table")
+    name = raw.get("law", spec.default_law)
+    if not isinstance(name, str):
+        raise ScenarioError(f"{path.name}: [{section}] law: expected a string, got {name!r}")
+    try:
+        law = plugins.law(name)
+    except plugins.PluginError as exc:
+        raise ScenarioError(f"{path.name}: [{section}] law: {exc}") from None
+    if law.vehicles and spec.kind not in law.vehicles:
+        raise ScenarioError(f"{path.name}: [{section}] law: '{name}' flies "
+                            f"{', '.join(law.vehicles)}, not {spec.kind}")
+    return parse_table(path, section, law.controller, dict(raw, law=name))
+
+
+def check(sc: Scenario, cond: bool, field_name: str, why: str) -> None:
+    """Raise the ScenarioError of a failed rule: ``file: field: why``."""
+    if not cond:
+        raise ScenarioError(f"{sc.source.name}: {field_name}: {why}")
+
+
+def validate(sc: Scenario) -> None:
+    """The rules no field's type can say: the common ones here, then the vehicle's and the
+    law's (``VehicleSpec.validate``, ``LawSpec.validate``)."""
+    t, spec = sc.timing, sc.vehicle_spec
     for name in ("physics_rate_hz", "imu_rate_hz", "control_rate_hz"):
         rate = getattr(t, name)
-        _check(p, rate > 0 and 1_000_000_000 % rate == 0, f"[timing] {name}",
-               f"must divide 1e9 ns evenly, got {rate}")
-    _check(p, t.physics_rate_hz % t.imu_rate_hz == 0, "[timing] imu_rate_hz",
-           "must divide physics_rate_hz")
-    _check(p, t.imu_rate_hz <= 1000, "[timing] imu_rate_hz", "at most 1000 Hz")
-    _check(p, t.imu_rate_hz % t.control_rate_hz == 0, "[timing] control_rate_hz",
-           "must divide imu_rate_hz")
-    _check(p, t.until in ("apogee", "landing"), "[timing] until",
-           f"must be 'apogee' or 'landing', got {t.until!r}")
-    _check(p, t.max_time_s > 0, "[timing] max_time_s", "must be positive")
-    _check(p, t.answer_timeout_s > 0, "[timing] answer_timeout_s", "must be positive")
-    _check(p, 0 < v.dry_mass_kg <= v.wet_mass_kg, "[vehicle] dry_mass_kg",
-           "must be positive and not above wet_mass_kg")
-    _check(p, v.outer_diameter_m > 0, "[vehicle] outer_diameter_m", "must be positive")
-    _check(p, v.reference_area_m2 > 0, "[vehicle] reference_area_m2", "must be positive")
-    _check(p, 0 < v.launch_angle_deg <= 90, "[vehicle] launch_angle_deg", "must be in (0, 90]")
-    _check(p, sc.motor.burn_time_s > 0, "[motor] burn_time_s", "must be positive")
-    _check(p, (sc.roll is None) != (sc.roll_tf is None), "[roll] / [roll_tf]",
-           "give exactly one: the physics roll model or a transfer function")
-    if sc.roll is not None:
-        _check(p, sc.roll.fin_moment_sign in (-1, 1), "[roll] fin_moment_sign",
-               "must be +1 or -1")
-    if sc.roll_tf is not None:
-        tf = sc.roll_tf
-        _check(p, len(tf.den) >= 2 and tf.den[0] != 0.0, "[roll_tf] den",
-               "must be of order 1 or more, leading coefficient non-zero")
-        _check(p, len(tf.den) <= 5, "[roll_tf] den", "order at most 4")
-        _check(p, len(tf.num) < len(tf.den), "[roll_tf] num",
-               "must be of lower order than den (strictly proper)")
-        _check(p, tf.input_unit_deg > 0, "[roll_tf] input_unit_deg", "must be positive")
-    fc = sc.fixed_condition
-    if fc is not None:
-        _check(p, sc.roll is not None, "[fixed_condition]", "needs the physics roll model [roll]")
-        _check(p, fc.mass_kg > 0 and fc.speed_m_s > 0 and fc.qbar_pa > 0, "[fixed_condition]",
-               "mass_kg, speed_m_s and qbar_pa must be positive")
-    a = sc.atmosphere
-    _check(p, a.model in ("isa", "exponential"), "[atmosphere] model",
-           f"must be 'isa' or 'exponential', got {a.model!r}")
-    _check(p, a.rho0_kg_m3 > 0 and a.scale_height_m > 0 and a.speed_of_sound_m_s > 0,
-           "[atmosphere]", "rho0_kg_m3, scale_height_m, speed_of_sound_m_s must be positive")
+        check(sc, rate > 0 and 1_000_000_000 % rate == 0, f"[timing] {name}",
+              f"must divide 1e9 ns evenly, got {rate}")
+    check(sc, t.physics_rate_hz % t.imu_rate_hz == 0, "[timing] imu_rate_hz",
+          "must divide physics_rate_hz")
+    check(sc, t.imu_rate_hz <= 1000, "[timing] imu_rate_hz", "at most 1000 Hz")
+    check(sc, t.imu_rate_hz % t.control_rate_hz == 0, "[timing] control_rate_hz",
+          "must divide imu_rate_hz")
+    ends = spec.until
+    check(sc, t.until in ends or t.until == "", "[timing] until",
+          "must be " + " or ".join(f"'{u}'" for u in ends) + f", got {t.until!r}")
+    check(sc, t.max_time_s > 0, "[timing] max_time_s", "must be positive")
+    check(sc, t.answer_timeout_s > 0, "[timing] answer_timeout_s", "must be positive")
     imu_period = 1.0 / t.imu_rate_hz
-    for name, unit_ok in (("gyro", RATE_UNITS), ("accel", ACCEL_UNITS)):
-        m = getattr(sc.sensors, name)
-        where = f"[sensors.{name}]"
-        _check(p, m.unit in unit_ok, f"{where} unit", f"must be one of {unit_ok}, got {m.unit!r}")
-        _check(p, len(m.axes) == 3 and all(x in AXES for x in m.axes)
-               and len({x[1] for x in m.axes}) == 3, f"{where} axes",
-               f"must name each of x, y, z once, with a sign, e.g. ['+x', '-z', '+y']; "
-               f"got {list(m.axes)}")
-        for f in ("noise_std", "resolution", "range", "delay_s"):
-            _check(p, getattr(m, f) >= 0, f"{where} {f}", "must not be negative")
-        _check(p, _whole(m.delay_s / imu_period), f"{where} delay_s",
-               f"must be a whole number of IMU periods ({imu_period:g} s)")
-    b = sc.sensors.baro
-    _check(p, _whole(b.delay_s / imu_period), "[sensors.baro] delay_s",
-           f"must be a whole number of IMU periods ({imu_period:g} s)")
-    ct = sc.controller
-    qs = list(ct.schedule_qbar_pa)
-    if qs or ct.schedule_kp or ct.schedule_ki:
-        _check(p, len(qs) >= 2 and len(ct.schedule_kp) == len(qs) == len(ct.schedule_ki),
-               "[controller] schedule_qbar_pa", "schedule_qbar_pa, schedule_kp and schedule_ki "
-               "must be given together, of the same length, two points or more")
-        _check(p, qs[0] > 0 and all(b > a for a, b in zip(qs, qs[1:], strict=False)),
-               "[controller] schedule_qbar_pa", "must be positive and increasing")
-        _check(p, all(g >= 0 for g in (*ct.schedule_kp, *ct.schedule_ki)),
-               "[controller] schedule_kp", "gains must not be negative (the sign is [controller] "
-               "sign)")
-    pt = sc.sensors.pitot
-    _check(p, pt.noise_std_pa >= 0 and pt.resolution_pa >= 0, "[sensors.pitot]",
-           "noise_std_pa and resolution_pa must not be negative")
-    sv = sc.servo
-    _check(p, sv.model in ("ideal", "ST3215"), "[servo] model",
-           f"must be 'ideal' or 'ST3215', got {sv.model!r}")
-    _check(p, sv.steps_per_turn > 0, "[servo] steps_per_turn", "must be positive")
-    for f in ("max_rate_deg_s", "time_constant_s", "deadband_steps"):
-        _check(p, getattr(sv, f) >= 0, f"[servo] {f}", "must not be negative")
+    targets = spec.fault_targets
     for i, fault in enumerate(sc.faults):
-        kinds = FAULT_KINDS.get(fault.target)
-        _check(p, kinds is not None, f"[[faults]] #{i + 1} target",
-               f"must be one of {sorted(FAULT_KINDS)}, got {fault.target!r}")
-        _check(p, fault.kind in kinds, f"[[faults]] #{i + 1} kind",
-               f"{fault.target} faults are {kinds}, got {fault.kind!r}")
-        _check(p, fault.start_s >= 0 and fault.duration_s >= 0, f"[[faults]] #{i + 1}",
-               "start_s and duration_s must not be negative")
-        _check_fault_value(p, f"[[faults]] #{i + 1} value", fault, imu_period)
-    c = sc.controller
-    _check(p, c.gyro_unit in RATE_UNITS, "[controller] gyro_unit",
-           f"must be 'rad/s' or 'deg/s', got {c.gyro_unit!r}")
-    _check(p, c.gyro_roll_axis in AXES, "[controller] gyro_roll_axis",
-           f"must be one of {AXES}, got {c.gyro_roll_axis!r}")
-    _check(p, c.stale_periods >= 1, "[controller] stale_periods", "must be at least 1")
-    _check(p, c.max_valid_rate_rad_s > 0, "[controller] max_valid_rate_rad_s",
-           "must be positive")
-    _check(p, c.output_rate_limit_deg_s == 0 or c.output_rate_limit_deg_s >= 1,
-           "[controller] output_rate_limit_deg_s",
-           "must be 0 (none) or at least 1 deg/s (slower would freeze the fins where they are)")
-    for g in ("kp", "ki", "kd", "tf"):
-        v = getattr(c, g)
-        _check(p, v is None or v >= 0, f"[controller] {g}", "must not be negative")
-    _check(p, sc.controller.sign in (-1, 1), "[controller] sign", "must be +1 or -1")
-    _check(p, sc.fins.max_deflection_deg > 0, "[fins] max_deflection_deg", "must be positive")
-    _check(p, sc.controller.max_deflection_deg > 0, "[controller] max_deflection_deg",
-           "must be positive")
+        kinds = targets.get(fault.target)
+        check(sc, kinds is not None, f"[[faults]] #{i + 1} target",
+              f"must be one of {sorted(targets)}, got {fault.target!r}")
+        check(sc, fault.kind in kinds, f"[[faults]] #{i + 1} kind",
+              f"{fault.target} faults are {kinds}, got {fault.kind!r}")
+        check(sc, fault.start_s >= 0 and fault.duration_s >= 0, f"[[faults]] #{i + 1}",
+              "start_s and duration_s must not be negative")
+        _check_fault_value(sc, f"[[faults]] #{i + 1} value", fault, imu_period)
+    spec.validate(sc)
+    for where, section in (("[controller]", sc.controller),
+                           *((f"[controllers.{k}]", v) for k, v in sc.controllers.items())):
+        plugins.law(section.law).validate(sc, section, where)
 
 
-def _check_fault_value(p: Path, where: str, f: Fault, imu_period: float) -> None:
-    if f.label == "servo:slow":
-        _check(p, 0 < f.value < 1, where, "servo:slow needs a speed factor between 0 and 1, "
-               "e.g. servo:slow@8=0.2")
-    elif f.label == "gyro:noise":
-        _check(p, f.value > 0, where, "gyro:noise needs a sigma, e.g. gyro:noise@4+1=0.5")
-    elif f.label == "gyro:delay":
-        _check(p, f.value > 0 and _whole(f.value / imu_period), where,
-               f"gyro:delay needs a delay that is a whole number of IMU periods "
-               f"({imu_period:g} s), e.g. gyro:delay@5=0.05")
+def _check_fault_value(sc: Scenario, where: str, f: Fault, imu_period: float) -> None:
+    if f.kind == "slow":
+        check(sc, 0 < f.value < 1, where, f"{f.label} needs a speed factor between 0 and 1, "
+              f"e.g. {f.target}:slow@8=0.2")
+    elif f.kind == "noise":
+        check(sc, f.value > 0, where, f"{f.label} needs a sigma, e.g. {f.target}:noise@4+1=0.5")
+    elif f.kind == "delay":
+        check(sc, f.value > 0 and whole(f.value / imu_period), where,
+              f"{f.label} needs a delay that is a whole number of IMU periods "
+              f"({imu_period:g} s), e.g. {f.target}:delay@5=0.05")
 
 
-def _whole(x: float) -> bool:
+def whole(x: float) -> bool:
     return abs(x - round(x)) < 1e-9
 
 
@@ -544,13 +403,19 @@ def with_overrides(sc: Scenario, faults: tuple[Fault, ...] = (), **timing: Any) 
     """A copy with some [timing] fields replaced and faults added (command-line overrides)."""
     new_timing = replace(sc.timing, **{k: v for k, v in timing.items() if v is not None})
     out = replace(sc, timing=new_timing, faults=sc.faults + tuple(faults))
-    _validate(out)
+    validate(out)
     return out
+
+
+def until(sc: Scenario) -> str:
+    """The end condition the flight runs to: ``[timing] until``, or the vehicle's first."""
+    return sc.timing.until or sc.vehicle_spec.until[0]
 
 
 def parse_fault(spec: str) -> Fault:
     """A fault from the command line: ``TARGET:KIND@START[+DURATION][=VALUE]``, times in
-    seconds, e.g. ``gyro:stuck@5.0``, ``gyro:noise@4+1=0.5``, ``servo:slow@8=0.2``."""
+    seconds, e.g. ``gyro:stuck@5.0``, ``gyro:noise@4+1=0.5``, ``servo:slow@8=0.2``. Which
+    targets a vehicle has is checked with its scenario (``with_overrides``)."""
     try:
         what, _, when = spec.partition("@")
         target, _, kind = what.partition(":")
@@ -562,8 +427,162 @@ def parse_fault(spec: str) -> Fault:
     except ValueError:
         raise ScenarioError(f"--fault {spec!r}: expected TARGET:KIND@START[+DURATION][=VALUE],"
                             " e.g. gyro:stuck@5.0") from None
-    kinds = FAULT_KINDS.get(fault.target)
-    if kinds is None or fault.kind not in kinds:
-        known = ", ".join(f"{t}:{k}" for t, ks in FAULT_KINDS.items() for k in ks)
-        raise ScenarioError(f"--fault {spec!r}: unknown fault (known: {known})")
+    if not fault.target or fault.kind not in FAULT_KINDS_ANY:
+        raise ScenarioError(f"--fault {spec!r}: unknown fault (kinds: "
+                            f"{', '.join(FAULT_KINDS_ANY)})")
     return fault
+
+
+# --- --set PATH=VALUE ------------------------------------------------------------------------
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value as TOML (``3``, ``-0.1``, ``true``, ``[1, 2]``, ``"x"``); a bare word
+    that is not TOML is taken as a string (``--set controller.preset=pi-ksp``)."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_sets(data: dict[str, Any], sets, path: Path) -> dict[str, Any]:
+    """The TOML ``data`` with each ``PATH=VALUE`` of ``sets`` applied, after checking that
+    PATH names a field the scenario's schema has (for the plant the file names after the
+    overrides, and the law its ``[controller]`` names). Errors name the item."""
+    out = json.loads(json.dumps(data))  # a deep copy of plain TOML values
+    items = []
+    for item in sets:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key or any(not p for p in key.split(".")):
+            raise ScenarioError(f"--set {item!r}: expected PATH=VALUE, e.g. "
+                                "initial.theta_rad=-0.1")
+        items.append((item, key.split("."), parse_value(text.strip())))
+    for _item, parts, value in items:  # plant and law first: they decide the schema
+        if parts in (["plant"], ["controller", "law"]):
+            _put(out, parts, value)
+    for item, parts, value in items:
+        if parts in (["plant"], ["controller", "law"]):
+            continue
+        where = _schema_of(out, parts, path)
+        if where:
+            raise ScenarioError(f"--set {item!r}: {where}")
+        _put(out, parts, value)
+    try:
+        parse(out, path)
+    except ScenarioError as exc:
+        names = ", ".join(repr(i) for i, _, _ in items)
+        raise ScenarioError(f"--set {names}: {exc}") from None
+    return out
+
+
+def _put(data: dict, parts: list[str], value: Any) -> None:
+    node = data
+    for p in parts[:-1]:
+        nxt = node.get(p)
+        if not isinstance(nxt, dict):
+            nxt = node[p] = {}
+        node = nxt
+    node[parts[-1]] = value
+
+
+def _schema_of(data: dict, parts: list[str], path: Path) -> str:
+    """"" when ``parts`` names a field of the scenario's schema, else why not."""
+    if parts[0] in ("name", "description") and len(parts) == 1:
+        return ""
+    try:
+        spec = plugins.vehicle(data.get("plant", DEFAULT_PLANT))
+        if parts[0] == "controller":
+            law_name = data.get("controller", {}).get("law", spec.default_law)
+            cls, rest, prefix = plugins.law(law_name).controller, parts[1:], ["controller"]
+        elif parts[0] == "controllers" and len(parts) >= 3:
+            table = data.get("controllers", {}).get(parts[1])
+            if not isinstance(table, dict):
+                return f"no [controllers.{parts[1]}] in the scenario"
+            law_name = table.get("law", spec.default_law)
+            cls, rest, prefix = plugins.law(law_name).controller, parts[2:], parts[:2]
+        else:
+            cls, rest, prefix = spec.scenario, parts, []
+    except plugins.PluginError as exc:
+        return str(exc)
+    for i, p in enumerate(rest):
+        names = {f.name for f in fields(cls)}
+        if cls is spec.scenario:
+            names -= {"source", "controller", "controllers"}
+        if p not in names:
+            where = "the scenario" if not prefix and i == 0 else \
+                f"[{'.'.join(prefix + rest[:i])}]"
+            return f"no field '{p}' in {where} (known: {', '.join(sorted(names))})"
+        _, typ = _is_optional(_hints(cls)[p])
+        if i == len(rest) - 1:
+            return ""
+        if not dataclasses.is_dataclass(typ):
+            return f"'{'.'.join(prefix + rest[:i + 1])}' is a value, not a table"
+        cls = typ
+    return ""
+
+
+# --- writing a scenario ----------------------------------------------------------------------
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def to_toml(data: dict) -> str:
+    """TOML text of nested tables of scalars and lists (what scenario files hold)."""
+    return _toml_body(data, "").lstrip("\n") + "\n"
+
+
+def _toml_body(data: dict, prefix: str) -> str:
+    lines = [f"{k} = {_toml_value(v)}" for k, v in data.items()
+             if not isinstance(v, dict) and not _is_table_array(v)]
+    for k, v in data.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, dict):
+            lines += [f"\n[{name}]", _toml_body(v, f"{name}.")]
+        elif _is_table_array(v):
+            for item in v:
+                lines += [f"\n[[{name}]]", _toml_body(item, f"{name}.")]
+    return "\n".join(ln for ln in lines if ln)
+
+
+def _is_table_array(v) -> bool:
+    return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+
+def write(data: dict[str, Any], source: Path, dest: Path) -> Path:
+    """Write the scenario ``data`` (read from ``source``) as ``dest``, the data files it names
+    copied beside it, so ``dest`` stands on its own; returns ``dest``."""
+    import shutil
+
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    sc = parse(data, source)
+    for f in sc.data_files():
+        target = dest.parent / f.name
+        if f.resolve() != target.resolve():
+            shutil.copyfile(f, target)
+    out = json.loads(json.dumps(data))
+    _relative_data_files(out, sc)
+    dest.write_text(to_toml(out))
+    parse(tomllib.loads(dest.read_text()), dest)  # what was written must load
+    return dest
+
+
+def _relative_data_files(data: dict, obj) -> None:
+    """Point the data-file fields of ``data`` (the TOML of the parsed ``obj``) at the copies
+    beside the written file."""
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        if f.name == "source" or f.name not in data:
+            continue
+        if isinstance(v, Path):
+            data[f.name] = v.name
+        elif dataclasses.is_dataclass(v) and isinstance(data[f.name], dict):
+            _relative_data_files(data[f.name], v)

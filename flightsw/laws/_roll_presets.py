@@ -1,4 +1,4 @@
-"""Named controller presets: the thesis's gains (SPEC section 4), with their units.
+"""The roll law's named presets: the thesis's gains (SPEC section 4), with their units.
 
 ``output_scale_rad`` says what one controller output unit means at the fin: the KSP gains
 command a fraction of 10 deg, the Vanguard gains command radians.
@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from flightsw.controller import GainSchedule, PidGains
+from flightsw.laws.pid import GainSchedule, PidGains
 
 KSP_UNIT_RAD = math.radians(10.0)
 OPEN_LOOP = "open-loop"

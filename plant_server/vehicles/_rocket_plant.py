@@ -1,4 +1,5 @@
-"""The vehicle model: 3-DOF point-mass flight plus 1-DOF roll, integrated with a fixed step.
+"""The rocket's simulation: 3-DOF point-mass flight plus 1-DOF roll, integrated with a fixed
+step.
 
 Equations (thesis ch. 2 and 4; flat earth, velocity frame, zero angle of attack)::
 
@@ -19,9 +20,9 @@ the atmosphere KSP's exponential one. ``delta`` is the servo's position, not the
 (``[servo]``); what the flight software reads comes from the sensor models (``sensors.py``);
 faults are scheduled by ``faults.py``.
 
-The plant owns simulated time, as ArduPilot's vehicles do: ``advance(fin, steps)`` integrates a
-whole number of fixed steps (classical RK4, in ``kernel.py``) and nothing here reads a clock.
-Pacing against the wall clock, and waiting for the flight software, are the node's business.
+The plant owns simulated time (``plant_server.plant.Plant``): ``advance(fins, steps)`` integrates
+a whole number of fixed steps (classical RK4, compiled, in ``_rocket_kernel.py``) and nothing
+here reads a clock.
 """
 
 from __future__ import annotations
@@ -31,22 +32,23 @@ import math
 import numpy as np
 
 from bridge.wire.atmosphere import _BASES
-from bridge.wire.contract import FaultEvent, ImuSample, VehicleTruth
-from bridge.wire.scenario import Roll, Scenario
-from plant_server import kernel as kn
+from bridge.wire.contract import FaultEvent
 from plant_server.aero import read_drag_table
 from plant_server.faults import FaultSchedule
 from plant_server.motor import read_eng
-from plant_server.sensors import Sensors
+from plant_server.plant import Plant
+from plant_server.sensors import Baro, Inertial, PitotProbe, streams
+from plant_server.vehicles import _rocket_kernel as kn
+from plant_server.vehicles.rocket import ImuSample, RocketScenario, Roll, VehicleTruth
 
 G = kn.G
 
 
-class Plant:
-    """The vehicle of a scenario: physics, sensors, fin servos and fault injection.
+class RocketPlant(Plant):
+    """The rocket of a scenario: physics, sensors, fin servos and fault injection.
     Not thread-safe; one owner steps it."""
 
-    def __init__(self, sc: Scenario):
+    def __init__(self, sc: RocketScenario):
         self.sc = sc
         v, m = sc.vehicle, sc.motor
         self.curve = read_eng(m.thrust_curve)
@@ -93,14 +95,13 @@ class Plant:
         self.out = np.zeros(kn.N_OUT)
         self._scratch = np.zeros((5, kn.N_STATE))
         self.fin_cmd_rad = 0.0
-        self.imu_seq = 0
+        self.sample_seq = 0
         self.truth_seq = 0
-        self.sensors = Sensors(sc)
+        self.sensors = RocketSensors(sc)
         self.faults = FaultSchedule(sc.faults)
-        self.events: list[FaultEvent] = []
         self._last_gyro: tuple[float, float, float] | None = None
         self._body_gyro = (0.0, 0.0, 0.0)
-        self.advance(0.0, 0)
+        self._advance(0.0, 0)
 
     def _set_transfer_function(self, k, tf) -> None:
         from scipy.signal import tf2ss
@@ -118,7 +119,7 @@ class Plant:
             self.y[kn.Y_Z0:kn.Y_Z0 + n] = cc * (p0 / float(cc @ cc))  # least-norm start
         self.y[kn.Y_P] = p0
 
-    def _set_servo(self, k, sc: Scenario) -> None:
+    def _set_servo(self, k, sc: RocketScenario) -> None:
         sv = sc.servo
         self.servo_step_rad = 0.0
         k[kn.K_SERVO_ALPHA] = 1.0
@@ -147,8 +148,16 @@ class Plant:
             target = min(max(target, -self.max_fin_rad), self.max_fin_rad)
         return target
 
-    def advance(self, fin_cmd_rad: float, steps: int) -> None:
-        """Command the fins and integrate ``steps`` fixed steps."""
+    @property
+    def imu_seq(self) -> int:
+        return self.sample_seq
+
+    def advance(self, commands, steps: int) -> None:
+        """Command the fins (one command per fin, the plant flies their mean, as its one roll
+        moment takes them) and integrate ``steps`` fixed steps."""
+        self._advance(sum(commands) / len(commands), steps)
+
+    def _advance(self, fin_cmd_rad: float, steps: int) -> None:
         self.fin_cmd_rad = fin_cmd_rad
         kn.advance(self.y, self.t_ns, self.step_ns, steps, self.servo_target(fin_cmd_rad),
                    self.k, self.curve_t, self.curve_f, self.mach_tab, self.cd_tab, self.layers,
@@ -156,6 +165,9 @@ class Plant:
         self.t_ns += steps * self.step_ns
 
     # --- what leaves the plant ---------------------------------------------------------------
+
+    def stats(self) -> dict[str, float]:
+        return {"apogee_m": self.apogee_m}
 
     def ended(self, until: str) -> str | None:
         """Why the flight is over, or None. Apogee as the thesis's loop detected it: the
@@ -181,13 +193,16 @@ class Plant:
             self.k[kn.K_SERVO_RATE] = rate * slow.value if slow else self.servo_rate_rad_s
         return events
 
+    def sample(self) -> ImuSample | None:
+        return self.imu_sample()
+
     def imu_sample(self) -> ImuSample | None:
         """The IMU sample of now, as the sensors deliver it; None if the IMU message is lost
         (imu:drop fault). The sequence number counts every sample, lost ones too, so the
         receiver sees the gap."""
         y, o = self.y.tolist(), self.out.tolist()
-        seq = self.imu_seq
-        self.imu_seq += 1
+        seq = self.sample_seq
+        self.sample_seq += 1
         f = self.faults
         body = (y[kn.Y_P], o[kn.O_DGAMMA], 0.0)
         if not f.active:
@@ -253,7 +268,7 @@ def roll_coefficients(r: Roll) -> tuple[float, float]:
     return k_d, k_c
 
 
-def roll_first_order(sc: Scenario, mass_kg: float, speed_m_s: float,
+def roll_first_order(sc: RocketScenario, mass_kg: float, speed_m_s: float,
                      qbar_pa: float) -> tuple[float, float]:
     """The roll equation at a fixed flight condition as ``A / (tau s + 1)``: the gain from fin
     deflection [rad] to steady roll rate [rad/s] (sign included) and the time constant [s].
@@ -268,3 +283,15 @@ def roll_first_order(sc: Scenario, mass_kg: float, speed_m_s: float,
     rho = 2.0 * qbar_pa / (speed_m_s * speed_m_s)
     tau = inertia / (rho * speed_m_s * k_d)
     return qbar_pa * k_c / (rho * speed_m_s * k_d), tau
+
+
+class RocketSensors:
+    """The flight computer's gyroscope, accelerometer, barometer and pitot probe."""
+
+    def __init__(self, sc: RocketScenario):
+        gyro, accel, baro, pitot = streams(sc.sensors.seed, 4)
+        period = 1.0 / sc.timing.imu_rate_hz
+        self.gyro = Inertial(sc.sensors.gyro, gyro, period)
+        self.accel = Inertial(sc.sensors.accel, accel, period)
+        self.baro = Baro(sc.sensors.baro, baro, period)
+        self.pitot = PitotProbe(sc.sensors.pitot, pitot)
