@@ -1,5 +1,6 @@
 """The thesis's controller study (SPEC section 4), flown again: its findings must show in the
-numbers."""
+numbers (docs/thesis-study.md, "The controller study on the KSP rocket" and "The Vanguard
+designs")."""
 
 from __future__ import annotations
 
@@ -77,8 +78,8 @@ def test_compare_command_prints_one_object_keyed_by_preset(tmp_path):
                                            "pi-vanguard-slow-scheduled",
                                            "pi-vanguard-strong-scheduled"))
     # On a plant that matches the thesis's table 4.2, every one of its fixed-gain Vanguard PI
-    # designs limit-cycles between the fin stops at high dynamic pressure (README, controller
-    # study); all settle once qbar falls.
+    # designs limit-cycles between the fin stops at high dynamic pressure (docs/thesis-study.md,
+    # "The Vanguard designs"); all settle once qbar falls.
     assert all(v["saturated_fraction"] > 0.3 for v in fixed)
     assert all(v["peak_abs_roll_rate_rad_s"] > 2.0 for v in fixed)
     assert all(v["final_abs_roll_rate_rad_s"] < 0.01 for v in r.values())

@@ -1,10 +1,11 @@
 """``arc-sitl design pi --from-log`` and ``--fly``: identify, design, and fly the design as a
 reference step in a real three-process lockstep run, measured from its log.
 
-Tolerances (README, "PI design"): the flown overshoot within 2 percentage points and the
-flown 2 % settling time within 0.3 s of the continuous closed loop on the flown plant. On a
-first-order plant that is the design's own prediction; on the KSP plant, whose 0.4 s lag the
-first-order design leaves out, it is the prediction on the scenario's transfer function.
+Tolerances (docs/thesis-study.md, "Flying the design"): the flown overshoot within 2
+percentage points and the flown 2 % settling time within 0.3 s of the continuous closed loop on
+the flown plant. On a first-order plant that is the design's own prediction; on the KSP plant,
+whose 0.4 s lag the first-order design leaves out, it is the prediction on the scenario's
+transfer function.
 """
 
 from __future__ import annotations

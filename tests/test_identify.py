@@ -1,10 +1,10 @@
 """``bridge.tools.identify.fit`` on synthetic responses of known models, clean and noisy.
 
-Stated tolerance (README, "PI design"): with white noise of 5 % of the step's steady roll
-rate on every 100 Hz sample, the gain within 2 %, the time constant within 5 %, a lag or dead
-time within 25 %; with the disturbance fitted as well (2 % noise, 1 s before the step), the
-offset within 0.4 deg and the gain within 3 %. A clean fit is within 1 % (the fit thins the
-samples to 800, which blurs the step's edge)."""
+Stated tolerance (docs/thesis-study.md, "Identifying a plant from a log"): with white noise
+of 5 % of the step's steady roll rate on every 100 Hz sample, the gain within 2 %, the time
+constant within 5 %, a lag or dead time within 25 %; with the disturbance fitted as well (2 %
+noise, 1 s before the step), the offset within 0.4 deg and the gain within 3 %. A clean fit is
+within 1 % (the fit thins the samples to 800, which blurs the step's edge)."""
 
 from __future__ import annotations
 
