@@ -3,13 +3,15 @@ readers."""
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from pathlib import Path
 
 import pytest
 
 from bridge.wire import scenario as scn
 from plant_server.aero import DragTable, DragTableError, read_drag_table
-from plant_server.motor import EngFileError, ThrustCurve, read_eng
+from plant_server.motor import EngFileError, ThrustCurve, impulse_class, read_eng
 
 # A trapezoid with binary-exact times and thrusts: the impulse is exactly
 # 0.25 * 100 + 0.75 * 200 + 0.5 * 150 + 0.5 * 50 = 275 N s.
@@ -150,11 +152,79 @@ def test_wrong_number_of_columns_is_rejected(tmp_path, line):
 
 
 @pytest.mark.parametrize("text", ["", "; only a comment\n", "T 29 100 0 0.1 0.2 X\n",
-                                  "T 29 100 0 0.1 0.2 X\n0.5 10\n"])
+                                  "T 29 100 0 0.1 0.2 X\n; no points\n\n"])
 def test_file_without_a_curve_is_rejected(tmp_path, text):
     msg = eng_error(tmp_path, text)
     assert msg.startswith("bad.eng")
     assert "no thrust curve" in msg
+
+
+@pytest.mark.parametrize("text", ["T 29 100 0 0.1 0.2 X\n1.0 0\n",
+                                  "T 29 100 0 0.1 0.2 X\n0 0\n0.5 0\n1.0 0.0\n"])
+def test_a_curve_without_thrust_is_rejected(tmp_path, text):
+    assert "bad.eng: the curve has no thrust" in eng_error(tmp_path, text)
+
+
+@pytest.mark.parametrize("text", ["T 29 100 0 0.1 0.2 X\n0.5 10\n",
+                                  "T 29 100 0 0.1 0.2 X\n0 0\n0.5 10\n1.0 5 ; cut off\n\n"])
+def test_a_curve_must_end_at_zero_thrust(tmp_path, text):
+    msg = eng_error(tmp_path, text)
+    last = [i for i, ln in enumerate(text.splitlines(), 1) if ln.split(";")[0].strip()][-1]
+    assert msg.startswith(f"bad.eng:{last}:")
+    assert "last point must have zero thrust" in msg
+
+
+def test_negative_time_is_rejected(tmp_path):
+    msg = eng_error(tmp_path, "T 29 100 0 0.1 0.2 X\n-0.1 5\n0.5 10\n1.0 0\n")
+    assert msg.startswith("bad.eng:2:")
+    assert "negative time" in msg
+
+
+@pytest.mark.parametrize("header", ["T 29 100 0 0.3 0.2 X", "T 29 -100 0 0.1 0.2 X",
+                                    "T 29 100 0 0.1 inf X"])
+def test_header_masses_and_sizes_are_checked(tmp_path, header):
+    msg = eng_error(tmp_path, f"; c\n{header}\n0.5 10\n1.0 0\n")
+    assert msg.startswith("bad.eng:2:")
+    assert "propellant (field 5)" in msg
+
+
+def test_the_implicit_first_point_and_the_written_one_are_the_same_curve(tmp_path):
+    implicit = read_eng(write(tmp_path, TRAPEZOID.replace("0.0 0.0\n", ""), "implicit.eng"))
+    assert not implicit.origin_written
+    assert trapezoid_fields(implicit) == trapezoid_fields(read_eng(write(tmp_path, TRAPEZOID)))
+    assert read_eng(write(tmp_path, TRAPEZOID)).origin_written
+
+
+def trapezoid_fields(curve: ThrustCurve) -> ThrustCurve:
+    return dataclasses.replace(curve, origin_written=False)
+
+
+def test_a_first_point_at_zero_time_with_thrust_is_kept(tmp_path):
+    curve = read_eng(write(tmp_path, "J 29 100 0 0.1 0.2 X\n0.0 50\n1.0 50\n2.0 0\n"))
+    assert curve.times_s == (0.0, 1.0, 2.0)
+    assert not curve.origin_written
+    assert curve.thrust(0.0) == 0.0 and curve.thrust(1e-9) == 50.0
+    assert curve.total_impulse_ns() == 50.0 + 25.0
+
+
+def test_peak_and_average_thrust(trapezoid):
+    assert trapezoid.peak_thrust_n == 200.0
+    assert trapezoid.average_thrust_n() == 275.0 / 2.0
+
+
+@pytest.mark.parametrize(("impulse", "letter"), [
+    (0.3125, "1/8A"), (0.5, "1/4A"), (1.25, "1/2A"), (1.26, "A"), (2.5, "A"),
+    (2.5000001, "B"), (5.0, "B"), (10.0, "C"), (20.0, "D"), (160.0, "G"), (161.0, "H"),
+    (1280.0, "J"), (1324.0, "K"), (2560.0, "K"), (655_360.0, "S"), (2.5 * 2**25, "Z"),
+])
+def test_motor_class_letters(impulse, letter):
+    assert impulse_class(impulse) == letter
+
+
+@pytest.mark.parametrize("impulse", [0.0, -1.0, float("nan"), 2.5 * 2**25 * 1.01])
+def test_motor_class_out_of_range(impulse):
+    with pytest.raises(ValueError):
+        impulse_class(impulse)
 
 
 def test_non_numeric_header_fields_are_rejected(tmp_path):
@@ -191,6 +261,80 @@ def test_builtin_motor_matches_the_scenario():
     sc = scn.load("vanguard")
     curve = read_eng(sc.motor.thrust_curve)
     assert curve.burn_time_s == sc.motor.burn_time_s
+
+
+SHIPPED = sorted(scn.BUILTIN_DIR.glob("*.eng"))
+
+
+def data_lines(path: Path) -> list[str]:
+    return [ln.split(";")[0].split() for ln in path.read_text().splitlines()
+            if ln.split(";")[0].strip()]
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_shipped_motors_follow_the_rasp_format(path):
+    """Seven header fields, one space apart (RocketPy splits on single spaces), no written
+    (0, 0) point, and a zero-thrust end: what thrustcurve.org asks of a RASP file."""
+    header, *points = data_lines(path)
+    assert len(header) == 7
+    assert [ln for ln in path.read_text().splitlines() if ln.startswith(header[0])] == \
+        [" ".join(header)]
+    assert float(points[0][0]) > 0.0
+    assert float(points[-1][1]) == 0.0
+    assert not read_eng(path).origin_written
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_shipped_motors_are_the_same_curve_with_the_first_point_written(path, tmp_path):
+    """The plant integrates the curve with its implicit (0, 0); writing it out changes nothing
+    (this is what the files were before they followed the format)."""
+    text = path.read_text()
+    header = " ".join(data_lines(path)[0])
+    written = write(tmp_path, text.replace(header + "\n", header + "\n0.000 0.0\n"))
+    old = read_eng(written)
+    assert old.origin_written
+    assert dataclasses.replace(old, origin_written=False) == read_eng(path)
+
+
+# --- RocketPy reads the shipped files as this reader does ----------------------------------
+
+
+def rocketpy_motor(path: Path):
+    from rocketpy import GenericMotor
+
+    return GenericMotor.load_from_eng_file(str(path))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_rocketpy_reads_the_shipped_motors_as_we_do(path):
+    """RocketPy's .eng reader against ours, to 1e-9 relative (both integrate the same linear
+    pieces): total impulse, burn time, average and peak thrust, propellant and dry mass."""
+    ours, theirs = read_eng(path), rocketpy_motor(path)
+    tol = {"rel": 1e-9}
+    assert float(theirs.total_impulse) == pytest.approx(ours.total_impulse_ns(), **tol)
+    assert float(theirs.burn_duration) == pytest.approx(ours.burn_time_s, **tol)
+    assert float(theirs.average_thrust) == pytest.approx(ours.average_thrust_n(), **tol)
+    assert float(theirs.max_thrust) == pytest.approx(ours.peak_thrust_n, **tol)
+    assert float(theirs.propellant_initial_mass) == pytest.approx(ours.propellant_kg, **tol)
+    assert float(theirs.dry_mass) == pytest.approx(ours.total_kg - ours.propellant_kg, **tol)
+    for t in (0.5 * ours.times_s[1], *ours.times_s, 0.5 * (ours.times_s[1] + ours.times_s[2])):
+        assert float(theirs.thrust(t)) == pytest.approx(ours.thrust(t), rel=1e-9, abs=1e-9)
+
+
+def test_rocketpy_misreads_a_written_first_point(tmp_path):
+    """Why the files must not write (0, 0): RocketPy adds it again and its total impulse is
+    NaN. This reader gives the same curve either way."""
+    import warnings
+
+    kerberos = scn.BUILTIN_DIR / "kerberos.eng"
+    text = kerberos.read_text().replace("CTU-Space\n", "CTU-Space\n0.000 0.0\n")
+    old = write(tmp_path, text, "kerberos-written-origin.eng")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # its division by a zero time step
+        theirs = rocketpy_motor(old)
+    assert math.isnan(theirs.total_impulse)
+    assert math.isnan(theirs.max_thrust)
+    assert read_eng(old).total_impulse_ns() == read_eng(kerberos).total_impulse_ns()
 
 
 # --- drag tables -------------------------------------------------------------------------------
