@@ -431,3 +431,41 @@ def test_builtin_drag_table():
     assert table(0.05) == pytest.approx((0.2847 + 0.2733) / 2, rel=1e-12)
     assert table(3.0) == table.cd[-1] == 0.4100
     assert all(cd > 0 for cd in table.cd)
+
+
+# --- arc-sitl motor ------------------------------------------------------------------------
+
+
+def test_motor_command_prints_what_the_plant_reads(tmp_path):
+    import json
+
+    from sitl_helpers import arc_sitl
+
+    kerberos = scn.BUILTIN_DIR / "kerberos.eng"
+    png = tmp_path / "curve.png"
+    r = arc_sitl("motor", str(kerberos), "--json", "--png", str(png))
+    assert r.returncode == 0, r.stderr
+    assert r.stderr == ""
+    f = json.loads(r.stdout)
+    curve = read_eng(kerberos)
+    assert f["total_impulse_ns"] == curve.total_impulse_ns() == pytest.approx(1324.041)
+    assert f["burn_time_s"] == 3.39
+    assert f["average_thrust_n"] == curve.average_thrust_n()
+    assert (f["peak_thrust_n"], f["peak_time_s"]) == (452.0, 0.08)
+    assert (f["propellant_kg"], f["total_kg"]) == (1.04, 1.90)
+    assert f["motor_class"] == "K"  # 1,280 < 1,324 N s <= 2,560
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    text = arc_sitl("motor", str(scn.BUILTIN_DIR / "ksp_solid.eng")).stdout
+    assert "class            S" in text and "527000 N s" in text
+
+
+def test_motor_command_notes_a_written_first_point_and_refuses_a_broken_file(tmp_path):
+    from sitl_helpers import arc_sitl
+
+    r = arc_sitl("motor", str(write(tmp_path, TRAPEZOID, "old.eng")))
+    assert r.returncode == 0 and "class            H" in r.stdout  # 275 N s
+    assert "old.eng writes the implicit (0, 0) point" in r.stderr
+    r = arc_sitl("motor", str(write(tmp_path, "T 29 100 0 0.1 0.2 X\n0.5 10\n0.4 3\n1 0\n",
+                                    "bad.eng")))
+    assert r.returncode == 2
+    assert r.stderr.strip() == "arc-sitl: bad.eng:3: times must increase, 0.4 after 0.5"

@@ -251,6 +251,9 @@ def _main(argv: list[str] | None = None) -> int:
                      help="the thesis's formulas as they are (default: gains that meet the "
                           "overshoot with the closed-loop zero included)")
     dsc.add_argument("--json", action="store_true")
+    from bridge.tools import motor
+
+    motor.add_args(sub.add_parser("motor", help="the figures of a RASP .eng thrust curve"))
     pl = sub.add_parser("pty-link", help="two linked pseudo-terminals, a serial cable for "
                                          "hardware in the loop without hardware")
     from bridge.tools.ptylink import add_args as add_pty_args
@@ -399,6 +402,8 @@ def _main(argv: list[str] | None = None) -> int:
             print(replay.report(result, flight.truncated))
             return 0 if result.identical else 1
         return 0
+    if args.command == "motor":
+        return motor.run_from_args(args)
     if args.command == "pty-link":
         from bridge.tools.ptylink import run_from_args
 
