@@ -133,8 +133,9 @@ def refly(flight: RecordedFlight, controller: str | None = None,
     meta = flight.meta
     same = controller in (None, meta.get("controller"))
     fin_deg = float(meta["fin_deg"]) if meta.get("fin_deg") and same else None
+    step_at = float(meta["step_at_s"]) if meta.get("step_at_s") and same else None
     cfg = make_config(flight.scenario, controller or meta.get("controller") or None,
-                      meta.get("anti_windup", "conditional"), fin_deg)
+                      meta.get("anti_windup", "conditional"), fin_deg, step_at)
     if gains is None and same and meta.get("gains"):  # a re-flown log names its gains
         gains = parse_gains(meta["gains"].split(","))
     if gains:
@@ -194,7 +195,7 @@ def write_reflown(flight: RecordedFlight, replayed: list[c.ControlInfo], path: P
                 controller=controller or flight.meta.get("controller", ""),
                 gains=",".join(f"{k}={v!r}" for k, v in gains.items()))
     if controller not in (None, flight.meta.get("controller")):
-        meta["fin_deg"] = ""  # a fixed deflection belonged to the open-loop preset
+        meta.update(fin_deg="", step_at_s="")  # they belonged to the open-loop preset
     rec = Recorder(path, metadata=meta)
     for name, data in flight.attachments:
         rec.attach(name, data)

@@ -44,6 +44,7 @@ class LoopConfig(NamedTuple):
     output_rate_rad_s: float  # fin command slew limit, rad/s; 0: none
     fixed_fin_rad: float | None = None  # open loop: this deflection, whatever the gyro says
     schedule: GainSchedule | None = None  # Kp, Ki over the pitot's dynamic pressure
+    fixed_fin_from_ns: int = 0  # open loop: neutral before this time, fixed_fin_rad from it
 
 
 class LoopState(NamedTuple):
@@ -58,9 +59,11 @@ class LoopState(NamedTuple):
 
 
 def make_config(sc: Scenario, controller: str | None = None,
-                anti_windup: str = "conditional", fin_deg: float | None = None) -> LoopConfig:
+                anti_windup: str = "conditional", fin_deg: float | None = None,
+                step_at_s: float | None = None) -> LoopConfig:
     """The loop's configuration from a scenario. ``fin_deg`` (open-loop preset only) holds
-    the fins at a fixed deflection, for step responses."""
+    the fins at a fixed deflection, for step responses; from ``step_at_s`` on if given
+    (neutral before it), so a disturbance can be told from the fins' effect."""
     name = controller or sc.controller.preset
     preset = presets.get(name)
     g = _gains(sc, preset.gains)
@@ -70,6 +73,9 @@ def make_config(sc: Scenario, controller: str | None = None,
     if fin_deg is not None and name != presets.OPEN_LOOP:
         raise ValueError(f"a fixed fin deflection goes with --controller {presets.OPEN_LOOP}, "
                          f"not {name}")
+    if step_at_s is not None and (fin_deg is None or not 0 <= step_at_s < math.inf):
+        raise ValueError(f"a step time goes with a fixed fin deflection (--fin-deg) and is a "
+                         f"time >= 0 s, got {step_at_s}")
     limit_rad = math.radians(min(sc.controller.max_deflection_deg, sc.fins.max_deflection_deg))
     period_ns = sc.timing.control_period_ns
     gyro_axis, gyro_scale = axis_in_si(sc.controller.gyro_roll_axis, sc.controller.gyro_unit)
@@ -91,6 +97,7 @@ def make_config(sc: Scenario, controller: str | None = None,
         fixed_fin_rad=None if fin_deg is None else
         max(-limit_rad, min(limit_rad, math.radians(fin_deg))),
         schedule=_schedule(sc, name, preset.schedule),
+        fixed_fin_from_ns=0 if step_at_s is None else round(step_at_s * 1e9),
     )
 
 
@@ -195,7 +202,7 @@ def control_step(cfg: LoopConfig, state: LoopState, sample: ImuSample | None,
         dt = min(max(dt, DT_BAND[0] * nominal), DT_BAND[1] * nominal)
     pid, info = pid_step(gains, cfg.limits, state.pid, cfg.reference_rad_s, measurement, dt)
     if cfg.fixed_fin_rad is not None:
-        fin = cfg.fixed_fin_rad
+        fin = cfg.fixed_fin_rad if sample.t_ns >= cfg.fixed_fin_from_ns else 0.0
     else:
         fin = cfg.sign * info.output * cfg.output_scale_rad
         if cfg.output_rate_rad_s:

@@ -44,9 +44,10 @@ HEARTBEAT_PERIOD_NS = 1_000_000_000
 
 class FlightSoftware:
     def __init__(self, node: Node, sc: scn.Scenario, controller: str | None, anti_windup: str,
-                 fin_deg: float | None = None, mode: str = "lockstep"):
+                 fin_deg: float | None = None, mode: str = "lockstep",
+                 step_at_s: float | None = None):
         self.node, self.sc = node, sc
-        self.cfg = make_config(sc, controller, anti_windup, fin_deg)
+        self.cfg = make_config(sc, controller, anti_windup, fin_deg, step_at_s)
         self.state = LoopState()
         self.max_rad = sc.fins.max_deflection_rad
         self.n_fins = sc.fins.count
@@ -268,6 +269,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--anti-windup", choices=ANTI_WINDUP_MODES, default="conditional")
     p.add_argument("--fin-deg", type=float, default=None, metavar="DEG",
                    help="with --controller open-loop: hold the fins at this deflection")
+    p.add_argument("--step-at", type=float, default=None, metavar="S",
+                   help="with --fin-deg: fins neutral until S seconds of simulated time")
     p.add_argument("--imu-rate", type=int, default=None, metavar="HZ")
     p.add_argument("--serial", default=None, metavar="DEVICE[:BAUD]",
                    help="fly as the HIL flight computer: sensors from, commands to, this "
@@ -288,6 +291,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.signing_key and not args.serial:  # the Zenoh flight has no MAVLink link to sign
         parser.error("--signing-key goes with --serial (over Zenoh the bridge signs: "
                      "arc-bridge --signing-key)")
+    if args.step_at is not None and args.serial:
+        parser.error("--step-at goes with the flight over Zenoh, not --serial")
     if args.serial:
         from flightsw.serial_link import main as serial_main
 
@@ -295,14 +300,14 @@ def main(argv: list[str] | None = None) -> int:
     Signals.block()
     try:
         sc = scn.with_overrides(scn.load(args.scenario), imu_rate_hz=args.imu_rate)
-        make_config(sc, args.controller, args.anti_windup, args.fin_deg)
+        make_config(sc, args.controller, args.anti_windup, args.fin_deg, args.step_at)
     except (scn.ScenarioError, ValueError) as exc:
         print(f"flightsw: {exc}", file=sys.stderr)
         return 2
     try:
         with Node(c.NODE_FSW, args.listen, args.connect) as node:
             fsw = FlightSoftware(node, sc, args.controller, args.anti_windup, args.fin_deg,
-                                 args.mode)
+                                 args.mode, args.step_at)
             Signals(lambda sig: fsw.interrupt(f"error: stopped by signal {sig}"))
             node.wait_for(args.wait_for, args.startup_timeout)
             node.announce()

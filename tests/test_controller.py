@@ -444,6 +444,22 @@ def test_open_loop_preset_holds_fins_neutral(vanguard):
         assert fin == 0.0
 
 
+def test_open_loop_step_is_neutral_until_its_time(vanguard):
+    cfg = core.make_config(vanguard, controller="open-loop", fin_deg=5.0, step_at_s=0.05)
+    state, fins = core.LoopState(), []
+    for k in range(10):
+        state, fin, _, _ = core.control_step(cfg, state, sample(k * 10_000_000, 1.0, seq=k))
+        fins.append(fin)
+    assert fins == [0.0] * 5 + [float32(math.radians(5.0))] * 5
+
+
+@pytest.mark.parametrize(("fin_deg", "step_at_s"), [(None, 1.0), (5.0, -0.5),
+                                                     (5.0, math.inf), (5.0, math.nan)])
+def test_a_step_time_needs_a_fin_deflection_and_a_time(vanguard, fin_deg, step_at_s):
+    with pytest.raises(ValueError, match="step time"):
+        core.make_config(vanguard, "open-loop", fin_deg=fin_deg, step_at_s=step_at_s)
+
+
 # --- presets -----------------------------------------------------------------------------------
 
 

@@ -178,3 +178,21 @@ def test_logs_from_elsewhere_get_a_clear_error(tmp_path):
     junk.write_bytes(b"not an mcap file at all" * 10)
     proc = arc_sitl("info", str(junk))
     assert proc.returncode == 2 and "not an MCAP log" in proc.stderr
+
+
+def test_a_fin_step_at_a_time_replays_bit_for_bit(tmp_path):
+    """``--fin-deg 10 --step-at 2.5`` over three processes: neutral before 2.5 s, 10 deg from
+    it, and the log's ``step_at_s`` lets replay re-fly exactly that (without it, every step
+    before 2.5 s would differ)."""
+    proc = arc_sitl("run", "--scenario", "ksp", "--controller", "open-loop", "--fin-deg", "10",
+                    "--step-at", "2.5", "--max-time", "6", "--out", str(tmp_path), "--no-plot",
+                    "--port", str(free_port_pair()))
+    assert proc.returncode == 0, proc.stderr
+    log = tmp_path / "flight.mcap"
+    assert logs.read(log).metadata["run"]["step_at_s"] == "2.5"
+    fins = fin_commands(log)
+    assert {f for t, f in fins if t < 2_500_000_000} == {0.0}
+    assert {f for t, f in fins if t >= 2_500_000_000} == {np.float32(np.radians(10.0))}
+    proc = arc_sitl("replay", str(log), "--verify")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "identical: 600 control steps" in proc.stdout

@@ -41,6 +41,9 @@ def _run_parser(sub) -> None:
                    help="IMU sample rate, up to 1000 (default: the scenario's)")
     p.add_argument("--fin-deg", type=float, default=None, metavar="DEG",
                    help="with --controller open-loop: hold the fins at this deflection")
+    p.add_argument("--step-at", type=float, default=None, metavar="S",
+                   help="with --fin-deg: fins neutral until S seconds, then the step (the "
+                        "experiment that tells a disturbance from the fins' gain)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="inject a fault: TARGET:KIND@START[+DURATION][=VALUE], e.g. "
                         "gyro:stuck@5.0, servo:jam@8.0, imu:drop@6+0.5, gyro:noise@4+1=0.5 "
@@ -434,7 +437,8 @@ def _main(argv: list[str] | None = None) -> int:
                           hil_heartbeat_timeout=args.hil_heartbeat_timeout,
                           signing_key=args.signing_key,
                           in_process=args.in_process, until=args.until, imu_rate=args.imu_rate,
-                          max_time=args.max_time, fin_deg=args.fin_deg, faults=args.fault,
+                          max_time=args.max_time, fin_deg=args.fin_deg,
+                          step_at=args.step_at, faults=args.fault,
                           out=args.out, port=args.port, mavlink_out=args.mavlink_out,
                           plot=args.plot)
         from bridge.wire.signing import SigningKeyError

@@ -23,10 +23,10 @@ from plant_server.dynamics import Plant
 
 def fly(sc: Scenario, mcap_path: Path, controller: str | None = None,
         metadata: dict[str, str] | None = None, anti_windup: str = "conditional",
-        fin_deg: float | None = None) -> None:
+        fin_deg: float | None = None, step_at_s: float | None = None) -> None:
     t = sc.timing
     plant = Plant(sc)
-    cfg = make_config(sc, controller, anti_windup, fin_deg)
+    cfg = make_config(sc, controller, anti_windup, fin_deg, step_at_s)
     state = LoopState()
     steps = t.imu_period_ns // t.physics_step_ns
     rec = Recorder(mcap_path, metadata=metadata, chunk_size=BULK_CHUNK_SIZE)

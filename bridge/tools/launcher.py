@@ -44,6 +44,7 @@ class RunOptions:
     imu_rate: int | None = None
     max_time: float | None = None
     fin_deg: float | None = None
+    step_at: float | None = None  # with fin_deg: neutral until this time [s]
     faults: list[str] = field(default_factory=list)
     out: Path | None = None
     port: int | None = None
@@ -118,6 +119,8 @@ def node_commands(sc_path: Path, opts: RunOptions, plant_port: int, fsw_port: in
     fsw += ["--anti-windup", opts.anti_windup]
     if opts.fin_deg is not None:
         fsw += ["--fin-deg", repr(opts.fin_deg)]
+    if opts.step_at is not None:
+        fsw += ["--step-at", repr(opts.step_at)]
     bridge = py + ["bridge.node", "--out", str(mcap), "--connect", plant_ep,
                    "--scenario", str(sc_path)]
     if not opts.hil:
@@ -243,7 +246,8 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
     sc = scn.with_overrides(scn.load(opts.scenario), faults=faults, until=opts.until,
                             imu_rate_hz=opts.imu_rate, max_time_s=opts.max_time)
     controller = opts.controller or sc.controller.preset
-    make_config(sc, opts.controller, opts.anti_windup, opts.fin_deg)  # names a bad choice
+    # names a bad choice before any process starts
+    make_config(sc, opts.controller, opts.anti_windup, opts.fin_deg, opts.step_at)
     if opts.in_process and opts.mode != "lockstep":
         raise LaunchError("--in-process runs in lockstep only (there is no wall clock to pace)")
     if opts.hil:
@@ -269,12 +273,14 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
             "anti_windup": opts.anti_windup, "scenario_file": sc.source.name,
             "imu_rate_hz": str(sc.timing.imu_rate_hz),
             "fin_deg": "" if opts.fin_deg is None else repr(opts.fin_deg)}
+    if opts.step_at is not None:  # only then, so the metadata of other runs stays as it was
+        meta["step_at_s"] = repr(opts.step_at)
     if opts.hil:  # the flight computer's controller is its own business
         meta.update(controller="hil", hil=opts.hil)
     mcap = out / "flight.mcap"
     if opts.in_process:
         inprocess.fly(sc, mcap, opts.controller, meta, anti_windup=opts.anti_windup,
-                      fin_deg=opts.fin_deg)
+                      fin_deg=opts.fin_deg, step_at_s=opts.step_at)
         processes = {"arc-sitl": {"pid": os.getpid(), "exit_code": 0}}
     else:
         processes = run_processes(sc, opts, out, meta)
