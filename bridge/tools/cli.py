@@ -198,8 +198,8 @@ def _main(argv: list[str] | None = None) -> int:
     idp.add_argument("--unit-deg", type=float, default=1.0,
                      help="express the gain per this many degrees of fin (thesis: 5 or 10)")
     idp.add_argument("--no-offset", dest="offset", action="store_false",
-                     help="take the disturbance as zero (needed when the fin was held at one "
-                          "deflection from the start)")
+                     help="take the disturbance as zero (done anyway, and said, when the input "
+                          "cannot separate it: a fin held at one deflection from the start)")
     idp.add_argument("--png", type=Path, default=None, help="plot of data against model")
     idp.add_argument("--json", action="store_true")
     dp = sub.add_parser("design", help="controller design for an identified plant")
@@ -299,6 +299,8 @@ def _main(argv: list[str] | None = None) -> int:
         except (LogError, ValueError) as exc:
             print(f"arc-sitl: {exc}", file=sys.stderr)
             return 2
+        if args.offset and model.offset_note():
+            print(f"arc-sitl: {model.offset_note()}", file=sys.stderr)
         png = args.png or args.log.with_name(args.log.stem + "-identified.png")
         plot_fit(t, u, y, model, kind, png)
         print(json.dumps(model.to_json(), indent=2) if args.json else
