@@ -129,12 +129,14 @@ def make_config(sc, controller: str | None = None, **options):
 
 
 def law_options(anti_windup: str = "conditional", fin_deg: float | None = None,
-                **more) -> dict:
-    """The command line's law options as ``make_config`` takes them: a fixed deflection only
-    when one was given (most laws take none)."""
-    out = dict(anti_windup=anti_windup, **{k: v for k, v in more.items() if v is not None})
+                step_at_s: float | None = None) -> dict:
+    """The command line's law options as ``make_config`` takes them: a fixed deflection and
+    its step time only when given (most laws take neither)."""
+    out: dict = {"anti_windup": anti_windup}
     if fin_deg is not None:
         out["fin_deg"] = fin_deg
+    if step_at_s is not None:
+        out["step_at_s"] = step_at_s
     return out
 
 

@@ -47,6 +47,9 @@ def _run_parser(sub) -> None:
                    help="IMU sample rate, up to 1000 (default: the scenario's)")
     p.add_argument("--fin-deg", type=float, default=None, metavar="DEG",
                    help="with --controller open-loop: hold the fins at this deflection")
+    p.add_argument("--step-at", type=float, default=None, metavar="S",
+                   help="with --fin-deg: fins neutral until S seconds, then the step (the "
+                        "experiment that tells a disturbance from the fins' gain)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="inject a fault: TARGET:KIND@START[+DURATION][=VALUE], e.g. "
                         "gyro:stuck@5.0, servo:jam@8.0, imu:drop@6+0.5, gyro:noise@4+1=0.5 "
@@ -201,8 +204,8 @@ def _main(argv: list[str] | None = None) -> int:
     idp.add_argument("--unit-deg", type=float, default=1.0,
                      help="express the gain per this many degrees of fin (thesis: 5 or 10)")
     idp.add_argument("--no-offset", dest="offset", action="store_false",
-                     help="take the disturbance as zero (needed when the fin was held at one "
-                          "deflection from the start)")
+                     help="take the disturbance as zero (done anyway, and said, when the input "
+                          "cannot separate it: a fin held at one deflection from the start)")
     idp.add_argument("--png", type=Path, default=None, help="plot of data against model")
     idp.add_argument("--json", action="store_true")
     dp = sub.add_parser("design", help="controller design for an identified plant")
@@ -257,6 +260,9 @@ def _main(argv: list[str] | None = None) -> int:
                      help="the thesis's formulas as they are (default: gains that meet the "
                           "overshoot with the closed-loop zero included)")
     dsc.add_argument("--json", action="store_true")
+    from bridge.tools import motor
+
+    motor.add_args(sub.add_parser("motor", help="the figures of a RASP .eng thrust curve"))
     pl = sub.add_parser("pty-link", help="two linked pseudo-terminals, a serial cable for "
                                          "hardware in the loop without hardware")
     from bridge.tools.ptylink import add_args as add_pty_args
@@ -299,6 +305,8 @@ def _main(argv: list[str] | None = None) -> int:
         except (LogError, ValueError) as exc:
             print(f"arc-sitl: {exc}", file=sys.stderr)
             return 2
+        if args.offset and model.offset_note():
+            print(f"arc-sitl: {model.offset_note()}", file=sys.stderr)
         png = args.png or args.log.with_name(args.log.stem + "-identified.png")
         plot_fit(t, u, y, model, kind, png)
         print(json.dumps(model.to_json(), indent=2) if args.json else
@@ -405,6 +413,8 @@ def _main(argv: list[str] | None = None) -> int:
             print(replay.report(result, flight.truncated))
             return 0 if result.identical else 1
         return 0
+    if args.command == "motor":
+        return motor.run_from_args(args)
     if args.command == "pty-link":
         from bridge.tools.ptylink import run_from_args
 
@@ -435,7 +445,8 @@ def _main(argv: list[str] | None = None) -> int:
                           hil_heartbeat_timeout=args.hil_heartbeat_timeout,
                           signing_key=args.signing_key,
                           in_process=args.in_process, until=args.until, imu_rate=args.imu_rate,
-                          max_time=args.max_time, fin_deg=args.fin_deg, faults=args.fault,
+                          max_time=args.max_time, fin_deg=args.fin_deg,
+                          step_at=args.step_at, faults=args.fault,
                           out=args.out, port=args.port, mavlink_out=args.mavlink_out,
                           plot=args.plot, sets=args.sets)
         from bridge.wire.signing import SigningKeyError

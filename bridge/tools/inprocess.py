@@ -23,12 +23,12 @@ from flightsw.core import control_step, initial_state, law_options, make_config
 
 def fly(sc: Scenario, mcap_path: Path, controller: str | None = None,
         metadata: dict[str, str] | None = None, anti_windup: str = "conditional",
-        fin_deg: float | None = None) -> None:
+        fin_deg: float | None = None, step_at_s: float | None = None) -> None:
     t = sc.timing
     plant = sc.vehicle_spec.plant(sc)
     until = scenario.until(sc)
     topics = c.topics(sc)
-    cfg = make_config(sc, controller, **law_options(anti_windup, fin_deg))
+    cfg = make_config(sc, controller, **law_options(anti_windup, fin_deg, step_at_s))
     state = initial_state(cfg)
     steps = t.imu_period_ns // t.physics_step_ns
     rec = Recorder(mcap_path, metadata=metadata, chunk_size=BULK_CHUNK_SIZE, topics=topics.json)

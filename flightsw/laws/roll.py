@@ -127,6 +127,7 @@ class LoopConfig(NamedTuple):
     fin_limit_deg: float  # the fins' own travel: the most RR_OUT_LIM_DEG may be
     fixed_fin_rad: float | None = None  # open loop: this deflection, whatever the gyro says
     schedule: GainSchedule | None = None  # Kp, Ki over the pitot's dynamic pressure
+    fixed_fin_from_ns: int = 0  # open loop: neutral before this time, fixed_fin_rad from it
 
     @property
     def max_valid_rate_rad_s(self) -> float:
@@ -174,9 +175,10 @@ class RollLaw(Law):
 
     def configure(self, sc, section: RollController | None = None, preset: str | None = None,
                   anti_windup: str = "conditional", fin_deg: float | None = None,
-                  **unknown) -> LoopConfig:
+                  step_at_s: float | None = None, **unknown) -> LoopConfig:
         """``fin_deg`` (open-loop preset only) holds the fins at a fixed deflection, for step
-        responses."""
+        responses; from ``step_at_s`` on if given (neutral before it), so a disturbance can
+        be told from the fins' effect."""
         if unknown:
             raise ValueError(f"the roll law takes no {', '.join(sorted(unknown))}")
         c = section or sc.controller
@@ -189,6 +191,9 @@ class RollLaw(Law):
         if fin_deg is not None and name != OPEN_LOOP:
             raise ValueError(f"a fixed fin deflection goes with --controller {OPEN_LOOP}, "
                              f"not {name}")
+        if step_at_s is not None and (fin_deg is None or not 0 <= step_at_s < math.inf):
+            raise ValueError(f"a step time goes with a fixed fin deflection (--fin-deg) and is "
+                             f"a time >= 0 s, got {step_at_s}")
         if anti_windup not in ANTI_WINDUP_MODES:
             raise ValueError(f"anti-windup must be one of {ANTI_WINDUP_MODES}, "
                              f"got {anti_windup!r}")
@@ -208,6 +213,7 @@ class RollLaw(Law):
             fixed_fin_rad=None if fin_deg is None else
             max(-limit_rad, min(limit_rad, math.radians(fin_deg))),
             schedule=_schedule(c, name, p.schedule),
+            fixed_fin_from_ns=0 if step_at_s is None else round(step_at_s * 1e9),
         )
 
     def initial_state(self, cfg: LoopConfig) -> LoopState:
@@ -232,7 +238,7 @@ class RollLaw(Law):
                 gains = new
         pid, info = pid_step(gains, cfg.limits, state.pid, cfg.reference_rad_s, y[0], dt)
         if cfg.fixed_fin_rad is not None:
-            fin = cfg.fixed_fin_rad
+            fin = cfg.fixed_fin_rad if sample.t_ns >= cfg.fixed_fin_from_ns else 0.0
         else:
             fin = cfg.sign * info.output * cfg.output_scale_rad
         state = state._replace(pid=pid, gains=None if cfg.schedule is None else gains)
