@@ -8,6 +8,7 @@
 
 #include <math.h>
 #include <stddef.h>
+#include <stdint.h>
 #include <string.h>
 
 static float saturate(float u, float limit)
@@ -77,11 +78,18 @@ void arc_loop_init(arc_loop_state_t *state)
     state->last_t_ns = -1;
 }
 
+/* periods without a sample, counted on; it stops at INT32_MAX (248 days at 100 Hz) */
+static int32_t one_more(int32_t periods)
+{
+    return periods < INT32_MAX ? periods + 1 : periods;
+}
+
 static int32_t failsafe_of(const arc_loop_config_t *cfg, const arc_loop_state_t *state,
                            int32_t has_sample, float measurement)
 {
     if (!has_sample)
-        return state->stale_periods + 1 >= cfg->stale_periods ? ARC_FS_STALE : ARC_FS_NONE;
+        return one_more(state->stale_periods) >= cfg->stale_periods ? ARC_FS_STALE
+                                                                    : ARC_FS_NONE;
     if (!isfinite(measurement))
         return ARC_FS_NOT_FINITE;
     if (fabsf(measurement) > cfg->max_valid_rate_rad_s)
@@ -105,14 +113,14 @@ float arc_loop_step(const arc_loop_config_t *cfg, arc_loop_state_t *state, int32
 
     if (!has_sample && why == ARC_FS_NONE) {
         /* no new data, not yet a failsafe: hold the last command, leave the law alone */
-        state->stale_periods += 1;
+        state->stale_periods = one_more(state->stale_periods);
         info->fin_rad = state->fin_rad;
         info->failsafe = state->failsafe;
         return state->fin_rad;
     }
     if (why != ARC_FS_NONE) {
         info->status = state->failsafe == ARC_FS_NONE ? ARC_STATUS_FAILSAFE : ARC_STATUS_NONE;
-        state->stale_periods = has_sample ? 0 : state->stale_periods + 1;
+        state->stale_periods = has_sample ? 0 : one_more(state->stale_periods);
         state->failsafe = why;
         state->invalid_samples += has_sample != 0;
         state->fin_rad = 0.0f;
