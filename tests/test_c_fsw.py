@@ -19,6 +19,7 @@ import pytest
 from bridge.wire import scenario as scn
 from bridge.wire.contract import ImuSample
 from bridge.wire.hil_protocol import BRIDGE_COMPONENT, END_TEXT, PEER_DONE, hil_to_imu, imu_to_hil
+from bridge.wire.ingress import HIL_FROM_FLIGHT_COMPUTER, Inbound
 from bridge.wire.mavlink import Encoder, mavlink2
 from bridge.wire.units import from_body
 from flightsw import c_law
@@ -230,6 +231,11 @@ def test_the_c_program_flies_as_the_python_loop_does(program, vanguard):
     assert any(0.0 < abs(m.actuator[0]) < 0.9 * limit for m in commands)
     servo = [m for m in received if m.get_type() == "SERVO_OUTPUT_RAW"]
     assert len(servo) == len(commands) and {s.servo1_raw for s in servo} >= {1000, 2000}
+
+    # and the bridge's own filter of the HIL line takes every frame the program sent
+    inbound = Inbound(HIL_FROM_FLIGHT_COMPUTER, sources=[(1, 1)])
+    upstream = b"".join(bytes(m.get_msgbuf()) for m in received)
+    assert len(inbound.feed(upstream)) == len(received) and inbound.dropped == 0
 
     entered = [m for m in received if m.get_type() == "STATUSTEXT"
                and m.text.startswith("FAILSAFE") and m.text != CLEARED_TEXT]
