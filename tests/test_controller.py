@@ -1,5 +1,5 @@
-"""Unit tests of the roll-rate PID (flightsw/controller.py) and the control cycle
-(flightsw/core.py) with its presets (flightsw/presets.py)."""
+"""Unit tests of the roll-rate PID (flightsw/laws/pid.py) and the control cycle
+(flightsw/core.py) with the roll law and its presets (flightsw/laws/roll.py)."""
 
 from __future__ import annotations
 
