@@ -360,7 +360,8 @@ def main(argv: list[str] | None = None) -> int:
     with node:
         try:
             recorder = Recorder(args.out, metadata=meta,
-                                topics=c.topics(sc).json if sc is not None else None)
+                                topics=c.topics(sc, meta.get("controller")).json
+                                if sc is not None else None)
         except OSError as exc:
             print(f"arc-bridge: cannot record to {args.out}: {exc}", file=sys.stderr)
             return 2

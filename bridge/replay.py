@@ -83,7 +83,7 @@ def read_flight(path: Path) -> RecordedFlight:
             sc = logs.scenario_of(log, Path(tmp))
         except LogError as exc:
             raise LogError(f"{exc}, cannot re-fly it") from None
-    topics = c.topics(sc)
+    topics = c.topics(sc, meta.get("controller"))
     sensors: list[tuple[int, int, object]] = []
     control: list = []
     params: list[c.ParamChange] = []
@@ -220,7 +220,7 @@ def write_reflown(flight: RecordedFlight, replayed: list, path: Path,
                 gains=",".join(f"{k}={v!r}" for k, v in gains.items()))
     if controller not in (None, flight.meta.get("controller")):
         meta.update(fin_deg="", step_at_s="")  # they belonged to the open-loop preset
-    topics = c.topics(flight.scenario)
+    topics = c.topics(flight.scenario, meta["controller"] or None)
     rec = Recorder(path, metadata=meta, topics=topics.json)
     for name, data in flight.attachments:
         rec.attach(name, data)

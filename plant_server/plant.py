@@ -18,8 +18,6 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 
-import numpy as np
-
 from bridge.wire.contract import FaultEvent, PlantEvent
 from plant_server.faults import FaultSchedule
 
@@ -60,42 +58,117 @@ class Plant(ABC):
         return {}
 
 
+class StatePlant(Plant):
+    """A plant written as python-control would write it: ``dx/dt = f(t, x, u, params)`` with
+    ``x`` and ``u`` tuples of floats, integrated with classical RK4 at the physics step with the
+    actuators' positions held through each step (the actuators move between steps, as the
+    rocket's servo does). Sensors are ``plant_server.sensors.Channel``s reading functions of
+    the state; faults come from the scenario's ``[[faults]]``.
+
+    A vehicle gives ``f``, its parameters, the initial state, the actuators, the sensors
+    (sample field -> (channel, function of (t, x, positions) giving the true value)), the
+    sample and truth message types and ``truth_fields`` (the truth record's fields besides
+    ``seq`` and ``t_ns``). ``until``: the ends the vehicle has besides ``max_time``, as a
+    function of the plant returning a reason or None."""
+
+    def __init__(self, sc, f, params, x0, actuators: Actuators, actuator_target: str,
+                 sensors: dict, sample_type, truth_type, truth_fields, ends=None):
+        self.sc, self.f, self.params = sc, f, params
+        self.x = tuple(float(v) for v in x0)
+        self.actuators, self.actuator_target = actuators, actuator_target
+        self.sensors = sensors
+        self.sample_type, self.truth_type = sample_type, truth_type
+        self.truth_fields = truth_fields
+        self.ends = ends
+        self.step_ns = sc.timing.physics_step_ns
+        self.t_ns = 0
+        self.sample_seq = 0
+        self.truth_seq = 0
+        self.faults = FaultSchedule(sc.faults)
+
+    @property
+    def t_s(self) -> float:
+        return self.t_ns * 1e-9
+
+    def advance(self, commands: Sequence[float], steps: int) -> None:
+        self.actuators.set(commands)
+        f, p, dt = self.f, self.params, self.step_ns * 1e-9
+        x = self.x
+        step = self.actuators.step
+        for i in range(steps):
+            x = rk4(f, (self.t_ns + i * self.step_ns) * 1e-9, x, step(), p, dt)
+        self.x = x
+        self.t_ns += steps * self.step_ns
+
+    def update_faults(self) -> list[FaultEvent]:
+        events = self.faults.update(self.t_ns)
+        if events:
+            self.actuators.apply_faults(self.faults, self.actuator_target)
+        return events
+
+    def sample(self):
+        seq = self.sample_seq
+        self.sample_seq += 1
+        t, x, pos = self.t_s, self.x, self.actuators.position
+        faults = self.faults
+        values = {name: ch.read(true(t, x, pos), faults)
+                  for name, (ch, true) in self.sensors.items()}
+        if faults.active and faults.get("sample:drop"):
+            return None
+        return self.sample_type(seq=seq, t_ns=self.t_ns, **values)
+
+    def truth(self):
+        out = self.truth_type(seq=self.truth_seq, t_ns=self.t_ns, **self.truth_fields(self))
+        self.truth_seq += 1
+        return out
+
+    def ended(self, until: str) -> str | None:
+        if self.t_ns * 1e-9 >= self.sc.timing.max_time_s - 1e-12:
+            return "max_time"
+        return self.ends(self, until) if self.ends is not None else None
+
+
 class Actuators:
     """The actuators between the flight software's commands and the dynamics: per channel a
     travel limit, a rate limit and a first-order lag, advanced once per physics step; and the
-    jam (hold position) and slow (rate limit times a factor) faults."""
+    jam (hold position) and slow (rate limit times a factor) faults. Plain floats: a vehicle
+    has a handful of actuators, and the step runs once per physics step."""
 
     def __init__(self, limits: Sequence[float], rate_limits: Sequence[float],
                  time_constants: Sequence[float], step_s: float):
-        self.limits = np.asarray(limits, dtype=float)
-        self.rates = np.asarray(rate_limits, dtype=float)  # 0: none
-        self.alpha = np.array([1.0 - math.exp(-step_s / tau) if tau > 0 else 1.0
-                               for tau in time_constants])
+        self.limits = tuple(float(v) for v in limits)
+        self.rates = tuple(float(v) for v in rate_limits)  # 0: none
+        self.alpha = tuple(1.0 - math.exp(-step_s / tau) if tau > 0 else 1.0
+                           for tau in time_constants)
         self.step_s = step_s
-        self.position = np.zeros(len(self.limits))
-        self.command = np.zeros(len(self.limits))
+        self.position = (0.0,) * len(self.limits)
+        self.command = (0.0,) * len(self.limits)
         self.jammed = False
         self.slow = 1.0
 
     def set(self, commands: Sequence[float]) -> None:
-        """Take the flight software's commands (limited to the travel)."""
-        c = np.asarray(commands, dtype=float)
-        if c.shape != self.limits.shape:
-            raise ValueError(f"expected {len(self.limits)} commands, got {len(c)}")
-        self.command = np.clip(np.nan_to_num(c, nan=0.0), -self.limits, self.limits)
+        """Take the flight software's commands, limited to the travel (a non-finite command
+        is taken as neutral: it never reaches the vehicle)."""
+        if len(commands) != len(self.limits):
+            raise ValueError(f"expected {len(self.limits)} commands, got {len(commands)}")
+        self.command = tuple(min(max(c, -lim), lim) if math.isfinite(c) else 0.0
+                             for c, lim in zip(commands, self.limits, strict=True))
 
-    def step(self) -> np.ndarray:
+    def step(self) -> tuple[float, ...]:
         """Move one physics step toward the command; the new positions."""
         if self.jammed:
             return self.position
-        move = (self.command - self.position) * self.alpha
-        rates = self.rates
-        if self.slow != 1.0:  # an actuator with no rate limit slows from 1000 units/s
-            rates = np.where(rates > 0, rates, 1000.0) * self.slow
-        if np.any(rates > 0):
-            lim = np.where(rates > 0, rates * self.step_s, np.inf)
-            move = np.clip(move, -lim, lim)
-        self.position = self.position + move
+        out = []
+        for pos, cmd, alpha, rate in zip(self.position, self.command, self.alpha, self.rates,
+                                         strict=True):
+            move = (cmd - pos) * alpha
+            if self.slow != 1.0:  # an actuator with no rate limit slows from 1000 units/s
+                rate = (rate or 1000.0) * self.slow
+            if rate > 0.0:
+                lim = rate * self.step_s
+                move = min(max(move, -lim), lim)
+            out.append(pos + move)
+        self.position = tuple(out)
         return self.position
 
     def apply_faults(self, faults: FaultSchedule, target: str) -> None:
@@ -104,10 +177,14 @@ class Actuators:
         self.slow = slow.value if slow is not None else 1.0
 
 
-def rk4(f, t: float, x: np.ndarray, u: np.ndarray, params, dt: float) -> np.ndarray:
-    """One classical Runge-Kutta step of ``dx/dt = f(t, x, u, params)``, ``u`` held."""
+def rk4(f, t: float, x: tuple, u: tuple, params, dt: float) -> tuple:
+    """One classical Runge-Kutta step of ``dx/dt = f(t, x, u, params)``, ``u`` held; tuples
+    of floats in and out (for a handful of states plain floats are faster than arrays)."""
+    h = 0.5 * dt
     k1 = f(t, x, u, params)
-    k2 = f(t + 0.5 * dt, x + 0.5 * dt * k1, u, params)
-    k3 = f(t + 0.5 * dt, x + 0.5 * dt * k2, u, params)
-    k4 = f(t + dt, x + dt * k3, u, params)
-    return x + dt / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    k2 = f(t + h, tuple(a + h * b for a, b in zip(x, k1, strict=True)), u, params)
+    k3 = f(t + h, tuple(a + h * b for a, b in zip(x, k2, strict=True)), u, params)
+    k4 = f(t + dt, tuple(a + dt * b for a, b in zip(x, k3, strict=True)), u, params)
+    s = dt / 6.0
+    return tuple(a + s * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+                 for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True))

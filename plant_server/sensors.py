@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -130,6 +131,56 @@ class PitotProbe:
             v += self.noise.take() * m.noise_std_pa
         if m.resolution_pa:
             v = round(v / m.resolution_pa) * m.resolution_pa
+        return v
+
+
+@dataclass(frozen=True)
+class ChannelConfig:
+    """One measured quantity (an encoder angle, a cart position, a rate gyro axis, a position
+    fix), in SI units: ``[sensors.<name>]`` of a state-space vehicle."""
+
+    noise_std: float = 0.0  # white noise, one sigma per sample
+    bias: float = 0.0
+    resolution: float = 0.0  # quantisation step; 0: none
+    delay_s: float = 0.0  # the reading is this old (a whole number of sample periods)
+
+
+class Channel:
+    """A ``ChannelConfig`` sensor with the sensor faults: ``read(true, faults)``."""
+
+    def __init__(self, name: str, m: ChannelConfig, rng: np.random.Generator,
+                 period_s: float):
+        self.name, self.m = name, m
+        self.noise = Noise(rng)
+        self.delay = round(m.delay_s / period_s)
+        self.history: deque = deque(maxlen=self.delay + round(1.0 / period_s) + 1)
+        self.period_s = period_s
+        self.last: float | None = None
+
+    def read(self, true: float, faults=None) -> float:
+        m = self.m
+        v = true + m.bias
+        noise = faults.get(f"{self.name}:noise") if faults is not None else None
+        sigma = math.hypot(m.noise_std, noise.value) if noise else m.noise_std
+        if sigma:
+            v += sigma * self.noise.take()
+        if m.resolution:
+            v = round(v / m.resolution) * m.resolution
+        self.history.append(v)
+        back = self.delay
+        if faults is not None and faults.active:
+            delay = faults.get(f"{self.name}:delay")
+            back += round(delay.value / self.period_s) if delay else 0
+        if back:
+            v = self.history[-1 - min(back, len(self.history) - 1)]
+        if faults is not None and faults.active:
+            if faults.get(f"{self.name}:stuck") and self.last is not None:
+                v = self.last
+            if faults.get(f"{self.name}:off"):
+                v = 0.0
+            if faults.get(f"{self.name}:nan"):
+                v = math.nan
+        self.last = v
         return v
 
 

@@ -51,7 +51,7 @@ def tables(path: Path) -> dict[str, tuple[list[str], np.ndarray, np.ndarray]]:
     vehicle's samples (named as its sample key, ``imu`` for the rocket), ``truth``,
     ``control``, ``fault``, ``tick``. Messages are decoded with the flight's own types."""
     log = logs.read(path)
-    topics = c.topics(logs.flight_scenario(log))
+    topics = c.topics(logs.flight_scenario(log), log.metadata.get("run", {}).get("controller"))
     names = {topics.sample_key: topics.vehicle.sample_name, **COMMON_CHANNELS}
     out = {}
     for topic, name in names.items():

@@ -29,8 +29,8 @@ class FlightLog:
         self.path = Path(path)
         self.log = logs.read(path)
         self.scenario = logs.flight_scenario(self.log)
-        self.topics = c.topics(self.scenario)
         self.meta = self.log.metadata.get("run", {})
+        self.topics = c.topics(self.scenario, self.meta.get("controller"))
         self.truncated = not self.log.complete
         self._cache: dict[str, list] = {}
 

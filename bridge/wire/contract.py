@@ -324,6 +324,6 @@ class Topics:
                                                KEY_FSW_CONTROL: law.info_type, **COMMON_TOPICS}
 
 
-def topics(sc) -> Topics:
-    """The topics of a scenario's flight."""
-    return Topics(sc.vehicle_spec, sc.law_spec)
+def topics(sc, controller: str | None = None) -> Topics:
+    """The topics of a scenario's flight with ``controller`` (``Scenario.law_for``)."""
+    return Topics(sc.vehicle_spec, sc.law_for(controller))

@@ -111,8 +111,16 @@ class Scenario:
 
     @property
     def law_spec(self):
-        """The control law's declarations (``bridge.wire.vehicle.LawSpec``)."""
+        """The default controller's law's declarations (``bridge.wire.vehicle.LawSpec``)."""
         return plugins.law(self.controller.law)
+
+    def law_for(self, controller: str | None = None):
+        """The law a flight flies with ``--controller controller``: that of
+        ``[controllers.<controller>]`` when there is one, else the default's (whose presets
+        the name then is)."""
+        section = self.controllers.get(controller, self.controller) if controller \
+            else self.controller
+        return plugins.law(section.law)
 
     def data_files(self) -> list[Path]:
         """The files beside the scenario that it names (thrust curves, tables), in order."""

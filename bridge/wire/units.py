@@ -63,3 +63,17 @@ def from_body(body, unit: str, axes) -> tuple[float, float, float]:
     scale = FROM_SI[unit]
     a, b, c = (sign * body[axis] * scale for axis, sign in mounting(axes))
     return a, b, c
+
+
+_SUFFIX_UNITS = (("_rad_s", "rad/s"), ("_rad", "rad"), ("_deg_s", "deg/s"), ("_deg", "deg"),
+                 ("_m_s2", "m/s^2"), ("_m_s", "m/s"), ("_m", "m"), ("_n_m", "N m"),
+                 ("_n", "N"), ("_pa", "Pa"), ("_s", "s"), ("_kg", "kg"))
+
+
+def unit_of(name: str) -> str:
+    """A field's unit from its name's suffix, the project's rule (``theta_rad`` -> rad,
+    ``v_m_s`` -> m/s); "" when the name carries none."""
+    for suffix, unit in _SUFFIX_UNITS:
+        if name.endswith(suffix):
+            return unit
+    return ""

@@ -1,4 +1,6 @@
-"""The roll-rate controller: one PID that is P, PI, PD or PID by its gains.
+"""One PID that is P, PI, PD or PID by its gains: the math every PID loop of the stack uses
+(the rocket's roll loop, ``roll.py``), and ``LAW``, a single PID from one measured state to
+one actuator for any vehicle.
 
 C-style, as it would be ported to the flight computer: the state is one record, the gains and
 limits another, and ``pid_step`` is a pure function of them, the reference, the measurement and
@@ -33,7 +35,15 @@ A non-finite measurement, reference or dt returns the state unchanged and a zero
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from dataclasses import dataclass
+from typing import Annotated, Any, NamedTuple
+
+import msgspec
+
+from bridge.wire.contract import Message, doc
+from bridge.wire.scenario import check
+from bridge.wire.units import unit_of
+from flightsw.core import Law
 
 ANTI_WINDUP_MODES = ("none", "clamp", "conditional")
 
@@ -173,3 +183,172 @@ def _log_lerp(a: float, b: float, f: float) -> float:
     if a > 0.0 and b > 0.0:
         return a * (b / a) ** f
     return a + (b - a) * f  # a zero gain: no logarithm, a straight line
+
+
+# --- the law: one PID on one measured state, for any vehicle ------------------------------------
+
+@dataclass(frozen=True)
+class PidController:
+    """``[controller]`` of the single-loop PID: one measured state to one actuator."""
+
+    law: str
+    measure: str  # the sample field it controls (SI units)
+    kp: float
+    ki: float = 0.0
+    kd: float = 0.0
+    tf: float = 0.0  # derivative filter time constant [s]
+    reference: float = 0.0  # the set point, in the measurement's unit
+    sign: int = 1  # command = sign * PID output
+    output: int = 0  # which actuator it drives (the others stay at 0)
+    stale_periods: int = 3
+    max_valid: float = 0.0  # failsafe on a measurement beyond this; 0: none
+    output_rate_limit: float = 0.0  # command slew limit [unit/s]; 0: none
+
+
+class PidControlInfo(Message, frozen=True):
+    """What the single-loop PID computed in one step."""
+
+    seq: Annotated[int, doc("control step counter")]
+    sample_seq: Annotated[int, doc("seq of the sample this step answered")]
+    t_ns: Annotated[int, doc("simulated time of that sample [ns]")]
+    reference: float
+    measurement: float
+    error: float
+    p: float
+    i: float
+    d: float
+    output_raw: Annotated[float, doc("command before saturation, the actuator's unit")]
+    outputs: Annotated[tuple[float, ...], doc("commands sent, one per actuator")]
+    saturated: bool
+    failsafe: str
+
+
+class PidConfig(NamedTuple):
+    law: Any
+    measure: str
+    unit: str
+    gains: PidGains
+    limits: PidLimits
+    reference: float
+    sign: int
+    output: int
+    n_outputs: int
+    control_period_ns: int
+    nominal_dt_s: float
+    stale_periods: int
+    max_valid: tuple[float, ...]
+    output_rate: float
+
+
+class PidLoopState(NamedTuple):
+    pid: PidState = PidState()
+    last_t_ns: int = -1
+    steps: int = 0
+    invalid_samples: int = 0
+    stale_periods: int = 0
+    failsafe: str = ""
+    outputs: tuple[float, ...] = ()
+
+
+class PidLaw(Law):
+    name = "pid"
+    description = "one PID on one measured state, Kp + Ki/s + Kd s/(Tf s + 1)"
+    controller = PidController
+    info_type = PidControlInfo
+    vehicles = ()
+
+    def validate(self, sc, section: PidController, where: str) -> None:
+        spec = sc.vehicle_spec
+        names = [f.name for f in msgspec.structs.fields(spec.sample)]
+        check(sc, section.measure in names and section.measure not in ("seq", "t_ns"),
+              f"{where} measure", f"must be a field of the vehicle's sample "
+              f"({', '.join(n for n in names if n not in ('seq', 't_ns'))}), "
+              f"got {section.measure!r}")
+        for g in ("kp", "ki", "kd", "tf"):
+            check(sc, getattr(section, g) >= 0, f"{where} {g}", "must not be negative")
+        check(sc, section.sign in (-1, 1), f"{where} sign", "must be +1 or -1")
+        n = len(spec.actuators(sc))
+        check(sc, 0 <= section.output < n, f"{where} output",
+              f"must name one of the {n} actuators (0..{n - 1})")
+        check(sc, section.stale_periods >= 1, f"{where} stale_periods", "must be at least 1")
+        check(sc, section.max_valid >= 0, f"{where} max_valid", "must not be negative")
+
+    def configure(self, sc, section: PidController | None = None, preset: str | None = None,
+                  anti_windup: str = "conditional", **unknown) -> PidConfig:
+        if preset is not None:
+            raise ValueError(f"the pid law has no presets (got --controller {preset})")
+        if unknown:
+            raise ValueError(f"the pid law takes no {', '.join(sorted(unknown))}")
+        if anti_windup not in ANTI_WINDUP_MODES:
+            raise ValueError(f"anti-windup must be one of {ANTI_WINDUP_MODES}")
+        c = section or sc.controller
+        acts = sc.vehicle_spec.actuators(sc)
+        period = sc.timing.control_period_ns
+        return PidConfig(
+            law=self, measure=c.measure, unit=unit_of(c.measure),
+            gains=PidGains(c.kp, c.ki, c.kd, c.tf),
+            limits=PidLimits(acts[c.output].limit, anti_windup), reference=c.reference,
+            sign=c.sign, output=c.output, n_outputs=len(acts), control_period_ns=period,
+            nominal_dt_s=period * 1e-9, stale_periods=c.stale_periods,
+            max_valid=(c.max_valid,), output_rate=c.output_rate_limit)
+
+    def initial_state(self, cfg: PidConfig) -> PidLoopState:
+        return PidLoopState(outputs=(0.0,) * cfg.n_outputs)
+
+    def measure(self, cfg: PidConfig, sample) -> tuple[float]:
+        return (getattr(sample, cfg.measure),)
+
+    def sensor_names(self, cfg: PidConfig):
+        return ((cfg.measure, cfg.unit),)
+
+    def step(self, cfg: PidConfig, state: PidLoopState, sample, y, dt: float):
+        pid, info = pid_step(cfg.gains, cfg.limits, state.pid, cfg.reference, y[0], dt)
+        out = [0.0] * cfg.n_outputs
+        out[cfg.output] = cfg.sign * info.output
+        return state._replace(pid=pid), tuple(out), info
+
+    def resume(self, cfg, state: PidLoopState) -> PidLoopState:
+        return state._replace(pid=state.pid._replace(started=False))
+
+    def info(self, cfg: PidConfig, state: PidLoopState, t_ns, sample_seq, y, detail, outputs,
+             failsafe: str = "") -> PidControlInfo:
+        m = y[0] if y is not None else math.nan
+        if detail is None:
+            p = d = 0.0
+            i, err, raw, sat = state.pid.integrator, math.nan, outputs[cfg.output], False
+        else:
+            p, i, d, err = detail.p, detail.i, detail.d, detail.error
+            raw, sat = cfg.sign * detail.output_raw, detail.saturated
+        return PidControlInfo(seq=state.steps, sample_seq=sample_seq, t_ns=t_ns,
+                              reference=cfg.reference, measurement=m, error=err, p=p, i=i,
+                              d=d, output_raw=raw, outputs=tuple(outputs), saturated=sat,
+                              failsafe=(failsafe or state.failsafe) if detail is None else "")
+
+    def commands_of(self, info: PidControlInfo) -> tuple[float, ...]:
+        return info.outputs
+
+    def params(self, cfg: PidConfig) -> tuple:
+        from flightsw.params import Param
+
+        return (Param("PID_KP", 0.0, 1e6, lambda k, s: k.gains.kp),
+                Param("PID_KI", 0.0, 1e6, lambda k, s: k.gains.ki),
+                Param("PID_KD", 0.0, 1e6, lambda k, s: k.gains.kd),
+                Param("PID_TF", 0.0, 10.0, lambda k, s: k.gains.tf),
+                Param("PID_REF", -1e6, 1e6, lambda k, s: k.reference),
+                Param("PID_STALE_PER", 1.0, 1000.0, lambda k, s: float(k.stale_periods),
+                      integer=True))
+
+    def apply_param(self, cfg: PidConfig, state: PidLoopState, name: str, value: float):
+        gain = {"PID_KP": "kp", "PID_KI": "ki", "PID_KD": "kd", "PID_TF": "tf"}.get(name)
+        if gain is not None:  # bumpless: the integrator takes up the change
+            new = cfg.gains._replace(**{gain: value})
+            return cfg._replace(gains=new), state._replace(
+                pid=retune(cfg.gains, new, cfg.limits, state.pid))
+        if name == "PID_REF":
+            return cfg._replace(reference=value), state
+        if name == "PID_STALE_PER":
+            return cfg._replace(stale_periods=int(value)), state
+        raise KeyError(name)
+
+
+LAW = PidLaw()
