@@ -8,9 +8,13 @@ import json
 
 import pytest
 
-from bridge.tools.compare import METRICS, STUDIES, compare
+from bridge.tools.compare import compare
+from bridge.wire.scenario import load
+from plant_server.vehicles.rocket import ROLL_METRICS as METRICS
 
 from sitl_helpers import arc_sitl
+
+STUDIES = {name: [r.label for r in load(name).study] for name in ("ksp", "vanguard")}
 
 
 @pytest.fixture(scope="module")

@@ -113,6 +113,22 @@ def _design_schedule(args) -> int:
     return 0
 
 
+def _design_lqr(args) -> int:
+    import json
+
+    from bridge.tools.design_lqr import DesignError, design, table
+
+    try:
+        sc = scn.load(args.scenario, args.sets)
+        d = design(sc, args.controller, args.discrete, args.paper_model,
+                   args.measure.split(",") if args.measure else None, args.pid_pole)
+    except (scn.ScenarioError, DesignError, ValueError) as exc:
+        print(f"arc-sitl: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(d, indent=2) if args.json else table(d))
+    return 0
+
+
 def _identify_fixed(args) -> int:
     import json
 
@@ -248,6 +264,27 @@ def _main(argv: list[str] | None = None) -> int:
     dpi.add_argument("--no-plot", dest="plot", action="store_false",
                      help="with --fly: skip flight.png")
     dpi.add_argument("--json", action="store_true")
+    dlq = dsub.add_parser("lqr", help="the state-feedback design of a scenario: linear model, "
+                                      "K, poles, controllability and observability",
+                          description="The LQR a scenario's controller flies: the vehicle's "
+                                      "equations linearised at its operating point (or the "
+                                      "source document's printed model), K, the closed-loop "
+                                      "poles and the ranks.")
+    dlq.add_argument("--scenario", required=True, help="a scenario whose controller is lqr")
+    dlq.add_argument("--controller", default=None, metavar="NAME",
+                     help="one of the scenario's [controllers.NAME] (default: [controller])")
+    dlq.add_argument("--discrete", action="store_true",
+                     help="dlqr on the model discretised at the control rate (zoh)")
+    dlq.add_argument("--paper-model", action="store_true",
+                     help="the source document's printed A and B instead of our linearisation")
+    dlq.add_argument("--measure", default=None, metavar="STATES",
+                     help="comma-separated states to check the observability from (default: "
+                          "the controller's)")
+    dlq.add_argument("--pid-pole", type=float, default=None, metavar="P",
+                     help="also the PID whose closed loop has the LQR's poles and -P")
+    dlq.add_argument("--set", dest="sets", action="append", default=[], metavar="PATH=VALUE",
+                     help="override a scenario value (as arc-sitl run --set)")
+    dlq.add_argument("--json", action="store_true")
     dsc = dsub.add_parser("schedule", help="a PI gain schedule over dynamic pressure, one "
                                            "design per identified fixed-condition point")
     dsc.add_argument("--points", type=Path, default=None, metavar="FILE.json",
@@ -314,6 +351,8 @@ def _main(argv: list[str] | None = None) -> int:
         return 0
     if args.command == "design" and args.design_kind == "schedule":
         return _design_schedule(args)
+    if args.command == "design" and args.design_kind == "lqr":
+        return _design_lqr(args)
     if args.command == "design":
         import json
 

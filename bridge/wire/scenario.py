@@ -88,6 +88,15 @@ class Fault:
         return f"{self.target}:{self.kind}"
 
 
+@dataclass(frozen=True)
+class StudyRun:
+    """``[[study]]``: one flight of the scenario's controller study (``arc-sitl compare``)."""
+
+    label: str
+    controller: str = ""  # a [controllers.NAME] or a preset; "": the default
+    sets: list[str] = ()  # PATH=VALUE overrides of this flight, as --set takes them
+
+
 @dataclass(frozen=True, kw_only=True)
 class Scenario:
     """The common part of every scenario; a vehicle's subclass adds its sections as fields
@@ -103,6 +112,7 @@ class Scenario:
     # [controller] section with its own law): ``arc-sitl run --controller NAME``, ``compare``
     controllers: dict[str, Any] = dataclasses.field(default_factory=dict)
     faults: tuple[Fault, ...] = ()
+    study: tuple[StudyRun, ...] = ()  # the flights ``arc-sitl compare`` flies
 
     @property
     def vehicle_spec(self):
@@ -296,7 +306,8 @@ def parse(data: dict[str, Any], path: Path) -> Scenario:
     hints = _hints(cls)
     sections: dict[str, Any] = {}
     for f in fields(cls):
-        if f.name in BASE_FIELDS and f.name not in ("timing", "controller", "controllers"):
+        if f.name in BASE_FIELDS and f.name not in ("timing", "controller", "controllers",
+                                                     "study"):
             continue
         raw = data.get(f.name)
         if raw is None:

@@ -82,6 +82,11 @@ class VehicleSpec:
         (``sc.settle``), the settling time."""
         return state_figures(self, sc, truth)
 
+    def study_metrics(self, sc, truth: list, control: list, law) -> tuple[dict, dict]:
+        """The figures of one flight of a controller study (``arc-sitl compare``), and the
+        series to plot (label -> (t, values)); by default ``state_study_metrics``."""
+        return state_study_metrics(self, sc, truth, control, law)
+
     def panels(self, sc) -> tuple[Panel, ...]:
         """The panels of ``flight.png``: by default the commands, then each model state."""
         acts = self.actuators(sc)
@@ -211,3 +216,38 @@ def state_figures(spec: VehicleSpec, sc, truth: list) -> dict[str, Any]:
         out["settling_time_s"] = last
         out["settle_tolerances"] = tol
     return out
+
+
+def state_study_metrics(spec: VehicleSpec, sc, truth: list, control: list, law):
+    """A state-space vehicle's study figures: for each state its min, max, final value and
+    final error from the reference, its peak |error| and its ``reverse_overshoot_pct`` (the
+    largest error of the opposite sign to the largest one, in percent of it: how far past
+    the reference it swings back); the settling time (``[settle]``); of the commands, the
+    peak and rms of each and the saturated fraction."""
+    ref = getattr(sc, "reference", None)
+    out: dict[str, float] = {}
+    series: dict = {}
+    times = [r.t_ns * 1e-9 for r in truth]
+    for name in spec.states:
+        want = getattr(ref, name, 0.0) if ref is not None else 0.0
+        xs = [getattr(r, name) for r in truth]
+        err = [x - want for x in xs]
+        peak = max(err, key=abs)
+        back = max((-e * math.copysign(1.0, peak) for e in err), default=0.0)
+        out.update({f"{name}_min": min(xs), f"{name}_max": max(xs), f"{name}_final": xs[-1],
+                    f"{name}_final_error": err[-1], f"{name}_peak_abs_error": abs(peak),
+                    f"{name}_reverse_overshoot_pct":
+                        100.0 * max(back, 0.0) / abs(peak) if peak else 0.0})
+        series[name] = (times, xs)
+    figs = state_figures(spec, sc, truth)
+    if "settling_time_s" in figs:
+        out["settling_time_s"] = figs["settling_time_s"]
+    tc = [r.t_ns * 1e-9 for r in control]
+    commands = [law.commands_of(r) for r in control]
+    for i, act in enumerate(spec.actuators(sc)):
+        u = [cmd[i] for cmd in commands]
+        out[f"peak_abs_{act.name}"] = max(abs(v) for v in u)
+        out[f"rms_{act.name}"] = math.sqrt(sum(v * v for v in u) / len(u))
+        series[f"{act.name} [{act.unit}]"] = (tc, u)
+    out["saturated_fraction"] = sum(r.saturated for r in control) / len(control)
+    return out, series

@@ -259,6 +259,9 @@ class RocketSpec(VehicleSpec):
     def summary(self, sc, truth: list, control: list) -> dict[str, Any]:
         return flight_figures(truth)
 
+    def study_metrics(self, sc, truth: list, control: list, law):
+        return roll_study_metrics(truth, control)
+
     def panels(self, sc) -> tuple[Panel, ...]:
         deg = 180.0 / math.pi
         return (
@@ -309,6 +312,61 @@ def flight_figures(truth: list[VehicleTruth]) -> dict[str, Any]:
         "max_qbar_time_s": qmax.t_ns * 1e-9,
         "burnout_s": burnout.t_ns * 1e-9 if burnout else None,
     }
+
+
+# the thesis's controller study (``arc-sitl compare``): its figures of one flight
+ROLL_METRICS = ("final_abs_roll_rate_rad_s", "steady_state_error_rad_s", "peak_abs_fin_deg",
+                "rms_fin_deg", "saturated_fraction", "chatter", "peak_abs_roll_rate_rad_s",
+                "rms_roll_rate_rad_s", "settling_time_s", "reverse_overshoot_pct")
+SETTLE_BAND_RAD_S = 0.05
+
+
+def roll_study_metrics(truth: list, control: list) -> tuple[dict[str, float], dict]:
+    """The study's figures of one flight (``docs/thesis-study.md``), and the series behind
+    them for the plot:
+
+    - ``final_abs_roll_rate_rad_s``: |true roll rate| at the end of the flight;
+    - ``steady_state_error_rad_s``: |mean of reference - true roll rate| over the last
+      quarter of the flight;
+    - ``peak_abs_fin_deg`` and ``rms_fin_deg``: of the fin command;
+    - ``saturated_fraction``: of control steps whose command was limited;
+    - ``chatter``: the fin command's total variation per second of flight [deg/s]. A smooth
+      loop moves its fins a few deg/s; one that amplifies sensor noise, hundreds;
+    - ``peak_abs_roll_rate_rad_s`` and ``rms_roll_rate_rad_s``: of the true roll rate's error
+      from the reference, over the whole flight;
+    - ``settling_time_s``: the last time the roll rate was more than ``SETTLE_BAND_RAD_S`` from
+      the reference;
+    - ``reverse_overshoot_pct``: the largest error of the opposite sign to the first excursion
+      (the first beyond the band), in percent of the largest error of the first excursion's
+      sign. Above 100 %, the loop overshoots the other way by more than it first let the roll
+      go."""
+    t_end = truth[-1].t_ns
+    tail = [r for r in truth if r.t_ns >= 0.75 * t_end]
+    ref = control[-1].reference_rad_s
+    fins = [math.degrees(r.output_rad) for r in control]
+    duration = (control[-1].t_ns - control[0].t_ns) * 1e-9 or 1.0
+    err = [r.roll_rate_rad_s - ref for r in truth]
+    times = [r.t_ns * 1e-9 for r in truth]
+    outside = [t for t, e in zip(times, err, strict=True) if abs(e) > SETTLE_BAND_RAD_S]
+    first = next((e for e in err if abs(e) > SETTLE_BAND_RAD_S), 0.0)
+    same = max((e * math.copysign(1.0, first) for e in err), default=0.0)
+    other = max((-e * math.copysign(1.0, first) for e in err), default=0.0)
+    figures = {
+        "final_abs_roll_rate_rad_s": abs(truth[-1].roll_rate_rad_s),
+        "steady_state_error_rad_s": abs(sum(ref - r.roll_rate_rad_s for r in tail)
+                                        / len(tail)),
+        "peak_abs_fin_deg": max(abs(f) for f in fins),
+        "rms_fin_deg": math.sqrt(sum(f * f for f in fins) / len(fins)),
+        "saturated_fraction": sum(r.saturated for r in control) / len(control),
+        "chatter": sum(abs(b - a) for a, b in zip(fins, fins[1:], strict=False)) / duration,
+        "peak_abs_roll_rate_rad_s": max(abs(e) for e in err),
+        "rms_roll_rate_rad_s": math.sqrt(sum(e * e for e in err) / len(err)),
+        "settling_time_s": outside[-1] if outside else 0.0,
+        "reverse_overshoot_pct": 100.0 * other / same if first and same > 0 else 0.0,
+    }
+    series = {"roll rate [rad/s]": (times, [r.roll_rate_rad_s for r in truth]),
+              "fin command [deg]": ([r.t_ns * 1e-9 for r in control], fins)}
+    return figures, series
 
 
 # --- HIL: an IMU sample as HIL_SENSOR ----------------------------------------------------------
