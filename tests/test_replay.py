@@ -17,6 +17,7 @@ import pytest
 from bridge import logs
 from bridge.recorder import Recorder
 from bridge.tools.bench import pids_with, wait_for_flight_time
+from bridge.tools.summary import summarize
 from bridge.wire import contract as c
 from bridge.wire.zenoh_link import Node, tcp
 from plant_server.vehicles.rocket import ImuSample
@@ -197,3 +198,15 @@ def test_a_fin_step_at_a_time_replays_bit_for_bit(tmp_path):
     proc = arc_sitl("replay", str(log), "--verify")
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "identical: 600 control steps" in proc.stdout
+
+
+def test_a_log_recorded_before_vehicles_were_plug_ins_replays_bit_for_bit():
+    """tests/data/vanguard-before-plugins.mcap was recorded by the stack before its layout
+    changed (no ``plant`` in its scenario, the contract's old module): replay reads its
+    scenario as the rocket's and re-flies every command exactly."""
+    log = ROOT / "tests" / "data" / "vanguard-before-plugins.mcap"
+    proc = arc_sitl("replay", str(log), "--verify")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stdout.strip() == "identical: 150 control steps, every command bit for bit"
+    s = summarize(log)
+    assert s["vehicle"] == "rocket" and s["control_steps"] == 150

@@ -1,0 +1,123 @@
+"""Every vehicle on every path the rocket has: a real-time three-process flight seen and
+tuned by a real pymavlink ground station over UDP, replayed bit for bit with the parameter
+change, and a HIL flight over a pty cable with ``flightsw --serial`` as the flight computer.
+The pendulums need no code of their own for any of it (docs/vehicles.md)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from bridge.wire import scenario as scn
+
+from sitl_helpers import ROOT, arc_sitl, free_port_pair, free_ports
+
+pytestmark = pytest.mark.integration
+
+# The peer stops when it has seen everything it looks for (or at its deadline, which is a
+# failure the test reports): the vehicle's HEARTBEAT, its commands, every parameter, and the
+# echo of the one it sets.
+PEER = textwrap.dedent("""
+    import json, os, sys, time
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+    conn = mavutil.mavlink_connection(sys.argv[1], source_system=255, source_component=190)
+    name, value = sys.argv[2].encode(), float(sys.argv[3])
+    print("ready", flush=True)
+    mav = conn.mav
+    seen = {"heartbeat_type": None, "actuators": None, "params": {}, "echo": None}
+    listed = False
+    deadline = time.time() + 60
+    while time.time() < deadline and seen["echo"] is None:
+        m = conn.recv_match(blocking=True, timeout=0.2)
+        if m is None or m.get_type() == "BAD_DATA":
+            continue
+        kind, src = m.get_type(), (m.get_srcSystem(), m.get_srcComponent())
+        if kind == "HEARTBEAT" and src == (1, 1) and seen["heartbeat_type"] is None:
+            seen["heartbeat_type"] = m.type
+            mav.param_request_list_send(1, 1)
+        elif kind == "ACTUATOR_OUTPUT_STATUS" and seen["actuators"] is None:
+            seen["actuators"] = bin(m.active).count("1")
+        elif kind == "PARAM_VALUE":
+            seen["params"][m.param_id] = m.param_value
+            if not listed and len(seen["params"]) == m.param_count:
+                listed = True
+                mav.param_set_send(1, 1, name, value, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+            elif listed and m.param_id == name.decode():
+                seen["echo"] = m.param_value
+    print(json.dumps(seen), flush=True)
+""")
+
+
+@pytest.mark.parametrize(("scenario", "param", "value"), [("pendulum", "LQ_Q1", 3000.0),
+                                                          ("cart-pendulum", "LQ_Q3", 20.0)])
+def test_a_ground_station_sees_and_tunes_the_vehicle_and_replay_keeps_the_change(
+        tmp_path, scenario, param, value):
+    sc = scn.load(scenario)
+    (udp,) = free_ports(1)
+    peer = subprocess.Popen([sys.executable, "-c", PEER, f"udpin:127.0.0.1:{udp}", param,
+                             str(value)], stdout=subprocess.PIPE, text=True, cwd=ROOT)
+    assert peer.stdout.readline().strip() == "ready"
+    run = arc_sitl("run", "--scenario", scenario, "--mode", "realtime", "--max-time", "5",
+                   "--out", str(tmp_path), "--no-plot", "--port", str(free_port_pair()),
+                   "--gcs", f"udpout:127.0.0.1:{udp}", timeout=120)
+    out, _ = peer.communicate(timeout=90)
+    assert run.returncode == 0, run.stderr
+    seen = json.loads(out)
+    assert seen["heartbeat_type"] == sc.vehicle_spec.mav_type
+    assert seen["actuators"] == len(sc.vehicle_spec.actuators(sc))
+    from flightsw.core import make_config
+    from flightsw.params import table
+
+    assert set(seen["params"]) == {p.name for p in table(make_config(sc))}
+    assert seen["echo"] == value
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    (change,) = summary["param_changes"]
+    assert (change["name"], change["new"], change["accepted"]) == (param, value, True)
+    # Real time on a busy machine may lose a message on the way to the recorder (the loop's
+    # publishers drop rather than block, and the bridge counts what it missed); whatever it
+    # recorded, replay re-flies bit for bit, the gain change at its step included.
+    proc = arc_sitl("replay", str(tmp_path / "flight.mcap"), "--verify")
+    assert "first divergence" not in proc.stdout, proc.stdout
+    if summary["dropped_messages"] == 0:
+        assert proc.returncode == 0 and proc.stdout.startswith("identical"), proc.stdout
+    else:
+        assert "no recorded command to compare" in proc.stdout
+
+
+def _pty_link() -> tuple[subprocess.Popen, str, str]:
+    proc = subprocess.Popen([sys.executable, "-m", "bridge.tools.cli", "pty-link", "--baud",
+                             "230400", "--idle-exit", "3"], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    a, b = proc.stdout.readline().split()
+    return proc, a, b
+
+
+@pytest.mark.parametrize("scenario", ["pendulum", "cart-pendulum"])
+def test_the_vehicle_flies_hil_over_a_pty_with_the_serial_flight_computer(tmp_path, scenario):
+    link, a, b = _pty_link()
+    fc = subprocess.Popen([sys.executable, "-m", "flightsw.node", "--scenario", scenario,
+                           "--serial", b], cwd=ROOT, stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True)
+    run = arc_sitl("run", "--hil", f"{a}:230400", "--scenario", scenario, "--max-time", "3",
+                   "--out", str(tmp_path), "--no-plot", "--port", str(free_port_pair()),
+                   timeout=120)
+    fc_out, fc_err = fc.communicate(timeout=30)
+    link.communicate(timeout=30)
+    assert run.returncode == 0, run.stderr
+    assert fc.returncode == 0, fc_err
+    s = json.loads((tmp_path / "summary.json").read_text())
+    hil = s["hil"]
+    # every control-period sample went down as DEBUG_FLOAT_ARRAY and was answered
+    assert s["messages"]["mavlink/hil/DEBUG_FLOAT_ARRAY"] == hil["samples_sent"] > 250
+    assert hil["commands"] + hil["dropped_missing_commands"] == hil["samples_sent"]
+    assert hil["dropped_missing_commands"] <= 1  # the last, if the flight ended before it
+    assert hil["unmatched_commands"] == 0 and hil["dropped_bad_crc"] == 0
+    report = json.loads(fc_out)
+    assert report["counters"]["samples"] == hil["samples_sent"]
+    assert report["counters"]["lost"] == 0 and report["counters"]["failsafes"] == 0
+    assert s["end_reason"] == "max_time"
