@@ -24,6 +24,8 @@ import numpy as np
 from scipy import signal
 from scipy.optimize import brentq
 
+SETTLE_BAND = 0.02  # 2 % band, as the thesis's settling time
+
 
 @dataclass(frozen=True)
 class PiDesign:
@@ -75,6 +77,47 @@ def pi_controller(kp: float, ki: float) -> control.TransferFunction:
     return control.tf([kp, ki], [1.0, 0.0])
 
 
+@dataclass(frozen=True)
+class StepFigures:
+    """A continuous closed loop's unit-step response."""
+
+    overshoot_pct: float
+    settling_s: float
+    stable: bool
+    peak_u_per_ref: float  # largest |controller output| per unit of reference step
+    poles: list[complex]
+
+
+def step_figures(kp: float, ki: float, plant: control.TransferFunction,
+                 horizon_s: float) -> StepFigures:
+    """Overshoot and settling of ``C P / (1 + C P)`` and the peak of ``C / (1 + C P)``."""
+    closed = control.feedback(pi_controller(kp, ki) * plant, 1)
+    poles = [complex(p) for p in closed.poles()]
+    stable = all(p.real < 0 for p in poles)
+    if not stable:
+        return StepFigures(math.inf, math.inf, False, math.inf, poles)
+    slowest = min(abs(p.real) for p in poles)
+    t = np.linspace(0.0, max(horizon_s, 10.0 / slowest), 20001)
+    _, y = control.step_response(closed, T=t)
+    _, u = control.step_response(control.feedback(pi_controller(kp, ki), plant), T=t)
+    final = float(control.dcgain(closed))
+    return StepFigures(overshoot_pct=max(0.0, (float(np.max(y)) - final) / final * 100.0),
+                       settling_s=settling_time(t, y, final) or math.inf, stable=True,
+                       peak_u_per_ref=float(np.max(np.abs(u))), poles=poles)
+
+
+def settling_time(t: np.ndarray, y: np.ndarray, final: float,
+                  band: float = SETTLE_BAND) -> float | None:
+    """The time after which ``y`` stays within ``band`` of ``final``; None if it is outside
+    at the end."""
+    outside = np.nonzero(np.abs(y - final) > band * abs(final))[0]
+    if len(outside) == 0:
+        return float(t[0])
+    if outside[-1] == len(y) - 1:
+        return None
+    return float(t[outside[-1] + 1])
+
+
 def loops(gain: float, tau_s: float, kp: float, ki: float):
     plant = control.tf([gain], [tau_s, 1.0])
     open_loop = pi_controller(kp, ki) * plant
@@ -88,10 +131,7 @@ def evaluate(gain: float, tau_s: float, overshoot_pct: float, settling_s: float,
     ki = ki0 if ki is None else ki
     open_loop, closed = loops(gain, tau_s, kp, ki)
     gm, pm, _w_phase, w_gain = control.margin(open_loop)  # w_gain: where |L| = 1
-    slowest = min(abs(p.real) for p in closed.poles())  # the response must have settled
-    t_end = max(10 * settling_s, 10.0 / slowest)
-    t = np.linspace(0.0, t_end, 20001)
-    info = control.step_info(closed, T=t, SettlingTimeThreshold=0.02)
+    fig = step_figures(kp, ki, control.tf([gain], [tau_s, 1.0]), 10 * settling_s)
     return PiDesign(
         gain=gain, tau_s=tau_s, overshoot_pct=overshoot_pct, settling_s=settling_s,
         zeta=zeta, wn_rad_s=wn, kp=kp, ki=ki,
@@ -100,8 +140,8 @@ def evaluate(gain: float, tau_s: float, overshoot_pct: float, settling_s: float,
         float(20 * math.log10(gm)),
         poles=[complex(p) for p in closed.poles()],
         predicted_overshoot_pct=overshoot_pct,
-        achieved_overshoot_pct=float(info["Overshoot"]),
-        achieved_settling_s=float(info["SettlingTime"]),
+        achieved_overshoot_pct=fig.overshoot_pct,
+        achieved_settling_s=fig.settling_s,
     )
 
 

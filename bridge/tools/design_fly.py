@@ -33,23 +33,11 @@ import control
 import numpy as np
 
 from bridge import logs
-from bridge.tools.design import pi_controller
+from bridge.tools.design import StepFigures, settling_time, step_figures
 from bridge.wire import contract as c
 from bridge.wire import scenario as scn
 
 FIN_MARGIN = 0.5  # the step is sized so the fins reach at most this fraction of their limit
-SETTLE_BAND = 0.02  # 2 % band, as the design's settling time
-
-
-@dataclass(frozen=True)
-class StepFigures:
-    """A continuous closed loop's unit-step response."""
-
-    overshoot_pct: float
-    settling_s: float
-    stable: bool
-    peak_u_per_ref: float  # largest |controller output| per unit of reference step
-    poles: list[complex]
 
 
 @dataclass(frozen=True)
@@ -75,36 +63,6 @@ class FlownStep:
 
     def to_json(self) -> dict:
         return asdict(self)
-
-
-def step_figures(kp: float, ki: float, plant: control.TransferFunction,
-                 horizon_s: float) -> StepFigures:
-    """Overshoot and settling of ``C P / (1 + C P)`` and the peak of ``C / (1 + C P)``."""
-    closed = control.feedback(pi_controller(kp, ki) * plant, 1)
-    poles = [complex(p) for p in closed.poles()]
-    stable = all(p.real < 0 for p in poles)
-    if not stable:
-        return StepFigures(math.inf, math.inf, False, math.inf, poles)
-    slowest = min(abs(p.real) for p in poles)
-    t = np.linspace(0.0, max(horizon_s, 10.0 / slowest), 20001)
-    _, y = control.step_response(closed, T=t)
-    _, u = control.step_response(control.feedback(pi_controller(kp, ki), plant), T=t)
-    final = float(control.dcgain(closed))
-    return StepFigures(overshoot_pct=max(0.0, (float(np.max(y)) - final) / final * 100.0),
-                       settling_s=settling_time(t, y, final) or math.inf, stable=True,
-                       peak_u_per_ref=float(np.max(np.abs(u))), poles=poles)
-
-
-def settling_time(t: np.ndarray, y: np.ndarray, final: float,
-                  band: float = SETTLE_BAND) -> float | None:
-    """The time after which ``y`` stays within ``band`` of ``final``; None if it is outside
-    at the end."""
-    outside = np.nonzero(np.abs(y - final) > band * abs(final))[0]
-    if len(outside) == 0:
-        return float(t[0])
-    if outside[-1] == len(y) - 1:
-        return None
-    return float(t[outside[-1] + 1])
 
 
 def model_plant(model) -> control.TransferFunction:
