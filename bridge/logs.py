@@ -99,11 +99,21 @@ def scenario_of(log: Log, dest: Path):
 
 
 def flight_scenario(log: Log):
-    """The scenario a log was flown with (``scenario_of``), read into a temporary folder."""
+    """The scenario a log was flown with (``scenario_of``), its files written to a folder
+    of this process's that lasts until it exits: a vehicle may read its data files (a drag
+    table, say) whenever it is configured, not only when the scenario is loaded."""
+    import atexit
+    import shutil
     import tempfile
 
-    with tempfile.TemporaryDirectory() as tmp:
-        return scenario_of(log, Path(tmp))
+    global _SCENARIO_DIR
+    if _SCENARIO_DIR is None:
+        _SCENARIO_DIR = Path(tempfile.mkdtemp(prefix="arc-sitl-scenario-"))
+        atexit.register(shutil.rmtree, _SCENARIO_DIR, ignore_errors=True)
+    return scenario_of(log, Path(tempfile.mkdtemp(dir=_SCENARIO_DIR)))
+
+
+_SCENARIO_DIR: Path | None = None
 
 
 def decoded_one(log: Log, topic: str, cls, data: bytes):

@@ -17,7 +17,6 @@ says they took effect at, so a flight with a gain change replays exactly too.
 
 from __future__ import annotations
 
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -78,11 +77,10 @@ def read_flight(path: Path) -> RecordedFlight:
     meta = log.metadata.get("run", {})
     attachments = [(a.name, a.data) for a in log.attachments
                    if a.name.startswith(f"{SCENARIO_ATTACHMENT}/")]
-    with tempfile.TemporaryDirectory() as tmp:
-        try:
-            sc = logs.scenario_of(log, Path(tmp))
-        except LogError as exc:
-            raise LogError(f"{exc}, cannot re-fly it") from None
+    try:
+        sc = logs.flight_scenario(log)
+    except LogError as exc:
+        raise LogError(f"{exc}, cannot re-fly it") from None
     topics = c.topics(sc, meta.get("controller"))
     sensors: list[tuple[int, int, object]] = []
     control: list = []

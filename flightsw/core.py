@@ -107,6 +107,23 @@ class Law(LawSpec):
         return "", ""
 
 
+def check_reference_over(sc, section, where: str) -> None:
+    """A law's ``reference_over`` names a field of the sample, and the vehicle has a
+    reference programme (``reference_points``) to run over it."""
+    if not section.reference_over:
+        return
+    import msgspec
+
+    from bridge.wire.scenario import check
+
+    spec = sc.vehicle_spec
+    names = [f.name for f in msgspec.structs.fields(spec.sample)]
+    check(sc, section.reference_over in names, f"{where} reference_over",
+          f"must be a field of the vehicle's sample, got {section.reference_over!r}")
+    check(sc, hasattr(spec, "reference_points"), f"{where} reference_over",
+          f"{spec.kind} has no reference programme")
+
+
 def controller_name(sc) -> str:
     """The name of a scenario's default controller: its preset, or its law's name."""
     return getattr(sc.controller, "preset", None) or sc.controller.law

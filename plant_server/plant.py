@@ -72,7 +72,8 @@ class StatePlant(Plant):
     function of the plant returning a reason or None."""
 
     def __init__(self, sc, f, params, x0, actuators: Actuators, actuator_target: str,
-                 sensors: dict, sample_type, truth_type, truth_fields, ends=None):
+                 sensors: dict, sample_type, truth_type, truth_fields, ends=None,
+                 sample_fields=None):
         self.sc, self.f, self.params = sc, f, params
         self.x = tuple(float(v) for v in x0)
         self.actuators, self.actuator_target = actuators, actuator_target
@@ -80,6 +81,7 @@ class StatePlant(Plant):
         self.sample_type, self.truth_type = sample_type, truth_type
         self.truth_fields = truth_fields
         self.ends = ends
+        self.sample_fields = sample_fields  # more fields of the sample, exact (a clock, a switch)
         self.step_ns = sc.timing.physics_step_ns
         self.t_ns = 0
         self.sample_seq = 0
@@ -115,6 +117,8 @@ class StatePlant(Plant):
                   for name, (ch, true) in self.sensors.items()}
         if faults.active and faults.get("sample:drop"):
             return None
+        if self.sample_fields is not None:
+            values.update(self.sample_fields(self))
         return self.sample_type(seq=seq, t_ns=self.t_ns, **values)
 
     def truth(self):

@@ -105,4 +105,5 @@ def test_compare_command_prints_one_object_keyed_by_preset(tmp_path):
 
 def test_unknown_study_is_named():
     proc = arc_sitl("compare", "--scenario", "saturn")
-    assert proc.returncode == 1 and "no controller study for scenario 'saturn'" in proc.stderr
+    assert proc.returncode == 1
+    assert "compare --scenario saturn: unknown scenario 'saturn'" in proc.stderr

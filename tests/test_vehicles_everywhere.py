@@ -54,7 +54,8 @@ PEER = textwrap.dedent("""
 
 
 @pytest.mark.parametrize(("scenario", "param", "value"), [("pendulum", "LQ_Q1", 3000.0),
-                                                          ("cart-pendulum", "LQ_Q3", 20.0)])
+                                                          ("cart-pendulum", "LQ_Q3", 20.0),
+                                                          ("booster", "LQ_Q3", 2.0)])
 def test_a_ground_station_sees_and_tunes_the_vehicle_and_replay_keeps_the_change(
         tmp_path, scenario, param, value):
     sc = scn.load(scenario)
@@ -97,7 +98,7 @@ def _pty_link() -> tuple[subprocess.Popen, str, str]:
     return proc, a, b
 
 
-@pytest.mark.parametrize("scenario", ["pendulum", "cart-pendulum"])
+@pytest.mark.parametrize("scenario", ["pendulum", "cart-pendulum", "booster"])
 def test_the_vehicle_flies_hil_over_a_pty_with_the_serial_flight_computer(tmp_path, scenario):
     link, a, b = _pty_link()
     fc = subprocess.Popen([sys.executable, "-m", "flightsw.node", "--scenario", scenario,
@@ -113,7 +114,8 @@ def test_the_vehicle_flies_hil_over_a_pty_with_the_serial_flight_computer(tmp_pa
     s = json.loads((tmp_path / "summary.json").read_text())
     hil = s["hil"]
     # every control-period sample went down as DEBUG_FLOAT_ARRAY and was answered
-    assert s["messages"]["mavlink/hil/DEBUG_FLOAT_ARRAY"] == hil["samples_sent"] > 250
+    periods = 3.0 * scn.load(scenario).timing.control_rate_hz
+    assert s["messages"]["mavlink/hil/DEBUG_FLOAT_ARRAY"] == hil["samples_sent"] > 0.8 * periods
     assert hil["commands"] + hil["dropped_missing_commands"] == hil["samples_sent"]
     assert hil["dropped_missing_commands"] <= 1  # the last, if the flight ended before it
     assert hil["unmatched_commands"] == 0 and hil["dropped_bad_crc"] == 0

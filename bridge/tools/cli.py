@@ -169,11 +169,15 @@ def _main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="arc-sitl", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
     _run_parser(sub)
-    cp = sub.add_parser("compare", help="the thesis's controller study: one flight per preset")
-    cp.add_argument("--scenario", default="ksp", help="ksp (P, PD, PI, PID) or vanguard "
-                                                      "(the three PI designs)")
+    cp = sub.add_parser("compare", help="a scenario's controller study ([[study]]): one "
+                                        "flight per controller, their figures side by side")
+    cp.add_argument("--scenario", default="ksp",
+                    help="a scenario with a [[study]] (ksp: P, PD, PI, PID; vanguard: the "
+                         "three PI designs; pendulum, cart-pendulum, booster) or a TOML file")
     cp.add_argument("--controllers", default=None,
-                    help="comma-separated presets instead of the scenario's study")
+                    help="comma-separated controllers or presets instead of the study")
+    cp.add_argument("--set", dest="sets", action="append", default=[], metavar="PATH=VALUE",
+                    help="override a scenario value in every flight (as arc-sitl run --set)")
     cp.add_argument("--out", type=Path, default=Path("runs") / "compare",
                     help="where compare.json and compare.png go")
     cp.add_argument("--json", action="store_true", help="print the results as JSON")
@@ -319,7 +323,7 @@ def _main(argv: list[str] | None = None) -> int:
 
         try:
             names = tuple(args.controllers.split(",")) if args.controllers else None
-            results = compare(args.scenario, args.out, names)
+            results = compare(args.scenario, args.out, names, args.sets)
         except (LaunchError, ValueError, OSError) as exc:
             print(f"arc-sitl: {exc}", file=sys.stderr)
             return 1

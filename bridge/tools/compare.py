@@ -42,20 +42,22 @@ def metrics(mcap: Path) -> tuple[dict[str, float], dict]:
 
 
 def compare(scenario: str, out: Path | None = None,
-            controllers: tuple[str, ...] | None = None) -> dict[str, dict[str, float]]:
-    """Fly each run; returns label -> figures. Writes compare.json and compare.png."""
+            controllers: tuple[str, ...] | None = None, sets: list[str] = ()
+            ) -> dict[str, dict[str, float]]:
+    """Fly each run; returns label -> figures. Writes compare.json and compare.png. ``sets``
+    (``PATH=VALUE``) apply to every run, before the run's own."""
     try:
-        sc = scn.load(scenario)
+        sc = scn.load(scenario, list(sets))
     except scn.ScenarioError as exc:
-        raise ValueError(f"no controller study for scenario '{scenario}': {exc}") from None
+        raise ValueError(f"compare --scenario {scenario}: {exc}") from None
     runs = study(sc, controllers)
     results: dict[str, dict[str, float]] = {}
     series: dict[str, dict] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for i, r in enumerate(runs):
             _, run_dir = run(RunOptions(scenario=scenario, controller=r.controller or None,
-                                        sets=list(r.sets), in_process=True, plot=False,
-                                        out=Path(tmp) / f"run{i}"))
+                                        sets=[*sets, *r.sets], in_process=True,
+                                        plot=False, out=Path(tmp) / f"run{i}"))
             results[r.label], series[r.label] = metrics(run_dir / "flight.mcap")
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)

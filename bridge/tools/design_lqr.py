@@ -12,7 +12,14 @@ unobservable measurement set cannot be flown: that is refused, naming the rank.
 ``--pid-pole P`` also gives the PID (``Kp + Ki/s + Kd s``) whose closed loop on the same
 linear model (a second-order plant, one input, one measured state) has the LQR's closed-loop
 poles and a real pole at -P: how the pendulum scenario's PID was designed (SPEC section 7
-gives the document's PID no gains).
+gives the document's PID no gains). A design with an integral state (``integral``, LQI)
+already has that third pole: its gains on the angle, its integral and its rate are a PID's
+(with the derivative on the measured rate), given as ``equivalent_pid``.
+
+A gain-scheduled controller (``schedule``) is designed at each of the vehicle's design points
+(``VehicleSpec.design_points``): ``schedule`` lists them, each with its stage, where it sits,
+the linear model's entries, K, the closed-loop poles and the equivalent PID. The matrices
+shown at the top are the first point's.
 """
 
 from __future__ import annotations
@@ -22,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from bridge.wire import scenario as scn
-from flightsw.laws.lqr import gains, linear_model, ranks
+from flightsw.laws.lqr import augmented, gains, linear_model, ranks
 
 
 class DesignError(ValueError):
@@ -65,10 +72,16 @@ def design(sc: scn.Scenario, controller: str | None = None, discrete: bool = Fal
     if ctrb < n:
         raise DesignError(f"{spec.kind} is not controllable: the controllability matrix has "
                           f"rank {ctrb} of {n}")
+    integral = tuple(states.index(s) for s in section.integral)
+    if integral and int(np.linalg.matrix_rank(control_matrix(*augmented(a, b, integral)))) \
+            < n + len(integral):
+        raise DesignError(f"{spec.kind} with the integral of {', '.join(section.integral)} is "
+                          "not controllable (a state integrated that the input cannot hold)")
     dt = sc.timing.control_period_ns * 1e-9
-    k, poles, _, _ = gains(a, b, section.q, section.r, discrete, dt)
+    k, poles, _, _ = gains(a, b, section.q, section.r, discrete, dt, integral, zoh=False)
     out = {
-        "scenario": sc.name, "controller": controller or "default", "states": states,
+        "scenario": sc.name, "controller": controller or "default",
+        "states": states + [f"integral of {states[i]}" for i in integral],
         "inputs": list(model.inputs), "operating_point": {"x": list(model.x0),
                                                           "u": list(model.u0)},
         "model": "paper" if paper_model else "linearised", "discrete": discrete,
@@ -79,9 +92,46 @@ def design(sc: scn.Scenario, controller: str | None = None, discrete: bool = Fal
         "measure": meas, "controllable": ctrb == n, "observable": obsv == n,
         "controllability_rank": ctrb, "observability_rank": obsv,
     }
-    if pid_pole is not None:
+    if integral:
+        if pid_pole is not None:
+            raise DesignError("--pid-pole: this design's integral state already places the "
+                              "third pole; its equivalent PID is given (equivalent_pid)")
+        out["equivalent_pid"] = equivalent_pid(k, integral, n)
+    elif pid_pole is not None:
         out["pid_matching"] = pid_matching(a, b, np.atleast_1d(poles), pid_pole, discrete, dt)
+    if section.schedule:
+        out["schedule_over"] = section.schedule
+        out["schedule"] = []
+        for stage, at, pm, limit in spec.design_points(sc):
+            pa, pb = linear_model(pm)
+            pk, pp, _, _ = gains(pa, pb, section.q, section.r, discrete, dt, integral,
+                                 zoh=False)
+            point = {"stage": stage, "at": at, "A": pa.tolist(), "B": pb.tolist(),
+                     "K": np.asarray(pk).tolist(), "limit": limit,
+                     "closed_loop_poles": [[float(p.real), float(p.imag)]
+                                           for p in np.atleast_1d(pp)]}
+            if integral:
+                point["equivalent_pid"] = equivalent_pid(pk, integral, n)
+            out["schedule"].append(point)
     return out
+
+
+def control_matrix(a, b):
+    import control
+
+    return control.ctrb(a, b)
+
+
+def equivalent_pid(k, integral, n: int) -> dict[str, float]:
+    """The PID an LQI is, for one input and one integrated angle whose rate is the next
+    state (``u = -K [x, z]``, ``z' = x_i - ref``): Kp on the error, Ki on its integral, Kd on
+    the measured rate, in the PID's sign (``u = Kp e + Ki int e - Kd x_rate``)."""
+    k = np.atleast_2d(np.asarray(k, dtype=float))
+    i = integral[0]
+    if k.shape[0] != 1 or len(integral) != 1 or i + 1 >= n:
+        raise DesignError("an equivalent PID is for one input, one integral state and its "
+                          "angle followed by the angle's rate")
+    return {"kp": float(k[0, i]), "ki": float(k[0, n]), "kd": float(k[0, i + 1])}
 
 
 def pid_matching(a, b, poles, pid_pole: float, discrete: bool, dt: float) -> dict[str, float]:
@@ -120,4 +170,18 @@ def table(d: dict[str, Any]) -> str:
         p = d["pid_matching"]
         lines.append(f"PID with these poles and -{p['pid_pole']:g}: Kp = {p['kp']:.6g}, "
                      f"Ki = {p['ki']:.6g}, Kd = {p['kd']:.6g}")
+    if "equivalent_pid" in d:
+        p = d["equivalent_pid"]
+        lines.append(f"the same loop as a PID (D on the measured rate): Kp = {p['kp']:.6g}, "
+                     f"Ki = {p['ki']:.6g}, Kd = {p['kd']:.6g}")
+    if "schedule" in d:
+        lines.append(f"gain schedule over {d['schedule_over']}:")
+        lines.append("  stage  at         A[1][0]      B[1][0]  K" + " " * 30
+                     + "slowest pole  limit")
+        for p in d["schedule"]:
+            slow = max(re for re, _ in p["closed_loop_poles"])
+            ks = "  ".join(f"{x:9.4g}" for x in p["K"][0])
+            lines.append(f"  {p['stage']:<5g}  {p['at']:<8.4g} {p['A'][1][0]:12.4g} "
+                         f"{p['B'][1][0]:12.4g}  {ks:<30} {slow:9.4g}  "
+                         f"{np.degrees(p['limit']):g} deg")
     return "\n".join(lines)

@@ -2,8 +2,8 @@
 
 The panels are the vehicle's (``VehicleSpec.panels``): series of the truth record
 (``truth``), of the law's info record (``control``), or the commands sent (``commands``, the
-field an actuator's index). Injected faults and the vehicle's own events (staging, ...) are
-marked on every panel.
+field an actuator's index); ``name[i]`` is a component of a tuple field. Injected faults and
+the vehicle's own events (staging, ...) are marked on every panel.
 """
 
 from __future__ import annotations
@@ -24,7 +24,23 @@ def _series(flight: FlightLog, channel: str, field: str, scale: float):
         law = flight.scenario.law_spec
         return ([r.t_ns * 1e-9 for r in rows],
                 [law.commands_of(r)[int(field)] * scale for r in rows])
+    name, _, index = field.partition("[")  # "reference[0]": a component of a tuple field
+    if index:  # (a law whose field is one number has it as its [0])
+        i = int(index.rstrip("]"))
+        return [r.t_ns * 1e-9 for r in rows], [
+            (v[i] if isinstance(v := getattr(r, name), tuple) else v) * scale for r in rows]
     return [r.t_ns * 1e-9 for r in rows], [getattr(r, field) * scale for r in rows]
+
+
+def _labels(marks) -> list[tuple[float, str, str]]:
+    """One label per instant: marks at the same time (burnout and staging) are joined."""
+    out: list[tuple[float, str, str]] = []
+    for t, text, _ls, colour in sorted(marks, key=lambda m: m[0]):
+        if out and abs(out[-1][0] - t) < 1e-9 and out[-1][2] == colour:
+            out[-1] = (t, f"{out[-1][1]}, {text}", colour)
+        else:
+            out.append((t, text, colour))
+    return out
 
 
 def plot_flight(mcap_path: Path, png_path: Path) -> None:
@@ -60,11 +76,18 @@ def plot_flight(mcap_path: Path, png_path: Path) -> None:
     marks = [(f.t_ns * 1e-9, f"{f.target}:{f.kind} {f.phase}", "--" if f.phase == "start"
               else ":", "purple") for f in flight.of(c.KEY_FAULT)]
     marks += [(e.t_ns * 1e-9, e.kind, "-.", "darkgreen") for e in flight.of(c.KEY_PLANT_EVENT)]
-    for t, text, ls, colour in marks:
+    for t, _text, ls, colour in marks:
         for a in ax:
             a.axvline(t, color=colour, ls=ls, lw=1)
+    span = max((r.t_ns for r in flight.truth), default=1) * 1e-9 or 1.0
+    last, side = -math.inf, 1
+    for t, text, colour in _labels(marks):
+        # a label close to the one before goes on the line's other side
+        side = -side if t - last < 0.03 * span else 1
         ax[0].annotate(text, (t, 1.0), xycoords=("data", "axes fraction"), rotation=90,
-                       va="top", fontsize=7, color=colour)
+                       va="top", ha="left" if side > 0 else "right", fontsize=7,
+                       color=colour)
+        last = t
     for a in ax:
         a.grid(True, alpha=0.3)
     fig.suptitle(f"{meta.get('scenario', '')} / {meta.get('controller', '')} / "

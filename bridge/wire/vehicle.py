@@ -251,3 +251,20 @@ def state_study_metrics(spec: VehicleSpec, sc, truth: list, control: list, law):
         series[f"{act.name} [{act.unit}]"] = (tc, u)
     out["saturated_fraction"] = sum(r.saturated for r in control) / len(control)
     return out, series
+
+
+def reference_at(points: tuple, value: float) -> tuple[float, ...]:
+    """A reference programme's state at ``value`` (a mission clock, say): ``points`` are
+    ``(value, state)`` in increasing order, each state component linear between two points;
+    before the first and after the last, the end's. Two points at the same value make a step
+    there (a rate that changes at a knot): from that value on, the second holds."""
+    if value < points[0][0]:
+        return points[0][1]
+    i = 0
+    while i + 1 < len(points) and points[i + 1][0] <= value:
+        i += 1
+    if i + 1 == len(points):
+        return points[i][1]
+    (v0, x0), (v1, x1) = points[i], points[i + 1]
+    f = (value - v0) / (v1 - v0)
+    return tuple(a + f * (b - a) for a, b in zip(x0, x1, strict=True))

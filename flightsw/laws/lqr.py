@@ -29,10 +29,13 @@ import math
 from dataclasses import dataclass
 from typing import Annotated, Any, NamedTuple
 
+import msgspec
+
 from bridge.wire.contract import Message, doc
 from bridge.wire.scenario import check
 from bridge.wire.units import unit_of
-from flightsw.core import Law
+from bridge.wire.vehicle import reference_at
+from flightsw.core import Law, check_reference_over
 from flightsw.params import Param
 
 ESTIMATORS = ("none", "kalman")
@@ -56,6 +59,12 @@ class LqrController:
     blend_s: float = 0.5  # a gain change's bias fades with this time constant [s]
     attitude_pitch: str = ""  # the state a ground station is shown as pitch (ATTITUDE)
     attitude_pitchspeed: str = ""
+    integral: list[str] = ()  # states whose error is integrated (LQI): q has a weight each
+    schedule: str = ""  # a sample field the gains are scheduled over (the vehicle's design
+    #                     points, VehicleSpec.design_points); "": one design
+    stage: str = ""  # with a schedule: the sample field naming the set of points flying
+    reference_over: str = ""  # a sample field the vehicle's reference programme runs over
+    #                           (VehicleSpec.reference_points); "": the reference is fixed
 
 
 class StateFeedbackInfo(Message, frozen=True):
@@ -78,6 +87,7 @@ class StateFeedbackInfo(Message, frozen=True):
 class LqrConfig(NamedTuple):
     law: Any
     states: tuple[str, ...]
+    integral_index: tuple[int, ...]  # states whose error is integrated, after the state in K
     measure: tuple[str, ...]
     measure_index: tuple[int, ...]  # the state each measurement reads
     a: tuple  # the linear model, continuous (kept to design again on a weight change)
@@ -101,11 +111,23 @@ class LqrConfig(NamedTuple):
     output_rate: float
     units: tuple[str, ...]  # the measurements' units, for failsafe texts
     attitude: tuple[int, int]  # state indices of pitch and pitch rate, -1: none
+    # gain schedule: (stage, value, A, B, K, limits) per design point, by stage and value;
+    # () for one design (a, b, k, limits above)
+    points: tuple = ()
+    schedule_field: str = ""
+    stage_field: str = ""
+    # reference programme: (value, x_ref) points over the sample field reference_over
+    ref_points: tuple = ()
+    reference_over: str = ""
 
 
 class LqrState(NamedTuple):
     x_est: tuple[float, ...] = ()  # the estimate the last step acted on
     started: bool = False  # False until the first sample: the estimator starts from it
+    z: tuple[float, ...] = ()  # the integrated errors (integral states)
+    stage: float = math.nan  # the design-point set of the last step (a schedule's stage)
+    k_now: tuple = ()  # the gains the last step flew
+    ref: tuple[float, ...] = ()  # the reference the last step drove to
     bias: tuple[float, ...] = ()  # the fading take-up of a gain change, per input
     last_t_ns: int = -1
     steps: int = 0
@@ -137,19 +159,40 @@ def linear_model(model):
     return np.asarray(lin.A, dtype=float), np.asarray(lin.B, dtype=float)
 
 
-def gains(a, b, q, r, discrete: bool, dt: float):
-    """K, the closed-loop poles and the discretised (Ad, Bd) of a design."""
+def augmented(a, b, integral_index=()):
+    """(A, B) with an integral state for each state of ``integral_index``: ``z' = x_i``."""
+    import numpy as np
+
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if not integral_index:
+        return a, b
+    n, ni = len(a), len(integral_index)
+    aa = np.zeros((n + ni, n + ni))
+    aa[:n, :n] = a
+    for row, i in enumerate(integral_index):
+        aa[n + row, i] = 1.0
+    return aa, np.vstack([b, np.zeros((ni, b.shape[1]))])
+
+
+def gains(a, b, q, r, discrete: bool, dt: float, integral_index=(), zoh: bool = True):
+    """K (over the state and its integral states), the closed-loop poles and, with ``zoh``,
+    the discretised (Ad, Bd) of the plant's state (without the integral states; else None)."""
     import control
     import numpy as np
 
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     qm, rm = np.diag(q), np.diag(r)
     sysd = control.c2d(control.ss(a, b, np.eye(len(a)), np.zeros((len(a), b.shape[1]))), dt,
-                       "zoh")
+                       "zoh") if zoh else None
+    aa, ba = augmented(a, b, integral_index)
     if discrete:
-        k, _, poles = control.dlqr(sysd.A, sysd.B, qm, rm)
+        ad_aug = control.c2d(control.ss(aa, ba, np.eye(len(aa)),
+                                        np.zeros((len(aa), ba.shape[1]))), dt, "zoh")
+        k, _, poles = control.dlqr(ad_aug.A, ad_aug.B, qm, rm)
     else:
-        k, _, poles = control.lqr(a, b, qm, rm)
+        k, _, poles = control.lqr(aa, ba, qm, rm)
+    if sysd is None:
+        return np.asarray(k), np.asarray(poles), None, None
     return np.asarray(k), np.asarray(poles), np.asarray(sysd.A), np.asarray(sysd.B)
 
 
@@ -184,8 +227,14 @@ class LqrLaw(Law):
     def validate(self, sc, section: LqrController, where: str) -> None:
         spec = sc.vehicle_spec
         n, m = len(spec.states), len(spec.actuators(sc))
-        check(sc, len(section.q) == n, f"{where} q",
-              f"one weight per state ({', '.join(spec.states)}): {n}, got {len(section.q)}")
+        bad = [s for s in section.integral if s not in spec.states]
+        check(sc, not bad, f"{where} integral",
+              f"{bad[0] if bad else ''!r} is not a state of {spec.kind}")
+        n_q = n + len(section.integral)
+        check(sc, len(section.q) == n_q, f"{where} q",
+              f"one weight per state ({', '.join(spec.states)})"
+              + (f" and per integral ({', '.join(section.integral)})"
+                 if section.integral else "") + f": {n_q}, got {len(section.q)}")
         check(sc, all(v >= 0 for v in section.q), f"{where} q",
               f"Q must be positive semi-definite: a diagonal weight is negative ({section.q})")
         check(sc, len(section.r) == m, f"{where} r", f"one weight per input: {m}, got "
@@ -217,6 +266,17 @@ class LqrLaw(Law):
         check(sc, section.output_rate_limit >= 0, f"{where} output_rate_limit",
               "must not be negative")
         check(sc, section.blend_s > 0, f"{where} blend_s", "must be positive")
+        if section.schedule:
+            names = [f.name for f in msgspec.structs.fields(spec.sample)]
+            for f in ("schedule", "stage"):
+                v = getattr(section, f)
+                check(sc, not v or v in names, f"{where} {f}",
+                      f"must be a field of the vehicle's sample, got {v!r}")
+            check(sc, hasattr(spec, "design_points"), f"{where} schedule",
+                  f"{spec.kind} has no design points to schedule over")
+            check(sc, section.estimator == "none", f"{where} estimator",
+                  "a gain schedule flies the measured state (no estimator)")
+        check_reference_over(sc, section, where)
         for f in ("attitude_pitch", "attitude_pitchspeed"):
             v = getattr(section, f)
             check(sc, not v or v in spec.states, f"{where} {f}",
@@ -237,6 +297,7 @@ class LqrLaw(Law):
         states = tuple(model.states)
         measure = tuple(c.measure or states)
         index = tuple(states.index(s) for s in measure)
+        integral = tuple(states.index(s) for s in c.integral)
         dt = sc.timing.control_period_ns * 1e-9
         a, b = linear_model(model)
         cm = np.zeros((len(measure), len(states)))
@@ -246,7 +307,11 @@ class LqrLaw(Law):
         if ctrb_rank < len(states):
             raise ValueError(f"{spec.kind} is not controllable at its operating point: the "
                              f"controllability matrix has rank {ctrb_rank} of {len(states)}")
-        k, _, ad, bd = gains(a, b, c.q, c.r, c.discrete, dt)
+        k, _, ad, bd = gains(a, b, c.q, c.r, c.discrete, dt, integral)
+        points = ()
+        if c.schedule:
+            points = tuple(_design_point(stage, value, pm, lim, c, dt, integral)
+                           for stage, value, pm, lim in spec.design_points(sc))
         m = None
         if c.estimator == "kalman":
             if obsv_rank < len(states):
@@ -255,6 +320,10 @@ class LqrLaw(Law):
                     f"observability matrix of (A, C) has rank {obsv_rank} of {len(states)}")
             m = _tuple2(kalman_gain(ad, cm, c.process_noise, c.measurement_noise))
         ref = sc.reference
+        ref_points = ()
+        if c.reference_over:
+            ref_points = tuple((float(v), tuple(float(a) for a in x))
+                               for v, x in spec.reference_points(sc))
         limits = tuple(act.limit for act in spec.actuators(sc))
         pitch = states.index(c.attitude_pitch) if c.attitude_pitch else -1
         rate = states.index(c.attitude_pitchspeed) if c.attitude_pitchspeed else -1
@@ -267,11 +336,14 @@ class LqrLaw(Law):
             nominal_dt_s=dt, stale_periods=c.stale_periods,
             max_valid=tuple(c.max_valid) or (0.0,) * len(measure),
             output_rate=c.output_rate_limit, units=tuple(unit_of(s) for s in measure),
-            attitude=(pitch, rate))
+            attitude=(pitch, rate), integral_index=integral, points=points,
+            schedule_field=c.schedule, stage_field=c.stage, ref_points=ref_points,
+            reference_over=c.reference_over)
 
     def initial_state(self, cfg: LqrConfig) -> LqrState:
         n_u = len(cfg.limits)
-        return LqrState(x_est=cfg.x_op, bias=(0.0,) * n_u, outputs=(0.0,) * n_u)
+        return LqrState(x_est=cfg.x_op, bias=(0.0,) * n_u, outputs=(0.0,) * n_u,
+                        z=(0.0,) * len(cfg.integral_index), k_now=cfg.k)
 
     def measure(self, cfg: LqrConfig, sample) -> tuple[float, ...]:
         return tuple(getattr(sample, name) for name in cfg.measure)
@@ -297,25 +369,48 @@ class LqrLaw(Law):
                 cfg.x_op, _matvec(cfg.ad, dx), _matvec(cfg.bd, du), strict=True))
             innov = tuple(v - prior[i] for v, i in zip(y, cfg.measure_index, strict=True))
             x_est = tuple(p + c for p, c in zip(prior, _matvec(cfg.m, innov), strict=True))
-        err = tuple(a - b for a, b in zip(x_est, cfg.x_ref, strict=True))
-        fb = _matvec(cfg.k, err)
-        raw = tuple(u0 - f + b for u0, f, b in zip(cfg.u_op, fb, state.bias, strict=True))
-        out = tuple(min(max(u, -lim), lim) for u, lim in zip(raw, cfg.limits, strict=True))
+        x_ref = reference_at(cfg.ref_points, getattr(sample, cfg.reference_over)) \
+            if cfg.ref_points else cfg.x_ref
+        err = tuple(a - b for a, b in zip(x_est, x_ref, strict=True))
+        k, limits, stage = cfg.k, cfg.limits, math.nan
+        bias = state.bias
+        if cfg.points:
+            stage = getattr(sample, cfg.stage_field) if cfg.stage_field else 0.0
+            k, limits = scheduled(cfg.points, stage, getattr(sample, cfg.schedule_field))
+            if state.started and stage != state.stage:  # a new set of points: bumpless
+                before = _matvec(state.k_now, (*err, *state.z))
+                after = _matvec(k, (*err, *state.z))
+                bias = tuple(b + a - o for b, a, o in zip(bias, after, before, strict=True))
+        z = state.z
+        z_try = tuple(zi + err[i] * dt for zi, i in zip(z, cfg.integral_index, strict=True))
+
+        def command(zz):
+            fb = _matvec(k, (*err, *zz))
+            return tuple(u0 - f + b for u0, f, b in zip(cfg.u_op, fb, bias, strict=True))
+
+        raw = command(z_try)
+        if z_try and any(abs(u) > lim for u, lim in zip(raw, limits, strict=True)):
+            # saturated: the integrators may only move the command back into range
+            held = command(z)
+            if sum(abs(u) for u in raw) > sum(abs(u) for u in held):
+                z_try, raw = z, held
+        out = tuple(min(max(u, -lim), lim) for u, lim in zip(raw, limits, strict=True))
         fade = math.exp(-dt / cfg.blend_s)
-        state = state._replace(x_est=x_est, started=True,
-                               bias=tuple(b * fade for b in state.bias))
-        return state, out, (y, x_est, raw, out != raw)
+        state = state._replace(x_est=x_est, started=True, z=z_try, stage=stage, k_now=k,
+                               bias=tuple(b * fade for b in bias), ref=x_ref)
+        return state, out, (y, x_est, raw, out != raw, x_ref)
 
     def info(self, cfg: LqrConfig, state: LqrState, t_ns, sample_seq, y, detail, outputs,
              failsafe: str = "") -> StateFeedbackInfo:
         if detail is None:
             meas = tuple(y) if y is not None else (math.nan,) * len(cfg.measure)
             est, raw, saturated = state.x_est, tuple(outputs), False
+            x_ref = state.ref or cfg.x_ref
         else:
-            meas, est, raw, saturated = detail
+            meas, est, raw, saturated, x_ref = detail
         return StateFeedbackInfo(
             seq=state.steps, sample_seq=sample_seq, t_ns=t_ns, measurement=tuple(meas),
-            estimate=tuple(est), reference=cfg.x_ref, output_raw=tuple(raw),
+            estimate=tuple(est), reference=tuple(x_ref), output_raw=tuple(raw),
             outputs=tuple(outputs), saturated=saturated,
             failsafe=(failsafe or state.failsafe) if detail is None else "")
 
@@ -331,6 +426,11 @@ class LqrLaw(Law):
         q = est[rate] if rate >= 0 and math.isfinite(est[rate]) else prev[4]
         return (0.0, p, 0.0, 0.0, q, 0.0)
 
+    @staticmethod
+    def _value(cfg: LqrConfig, state: LqrState) -> float:
+        """The schedule's variable at the last step (its sample time, for a clock)."""
+        return state.last_t_ns * 1e-9 if state.last_t_ns >= 0 else cfg.points[0][1]
+
     # --- parameters ---------------------------------------------------------------------------
 
     def params(self, cfg: LqrConfig) -> tuple[Param, ...]:
@@ -338,8 +438,8 @@ class LqrLaw(Law):
                for i in range(len(cfg.q))]
         out += [Param(f"LQ_R{j + 1}", 1e-9, 1e9, lambda k, s, j=j: k.r[j])
                 for j in range(len(cfg.r))]
-        out += [Param(f"LQ_K{j + 1}_{i + 1}", -1e12, 1e12, lambda k, s, j=j, i=i: k.k[j][i],
-                      read_only=True)
+        out += [Param(f"LQ_K{j + 1}_{i + 1}", -1e12, 1e12,
+                      lambda k, s, j=j, i=i: (s.k_now or k.k)[j][i], read_only=True)
                 for j in range(len(cfg.k)) for i in range(len(cfg.k[j]))]
         out += [Param("LQ_STALE_PER", 1.0, 1000.0, lambda k, s: float(k.stale_periods),
                       integer=True),
@@ -353,13 +453,21 @@ class LqrLaw(Law):
             which, i = name[3], int(name[4:]) - 1
             q, r = list(cfg.q), list(cfg.r)
             (q if which == "Q" else r)[i] = value
-            k, _, _, _ = gains(cfg.a, cfg.b, q, r, cfg.discrete, cfg.nominal_dt_s)
-            new = cfg._replace(q=tuple(q), r=tuple(r), k=_tuple2(k))
-            err = tuple(a - b for a, b in zip(state.x_est, cfg.x_ref, strict=True))
-            old_fb, new_fb = _matvec(cfg.k, err), _matvec(new.k, err)
+            dt, ii = cfg.nominal_dt_s, cfg.integral_index
+            k, _, _, _ = gains(cfg.a, cfg.b, q, r, cfg.discrete, dt, ii)
+            points = tuple((st, v, a, b, _tuple2(gains(a, b, q, r, cfg.discrete, dt, ii,
+                                                       zoh=False)[0]), lim)
+                           for st, v, a, b, _k, lim in cfg.points)
+            new = cfg._replace(q=tuple(q), r=tuple(r), k=_tuple2(k), points=points)
+            x_ref = state.ref or cfg.x_ref
+            err = (*(a - b for a, b in zip(state.x_est, x_ref, strict=True)), *state.z)
+            k_old = state.k_now or cfg.k
+            k_new = new.k if not points else scheduled(points, state.stage, self._value(
+                cfg, state))[0]
+            old_fb, new_fb = _matvec(k_old, err), _matvec(k_new, err)
             bias = tuple(b + nf - of for b, nf, of in zip(state.bias, new_fb, old_fb,
                                                           strict=True))
-            return new, state._replace(bias=bias)
+            return new, state._replace(bias=bias, k_now=k_new)
         if name == "LQ_STALE_PER":
             return cfg._replace(stale_periods=int(value)), state
         if name == "LQ_BLEND_S":
@@ -368,3 +476,26 @@ class LqrLaw(Law):
 
 
 LAW = LqrLaw()
+
+
+def _design_point(stage, value, model, limit, c: LqrController, dt: float, integral):
+    a, b = linear_model(model)
+    k = gains(a, b, c.q, c.r, c.discrete, dt, integral, zoh=False)[0]
+    return (float(stage), float(value), _tuple2(a), _tuple2(b), _tuple2(k), (float(limit),))
+
+
+def scheduled(points: tuple, stage: float, value: float):
+    """(K, limits) at ``value`` among the design points of ``stage``: linear between the two
+    around it, the end's beyond (a stage with no points takes the nearest stage's)."""
+    own = [p for p in points if p[0] == stage] or \
+        [p for p in points if p[0] == min((q[0] for q in points),
+                                            key=lambda s: abs(s - stage))]
+    if value <= own[0][1] or len(own) == 1:
+        return own[0][4], own[0][5]
+    for lo, hi in zip(own, own[1:], strict=False):
+        if value <= hi[1]:
+            f = (value - lo[1]) / (hi[1] - lo[1])
+            k = tuple(tuple(a + f * (b - a) for a, b in zip(ra, rb, strict=True))
+                      for ra, rb in zip(lo[4], hi[4], strict=True))
+            return k, lo[5]
+    return own[-1][4], own[-1][5]

@@ -43,7 +43,8 @@ import msgspec
 from bridge.wire.contract import Message, doc
 from bridge.wire.scenario import check
 from bridge.wire.units import unit_of
-from flightsw.core import Law
+from bridge.wire.vehicle import reference_at
+from flightsw.core import Law, check_reference_over
 
 ANTI_WINDUP_MODES = ("none", "clamp", "conditional")
 
@@ -203,6 +204,9 @@ class PidController:
     stale_periods: int = 3
     max_valid: float = 0.0  # failsafe on a measurement beyond this; 0: none
     output_rate_limit: float = 0.0  # command slew limit [unit/s]; 0: none
+    limit: float = 0.0  # |command| limit, the actuator's unit (0: the actuator's own)
+    reference_over: str = ""  # a sample field the vehicle's reference programme runs over
+    #                           (its component for ``measure``); "": ``reference`` is fixed
 
 
 class PidControlInfo(Message, frozen=True):
@@ -238,10 +242,13 @@ class PidConfig(NamedTuple):
     stale_periods: int
     max_valid: tuple[float, ...]
     output_rate: float
+    ref_points: tuple = ()  # (value, (reference,)) of the programme; (): fixed
+    reference_over: str = ""
 
 
 class PidLoopState(NamedTuple):
     pid: PidState = PidState()
+    reference: float = math.nan  # the last step's (a programme's); NaN: the fixed one
     last_t_ns: int = -1
     steps: int = 0
     invalid_samples: int = 0
@@ -272,6 +279,11 @@ class PidLaw(Law):
               f"must name one of the {n} actuators (0..{n - 1})")
         check(sc, section.stale_periods >= 1, f"{where} stale_periods", "must be at least 1")
         check(sc, section.max_valid >= 0, f"{where} max_valid", "must not be negative")
+        check(sc, section.limit >= 0, f"{where} limit", "must not be negative")
+        check_reference_over(sc, section, where)
+        check(sc, not section.reference_over or section.measure in spec.states,
+              f"{where} measure", f"a reference programme gives {spec.kind}'s states "
+              f"({', '.join(spec.states)}), got {section.measure!r}")
 
     def configure(self, sc, section: PidController | None = None, preset: str | None = None,
                   anti_windup: str = "conditional", **unknown) -> PidConfig:
@@ -287,10 +299,12 @@ class PidLaw(Law):
         return PidConfig(
             law=self, measure=c.measure, unit=unit_of(c.measure),
             gains=PidGains(c.kp, c.ki, c.kd, c.tf),
-            limits=PidLimits(acts[c.output].limit, anti_windup), reference=c.reference,
+            limits=PidLimits(c.limit or acts[c.output].limit, anti_windup),
+            reference=c.reference,
             sign=c.sign, output=c.output, n_outputs=len(acts), control_period_ns=period,
             nominal_dt_s=period * 1e-9, stale_periods=c.stale_periods,
-            max_valid=(c.max_valid,), output_rate=c.output_rate_limit)
+            max_valid=(c.max_valid,), output_rate=c.output_rate_limit,
+            ref_points=_programme(sc, c), reference_over=c.reference_over)
 
     def initial_state(self, cfg: PidConfig) -> PidLoopState:
         return PidLoopState(outputs=(0.0,) * cfg.n_outputs)
@@ -302,10 +316,12 @@ class PidLaw(Law):
         return ((cfg.measure, cfg.unit),)
 
     def step(self, cfg: PidConfig, state: PidLoopState, sample, y, dt: float):
-        pid, info = pid_step(cfg.gains, cfg.limits, state.pid, cfg.reference, y[0], dt)
+        ref = reference_at(cfg.ref_points, getattr(sample, cfg.reference_over))[0] \
+            if cfg.ref_points else cfg.reference
+        pid, info = pid_step(cfg.gains, cfg.limits, state.pid, ref, y[0], dt)
         out = [0.0] * cfg.n_outputs
         out[cfg.output] = cfg.sign * info.output
-        return state._replace(pid=pid), tuple(out), info
+        return state._replace(pid=pid, reference=ref), tuple(out), (info, ref)
 
     def resume(self, cfg, state: PidLoopState) -> PidLoopState:
         return state._replace(pid=state.pid._replace(started=False))
@@ -316,11 +332,13 @@ class PidLaw(Law):
         if detail is None:
             p = d = 0.0
             i, err, raw, sat = state.pid.integrator, math.nan, outputs[cfg.output], False
+            ref = cfg.reference if math.isnan(state.reference) else state.reference
         else:
+            detail, ref = detail
             p, i, d, err = detail.p, detail.i, detail.d, detail.error
             raw, sat = cfg.sign * detail.output_raw, detail.saturated
         return PidControlInfo(seq=state.steps, sample_seq=sample_seq, t_ns=t_ns,
-                              reference=cfg.reference, measurement=m, error=err, p=p, i=i,
+                              reference=ref, measurement=m, error=err, p=p, i=i,
                               d=d, output_raw=raw, outputs=tuple(outputs), saturated=sat,
                               failsafe=(failsafe or state.failsafe) if detail is None else "")
 
@@ -352,3 +370,11 @@ class PidLaw(Law):
 
 
 LAW = PidLaw()
+
+
+def _programme(sc, c: PidController) -> tuple:
+    if not c.reference_over:
+        return ()
+    spec = sc.vehicle_spec
+    i = spec.states.index(c.measure)
+    return tuple((float(v), (float(x[i]),)) for v, x in spec.reference_points(sc))
