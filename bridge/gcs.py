@@ -30,7 +30,7 @@ import threading
 import time
 from collections.abc import Callable
 
-from bridge.wire.ingress import Inbound
+from bridge.wire.ingress import Inbound, LinkCounts
 from bridge.wire.mavlink import (
     HEADER_V2,
     IFLAG_SIGNED,
@@ -164,10 +164,11 @@ class PeerLink:
         with self._lock:
             return dict(self.inbound.counters)
 
-    def drop_counts(self) -> tuple[int, int]:
-        """(frames dropped, frames accepted) so far, read under the reader thread's lock."""
+    def drop_counts(self) -> LinkCounts:
+        """What the link received, dropped and lost so far, read under the reader thread's
+        lock."""
         with self._lock:
-            return self.inbound.dropped, self.inbound.counters["accepted"]
+            return self.inbound.link_counts()
 
     def close(self) -> None:
         self._stop.set()

@@ -44,7 +44,7 @@ from bridge.wire.hil_protocol import (
     PEER_LOSSES,
     open_serial,
 )
-from bridge.wire.ingress import HIL_FROM_FLIGHT_COMPUTER, Inbound
+from bridge.wire.ingress import HIL_FROM_FLIGHT_COMPUTER, Inbound, LinkCounts
 from bridge.wire.mavlink import Encoder, fin_command_of, mavlink2
 from bridge.wire.vehicle import sample_vector, vector_sample
 
@@ -242,10 +242,11 @@ class HilLink:
                 "HIL heartbeat back: commands resumed", mavlink2.MAV_SEVERITY_INFO)
         return None
 
-    def drop_counts(self) -> tuple[int, int]:
-        """(frames dropped, frames accepted) so far, read under the reader thread's lock."""
+    def drop_counts(self) -> LinkCounts:
+        """What the link received, dropped and lost so far, read under the reader thread's
+        lock."""
         with self._lock:
-            return self.inbound.dropped, self.inbound.counters["accepted"]
+            return self.inbound.link_counts()
 
     def wait_for_heartbeat(self, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s

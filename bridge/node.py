@@ -5,7 +5,8 @@ where the stack meets real MAVLink peers.
   ``udpout:127.0.0.1:14550``): the flight software's telemetry goes out at ground-station
   rates (``bridge.gcs``), with the bridge's own HEARTBEAT and SYS_STATUS (component
   ``MAV_COMP_ID_UDP_BRIDGE``) once a second; SYS_STATUS carries the drop counts of every
-  MAVLink input (``errors_comm``, ``drop_rate_comm``). What the ground station sends is read
+  MAVLink input (``errors_comm``: frames dropped; ``drop_rate_comm``: dropped or lost, over
+  what was sent). What the ground station sends is read
   by a thread, filtered (``bridge.wire.ingress``) and published on ``arc/gcs/mavlink`` for the
   flight software; its answers come back on ``arc/fsw/mavlink``.
 - Hardware in the loop (``--hil DEVICE[:BAUD]``): the flight computer on a serial line takes
@@ -29,7 +30,7 @@ from bridge.hil import HilLink
 from bridge.recorder import MAVLINK_ENCODING, Recorder, mavlink_json, mavlink_schema
 from bridge.wire import contract as c
 from bridge.wire.hil_protocol import BRIDGE_COMPONENT, HilError, line_load, parse_device
-from bridge.wire.ingress import GCS_COMMANDS, Decoder, Inbound
+from bridge.wire.ingress import GCS_COMMANDS, Decoder, Inbound, sys_status_comm
 from bridge.wire.mavlink import Encoder, mavlink2
 from bridge.wire.zenoh_link import LinkError, Node, Signals, add_link_args, pid
 
@@ -121,14 +122,11 @@ class Bridge:
         self._send_gcs(frames, t_ns)
 
     def input_drops(self) -> tuple[int, int]:
-        """(frames dropped, drop rate in 0.01 %) over every MAVLink input of the bridge."""
-        dropped = seen = 0
-        for link in (self.forward, self.hil):
-            if link is not None:
-                d, accepted = link.drop_counts()
-                dropped += d
-                seen += d + accepted
-        return dropped, round(10_000 * dropped / seen) if seen else 0
+        """SYS_STATUS's (errors_comm, drop_rate_comm) over every MAVLink input of the bridge
+        (``ingress.sys_status_comm``): what was dropped or lost on the links, never what the
+        bridge itself thins on the way out."""
+        return sys_status_comm(link.drop_counts() for link in (self.forward, self.hil)
+                               if link is not None)
 
     def _status(self, t_ns: int) -> None:
         """Once a second of simulated time: the bridge's HEARTBEAT and SYS_STATUS."""

@@ -27,15 +27,17 @@ def test_inbound_keeps_accepted_types_and_counts_the_rest():
     other = gcs.encode(gcs.mav.system_time_encode(0, 0))
     bad = bytearray(gcs.encode(gcs.mav.param_request_list_encode(1, 1)))
     bad[-1] ^= 0xFF  # CRC
+    last = gcs.encode(gcs.mav.param_request_list_encode(1, 1))
     inbound = Inbound(GCS_COMMANDS, datagrams=True)
-    got = inbound.feed(b"\x00garbage" + good + other + bytes(bad) + good)
+    got = inbound.feed(b"\x00garbage" + good + other + bytes(bad) + last)
     assert [m.get_type() for m, _ in got] == ["PARAM_REQUEST_LIST"] * 2
     assert got[0][1] == good  # the raw frame, to forward unchanged
     k = inbound.counters
     assert k["accepted"] == 2 and k["dropped_not_accepted_type"] == 1
     assert k["dropped_garbage_runs"] == 1 and k["dropped_bad_crc"] == 1
     assert inbound.dropped == 3 and inbound.bad_frames == 2
-    assert inbound.drop_rate_centipercent() == 6000  # 3 of 5
+    # 3 of 5; the bad frame's hole in the sender's numbers is not a second loss
+    assert inbound.drop_rate_centipercent() == 6000
 
 
 def test_with_a_key_only_signed_frames_get_through():

@@ -10,7 +10,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as hs
 
-from bridge.wire.ingress import FRAME_DROPS, Decoder, Ingress, IngressStats
+from bridge.wire.ingress import (
+    FRAME_DROPS,
+    Decoder,
+    Ingress,
+    IngressStats,
+    LinkCounts,
+    sys_status_comm,
+)
 from bridge.wire.mavlink import Encoder, mavlink2, pack_frame
 
 GCS_TYPES = {"HEARTBEAT", "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"}
@@ -284,6 +291,50 @@ def test_sys_status_saturates_at_uint16():
     for _ in range(70_000):
         ing.stats.bad_crc += 1
     assert ing.sys_status_comm() == (65535, 10000)
+
+
+def test_frames_lost_on_the_way_count_in_the_drop_rate_not_in_the_errors():
+    enc = gcs()
+    frames = [enc.heartbeat() for _ in range(10)]
+    ing = Ingress(datagrams=True)
+    for k, f in enumerate(frames):
+        if k not in (3, 4, 7):  # lost on the way: the sender's sequence numbers say so
+            ing.feed(f)
+    assert ing.stats.seq_gaps == 3
+    assert ing.stats.link_counts() == LinkCounts(received=7, dropped=0, lost=3)
+    assert ing.sys_status_comm() == (0, 3000)  # 3 of the 10 sent; none arrived bad
+
+
+def test_a_frame_that_arrives_corrupted_is_counted_once():
+    enc = gcs()
+    frames = [enc.heartbeat() for _ in range(10)]
+    ing = Ingress(datagrams=True)
+    for k, f in enumerate(frames):
+        if k != 7:  # lost outright; frame 4 arrives with a bad CRC, which leaves a gap too
+            ing.feed(_flip(f, 12) if k == 4 else f)
+    st = ing.stats
+    assert (st.bad_crc, st.seq_gaps) == (1, 2)
+    assert st.link_counts() == LinkCounts(received=9, dropped=1, lost=1)
+    assert ing.sys_status_comm() == (1, 2000)  # 2 of 10: one dropped, one lost
+
+
+def test_garbage_and_refused_frames_count_over_what_was_sent():
+    enc = gcs()
+    ing = Ingress(accept=GCS_TYPES, datagrams=True)
+    refused = enc.mav.set_actuator_control_target_encode(0, 0, 1, 1, [0.0] * 8)
+    for f in (enc.heartbeat(), b"\x01 garbage", enc.heartbeat(), enc.encode(refused),
+              enc.heartbeat(), enc.heartbeat()):
+        ing.feed(f)
+    assert ing.stats.link_counts() == LinkCounts(received=6, dropped=2, lost=0)
+    assert ing.sys_status_comm() == (2, 3333)  # 2 of 6
+
+
+def test_the_links_add_up():
+    links = [LinkCounts(received=90, dropped=0, lost=10),
+             LinkCounts(received=100, dropped=5, lost=0)]
+    assert sys_status_comm(links) == (5, 750)  # 15 of the 200 sent
+    assert sys_status_comm([]) == (0, 0)
+    assert sys_status_comm([LinkCounts(70_000, 70_000, 0)]) == (65535, 10000)
 
 
 # --- read boundaries ---------------------------------------------------------------------------

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass, field, fields
+from typing import NamedTuple
 
 from bridge.wire.mavlink import (
     _CRC_EXTRA,
@@ -115,6 +116,17 @@ class IngressStats:
         """Frames dropped plus garbage runs: SYS_STATUS's errors_comm before saturation."""
         return sum(getattr(self, k) for k in FRAME_DROPS) + self.garbage_runs
 
+    def lost(self) -> int:
+        """Frames that never arrived, by the senders' sequence numbers. A frame dropped before
+        its number is read (garbage, cut, bad CRC, unknown id, signing) leaves a gap too, and
+        is already counted as dropped: only the gaps beyond those are losses."""
+        early = self.garbage_runs + sum(getattr(self, k) for k in EARLY_DROPS)
+        return max(0, self.seq_gaps - early)
+
+    def link_counts(self) -> LinkCounts:
+        dropped = self.dropped()  # accepted + dropped == frames + garbage runs
+        return LinkCounts(received=self.accepted + dropped, dropped=dropped, lost=self.lost())
+
     def bad_frames(self) -> int:
         """What was not a frame at all: garbage runs, cut frames, bad CRCs, unknown ids."""
         return (self.garbage_runs + self.truncated + self.bad_crc + self.unknown_msgid
@@ -130,6 +142,33 @@ class IngressStats:
 
 FRAME_DROPS = ("truncated", "bad_crc", "unknown_msgid", "unsigned", "bad_signature", "replayed",
                "wrong_source", "not_accepted_type", "undecodable")
+# dropped before the sequence number is watched (with garbage runs); wrong_source frames are
+# not watched at all, not_accepted_type and undecodable ones after it
+EARLY_DROPS = ("truncated", "bad_crc", "unknown_msgid", "unsigned", "bad_signature", "replayed")
+
+
+class LinkCounts(NamedTuple):
+    """What SYS_STATUS says of one inbound link."""
+
+    received: int  # frames delimited (kept or dropped) and runs of garbage
+    dropped: int  # of those, what was dropped: errors_comm
+    lost: int  # frames sent that never arrived, from the senders' sequence numbers
+
+
+def sys_status_comm(links: Iterable[LinkCounts]) -> tuple[int, int]:
+    """(errors_comm, drop_rate_comm) of SYS_STATUS over ``links``. errors_comm is what was
+    received and dropped (the MAVLink definition: packets corrupted on reception), saturated
+    to uint16. drop_rate_comm is what did not get through, dropped or lost, as a share of what
+    was sent (received + lost), in 0.01 % (10000 = nothing got through). Neither counts a
+    valid frame that was kept, whatever becomes of it next."""
+    received = dropped = lost = 0
+    for n in links:
+        received += n.received
+        dropped += n.dropped
+        lost += n.lost
+    sent = received + lost
+    rate = 0 if sent == 0 else round(10_000 * (dropped + lost) / sent)
+    return min(dropped, 0xFFFF), rate
 
 
 class Ingress:
@@ -190,15 +229,8 @@ class Ingress:
         return self._scan(final=True)
 
     def sys_status_comm(self) -> tuple[int, int]:
-        """(errors_comm, drop_rate_comm) for SYS_STATUS: dropped frames and garbage runs,
-        saturated to uint16, and their share of everything received in centi-percent
-        (10000 = all). Lost frames (sequence gaps) are not in either: a frame that arrived
-        corrupted is already counted as dropped and would show as a gap too."""
-        st = self.stats
-        dropped = st.dropped()
-        total = dropped + st.accepted
-        rate = 0 if total == 0 else round(10_000 * dropped / total)
-        return min(dropped, 0xFFFF), rate
+        """(errors_comm, drop_rate_comm) of this link for SYS_STATUS (``sys_status_comm``)."""
+        return sys_status_comm([self.stats.link_counts()])
 
     # -- scanning --
 
@@ -454,6 +486,9 @@ class Inbound:
         """Frames dropped and garbage runs (SYS_STATUS errors_comm before saturation)."""
         return self.ingress.stats.dropped()
 
+    def link_counts(self) -> LinkCounts:
+        return self.ingress.stats.link_counts()
+
     def drop_rate_centipercent(self) -> int:
-        """SYS_STATUS.drop_rate_comm: dropped over all frames seen, in 0.01 %."""
+        """SYS_STATUS.drop_rate_comm of this link alone, in 0.01 % (``sys_status_comm``)."""
         return self.ingress.sys_status_comm()[1]
