@@ -18,9 +18,10 @@ gap-free sequence a ground station expects from a link that loses nothing. With 
 (``arc-bridge --signing-key``) every frame forwarded is signed by the bridge, after its
 renumbering (the signature covers the number); without one, signed frames keep their numbers.
 
-Inbound bytes go through ``bridge.wire.ingress.Inbound`` (only the parameter protocol and
-heartbeats are accepted from a ground station); what it accepts is handed to a callback, which
-the bridge uses to publish the frames on ``arc/gcs/mavlink`` for the flight software.
+Inbound bytes go through ``bridge.wire.ingress.Inbound`` (from a ground station: heartbeats, the
+parameter protocol, and the commands, FTP and stream requests ground stations send at
+connection, ``GCS_COMMANDS``); what it accepts is handed to a callback, which the bridge uses
+to publish the frames on ``arc/gcs/mavlink`` for the flight software.
 """
 
 from __future__ import annotations

@@ -21,6 +21,8 @@ command in the same payload (so the MAVLink sequence stays in order and lockstep
 per step holds). A step handles at most ``params.GCS_FRAMES_PER_STEP`` of them and sends a
 requested parameter list a few values at a time (``params.CommandQueue``), so no ground
 station, however chatty, can make a step overrun its period.
+Commands, MAVLink FTP and stream requests (``gcs_services``) come the same way, within the
+same budget.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from flightsw.core import (
     make_config,
     sample_order,
 )
+from flightsw.gcs_services import Services
 from flightsw.laws.pid import ANTI_WINDUP_MODES
 from flightsw.params import CommandQueue, ParamServer
 from flightsw.telemetry import Attitude
@@ -72,7 +75,8 @@ class FlightSoftware:
         self.gcs_in = Inbound(GCS_COMMANDS)
         self.encoder = Encoder()
         self.params = ParamServer(self.cfg, self.encoder)
-        self.gcs = CommandQueue(self.params, self.gcs_in)
+        self.services = Services(self.encoder)
+        self.gcs = CommandQueue(self.params, self.gcs_in, services=self.services)
         self.attitude = Attitude(self.encoder, self.cfg.control_period_ns)
         self.last_seq = -1
         self.next_heartbeat_ns = 0
@@ -255,7 +259,7 @@ class FlightSoftware:
         wall = time.perf_counter() - t_wall
         self.counters["invalid_samples"] = self.state.invalid_samples
         self.counters.update(self.params.counters, **self.gcs.counters,
-                             attitude_frames=self.attitude.sent)
+                             **self.services.counters, attitude_frames=self.attitude.sent)
         # the bridge already filtered these; its sequence gaps are the bridge's filtering
         self.counters.update(gcs_frames=self.gcs_in.counters["accepted"],
                              dropped_gcs_bad_frames=self.gcs_in.bad_frames)

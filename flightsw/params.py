@@ -13,7 +13,8 @@ kick: each law says how (the roll loop's integrator takes up the change).
 
 A ground station's frames cost the control loop time, so the loop takes them a few at a
 time: ``CommandQueue`` holds what has arrived and hands ``GCS_FRAMES_PER_STEP`` frames per
-control step to ``ParamServer``, and a PARAM_REQUEST_LIST is answered as autopilots answer
+control step to ``ParamServer`` (or, for commands, FTP and stream requests, to
+``gcs_services.Services``), and a PARAM_REQUEST_LIST is answered as autopilots answer
 it, ``PARAM_VALUES_PER_STEP`` values per step rather than the whole list at once. Neither
 changes what replay sees: a set is recorded at the step it was handled in.
 """
@@ -28,6 +29,7 @@ from typing import Any, NamedTuple
 from bridge.wire import contract as c
 from bridge.wire.ingress import Inbound
 from bridge.wire.mavlink import COMPONENT_ID, SYSTEM_ID, Encoder, mavlink2, split_frames
+from flightsw.gcs_services import SERVICE_TYPES, Services
 
 STATUSTEXT_LEN = 50  # bytes in a STATUSTEXT's text
 GCS_FRAMES_PER_STEP = 4  # ground-station frames the loop handles in one control step
@@ -206,11 +208,16 @@ class CommandQueue:
     (``dropped_gcs_overflow``), as a full radio link would drop it. Without this a peer
     flooding parameter requests made one control step handle hundreds of them and miss its
     deadline. ``step`` also sends the next values of a requested list (``ParamServer.stream``).
+    Frames of ``SERVICE_TYPES`` go to ``services`` (by default one answering for the server's
+    system and component), within the same budget.
     """
 
     def __init__(self, server: ParamServer, inbound: Inbound,
-                 per_step: int = GCS_FRAMES_PER_STEP, capacity: int = GCS_PENDING_FRAMES):
+                 per_step: int = GCS_FRAMES_PER_STEP, capacity: int = GCS_PENDING_FRAMES,
+                 services: Services | None = None):
         self.server, self.inbound = server, inbound
+        self.services = services if services is not None else Services(server.encoder,
+                                                                        *server.ids)
         self.per_step = per_step
         self.frames: deque[bytes] = deque()
         self.capacity = capacity
@@ -238,6 +245,9 @@ class CommandQueue:
         for _ in range(min(self.per_step, len(self.frames))):
             self.counters["gcs_frames_handled"] += 1
             for msg, _raw in self.inbound.feed(self.frames.popleft()):
+                if msg.get_type() in SERVICE_TYPES:
+                    out += self.services.handle(msg)
+                    continue
                 cfg, state, frames, new = self.server.handle(msg, cfg, state, t_ns)
                 out += frames
                 changes += new

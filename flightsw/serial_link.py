@@ -10,7 +10,8 @@ usual ACTUATOR_OUTPUT_STATUS (``time_usec`` = the sample's time) and SERVO_OUTPU
 ATTITUDE at 25 Hz; a timer stands in for a sample that does not come by 1.5 periods after the
 last one's, so the stale-gyro failsafe acts as on the vehicle. HEARTBEAT goes out at 1 Hz by
 the wall clock from the start, which is what the bridge waits for before the flight begins.
-The parameter protocol is answered as over Zenoh (``flightsw.params``).
+The parameter protocol, commands and FTP are answered as over Zenoh (``flightsw.params``,
+``flightsw.gcs_services``).
 
 It ends on its own: on the bridge's end-of-flight STATUSTEXT (``bridge.hil.END_TEXT``), after
 which it sends its counters as NAMED_VALUE_INT (the bridge reports them as ``hil_peer_*``)
@@ -39,6 +40,7 @@ from flightsw.core import (
     make_config,
     sample_order,
 )
+from flightsw.gcs_services import SERVICE_TYPES, Services
 from flightsw.params import ParamServer
 from flightsw.telemetry import Attitude
 
@@ -68,6 +70,7 @@ class SerialFlightComputer:
         self.encoder = Encoder(signing_key=signing_key)
         self.inbound = Inbound(HIL_TO_FLIGHT_COMPUTER, signing_key=signing_key)
         self.params = ParamServer(self.cfg, self.encoder)
+        self.services = Services(self.encoder)
         self.attitude = Attitude(self.encoder, self.cfg.control_period_ns)
         self.data_timeout_s, self.startup_timeout_s = data_timeout_s, startup_timeout_s
         self.port = open_serial(device, baud, write_timeout_s=0.05)
@@ -131,6 +134,8 @@ class SerialFlightComputer:
             text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
             if text.rstrip("\x00") == END_TEXT:
                 self.stop_reason = "flight_over"
+        elif kind in SERVICE_TYPES:
+            self.write(self.services.handle(msg))
         elif kind.startswith("PARAM_"):
             self.cfg, self.state, frames, changes = self.params.handle(
                 msg, self.cfg, self.state, self.last_cycle_t_ns or 0)
@@ -189,7 +194,8 @@ class SerialFlightComputer:
                         not_accepted=k["dropped_not_accepted_type"],
                         unsigned=k["dropped_unsigned"],
                         bad_signature=k["dropped_bad_signature"],
-                        replayed=k["dropped_replayed"], **self.params.counters)
+                        replayed=k["dropped_replayed"], **self.params.counters,
+                        **self.services.counters)
         return {"node": "flightsw", "device": self.device, "reason": reason,
                 "sim_time_s": (self.last_cycle_t_ns or 0) * 1e-9, "counters": counters,
                 "param_changes": [ch.to_dict() for ch in self.changes]}

@@ -31,7 +31,7 @@ PEER = textwrap.dedent("""
     t0 = None
     arrivals = {}          # "TYPE sys/comp" -> [wall times]
     last_seq, gaps = {}, {}
-    params, answers, texts = {}, [], []
+    params, answers, texts, acks, versions = {}, [], [], [], []
     state, sent_at = "wait", None
     last = time.time()
     deadline = time.time() + 90
@@ -61,6 +61,12 @@ PEER = textwrap.dedent("""
             t0 = time.time()
             mav.param_request_list_send(1, 1)
             state = "listing"
+            # what ground stations ask an autopilot at connection, and a command it refuses
+            mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                  mavutil.mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                  0, 0, 0, 0, 0, 0)
+            mav.command_long_send(1, 0, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1,
+                                  0, 0, 0, 0, 0, 0)
         if kind == "PARAM_VALUE":
             params[m.param_id] = [m.param_value, m.param_index, m.param_count, m.param_type]
             if state == "listing" and len(params) == m.param_count:
@@ -76,8 +82,13 @@ PEER = textwrap.dedent("""
                     state = "done"
         if kind == "STATUSTEXT":
             texts.append(m.text)
+        if kind == "COMMAND_ACK":
+            acks.append([m.command, m.result, m.target_system, m.target_component])
+        if kind == "AUTOPILOT_VERSION":
+            versions.append([m.get_srcSystem(), m.get_srcComponent(), m.capabilities])
     print(json.dumps({"arrivals": arrivals, "gaps": gaps, "params": params,
-                      "answers": answers, "texts": texts, "state": state}))
+                      "answers": answers, "texts": texts, "state": state, "acks": acks,
+                      "versions": versions}))
 """)
 
 
@@ -177,13 +188,26 @@ def test_replay_verifies_a_log_with_an_in_flight_gain_change(session):
     assert "RR_KP 1.11 -> 3" in info.stdout
 
 
+def test_autopilot_version_and_commands_are_answered(session):
+    _, seen, _ = session
+    # [command, result, to system, to component]: ARM refused as UNSUPPORTED, the request
+    # ACCEPTED, both answered to the peer that sent them
+    assert sorted(seen["acks"]) == [[400, 3, 255, 190], [512, 0, 255, 190]]
+    ((sys_id, comp_id, caps),) = seen["versions"]
+    assert (sys_id, comp_id) == (1, 1)
+    assert caps & 8192 and caps & 2 and not caps & 32  # MAVLINK2, PARAM_FLOAT; no FTP
+
+
 def test_sys_status_carries_the_ground_station_links_drop_counts(session):
     out, _, s = session
     assert s["dropped_messages"] == 0, s["drops"]
-    drops = [json.loads(d)["errors_comm"] for _, d in
-             read_messages(out / "flight.mcap")["mavlink/bridge/SYS_STATUS"]]
-    assert drops and all(x == 0 for x in drops)  # a clean link: nothing dropped
-    assert s["gcs"]["accepted"] >= 4  # heartbeats and the parameter protocol
+    status = [json.loads(d) for _, d in
+              read_messages(out / "flight.mcap")["mavlink/bridge/SYS_STATUS"]]
+    # a clean link: nothing dropped, nothing lost, whatever the bridge thinned on the way out
+    assert status and all(st["errors_comm"] == 0 and st["drop_rate_comm"] == 0
+                          for st in status)
+    assert s["gcs"]["frames_thinned"] > 0
+    assert s["gcs"]["accepted"] >= 6  # heartbeats, parameters and commands
 
 
 HOSTILE = textwrap.dedent("""
@@ -211,7 +235,7 @@ HOSTILE = textwrap.dedent("""
             if m.get_type() == "PARAM_VALUE":
                 answers.append([m.param_id, m.param_value])
             if m.get_type() == "SYS_STATUS":
-                status.append(m.errors_comm)
+                status.append([m.errors_comm, m.drop_rate_comm])
         if not sent:
             sent = True
             bad_crc = bytearray(frame(mav.param_set_encode(1, 1, b"RR_KP", 9.0, 9)))
@@ -219,10 +243,10 @@ HOSTILE = textwrap.dedent("""
             unknown = bytearray(frame(mav.heartbeat_encode(6, 8, 0, 0, 4)))
             unknown[7:10] = b"\\x10\\x27\\x00"  # message id 10000: not in the dialect
             for junk in (b"\\xfd\\x00\\xff garbage \\x00" * 3, bytes(bad_crc), bytes(unknown),
-                         frame(mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)),
+                         frame(mav.set_actuator_control_target_encode(0, 0, 1, 1, [0.2] * 8)),
                          bytes(bad_crc) + frame(mav.param_set_encode(1, 1, b"RR_KI", 0.5, 9))):
                 sock.sendto(junk, bridge)
-    print(json.dumps({"answers": answers, "errors_comm": status}))
+    print(json.dumps({"answers": answers, "status": status}))
 """)
 
 
@@ -243,12 +267,16 @@ def test_hostile_input_from_the_ground_station_is_counted_and_dropped(tmp_path):
     assert [(ch["name"], ch["new"]) for ch in s["param_changes"]] == [("RR_KI", 0.5)]
     g = s["gcs"]
     assert g["accepted"] == 1
-    assert g["dropped_not_accepted_type"] == 1  # COMMAND_LONG: not taken from a ground station
+    assert g["dropped_not_accepted_type"] == 1  # actuator commands: not from a ground station
     assert g["dropped_bad_crc"] == 2 and g["dropped_unknown_msgid"] == 1
     assert g["dropped_garbage_runs"] >= 1 and g["garbage_bytes"] > 0
     assert s["drops"]["arc-bridge.dropped_gcs_bad_crc"] == 2
-    assert max(seen["errors_comm"]) >= 5  # SYS_STATUS says so too
-    assert seen["errors_comm"] == sorted(seen["errors_comm"])
+    # SYS_STATUS says so too: every frame the peer sent was dropped but the last one, and no
+    # frame was lost on the way (loopback)
+    dropped = g["dropped_garbage_runs"] + 4
+    errors = [e for e, _ in seen["status"]]
+    assert errors == sorted(errors) and errors[-1] == dropped
+    assert seen["status"][-1][1] == round(10_000 * dropped / (dropped + 1))
 
 
 SIGNED_PEER = textwrap.dedent("""

@@ -433,3 +433,42 @@ def test_the_serial_port_is_emptied_right_after_it_is_opened(vanguard, monkeypat
     SerialFlightComputer("/dev/null", 230400, vanguard, None, "conditional", None, 2.0, 30.0)
     assert calls == ["open", "reset_input_buffer"]
 
+
+
+def test_the_serial_flight_computer_answers_commands_and_ftp_on_its_line(vanguard):
+    """In HIL the flight computer answers what a ground station sends down the line, as the
+    Zenoh flight software does (flightsw.gcs_services)."""
+    pytest.importorskip("serial")
+    import select
+
+    from flightsw.serial_link import SerialFlightComputer
+
+    master, slave = os.openpty()
+    try:
+        import tty
+
+        tty.setraw(slave)
+        tty.setraw(master)
+        fc = SerialFlightComputer(os.ttyname(slave), 230400, vanguard, None, "conditional",
+                                  None, 2.0, 30.0)
+        try:
+            gcs = Encoder(255, 230)
+            request = gcs.encode(gcs.mav.command_long_encode(1, 1, 512, 0, 148, 0, 0, 0, 0, 0,
+                                                             0))
+            ftp = gcs.encode(gcs.mav.file_transfer_protocol_encode(
+                0, 1, 1, [5, 0, 9, 4, 1, 0, 0, 0, 0, 0, 0, 0, 0x40] + [0] * 238))
+            for msg in Inbound(GCS_COMMANDS).feed(request + ftp):
+                fc.on_message(msg[0])
+            fc.port.flush()
+            got, dec = [], Decoder()
+            while len(got) < 3 and select.select([master], [], [], 5.0)[0]:
+                got += dec.feed(os.read(master, 4096))
+        finally:
+            fc.close()
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert [m.get_type() for m in got] == ["COMMAND_ACK", "AUTOPILOT_VERSION",
+                                           "FILE_TRANSFER_PROTOCOL"]
+    assert got[0].result == 0 and got[2].payload[:6] == [6, 0, 9, 129, 1, 4]
+    assert fc.report("done")["counters"]["ftp_naks"] == 1

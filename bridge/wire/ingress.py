@@ -432,15 +432,19 @@ class Decoder:
         return ing._scan(final=True)
 
 
-# What each link lets through.
+# What each link lets through. From a ground station: the parameter protocol, and what ground
+# stations send every autopilot at connection (commands, MAVLink FTP, stream requests), which
+# the flight software answers (``flightsw.gcs_services``); anything else is dropped and counted.
 GCS_COMMANDS = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
-                          "HEARTBEAT"})
+                          "HEARTBEAT", "COMMAND_LONG", "COMMAND_INT", "FILE_TRANSFER_PROTOCOL",
+                          "REQUEST_DATA_STREAM"})
 HIL_FROM_FLIGHT_COMPUTER = frozenset({"HEARTBEAT", "ACTUATOR_OUTPUT_STATUS",
                                       "SERVO_OUTPUT_RAW", "STATUSTEXT", "ATTITUDE",
-                                      "PARAM_VALUE", "NAMED_VALUE_INT", "SYS_STATUS"})
-HIL_TO_FLIGHT_COMPUTER = frozenset({"HIL_SENSOR", "DEBUG_FLOAT_ARRAY", "STATUSTEXT",
-                                    "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET",
-                                    "HEARTBEAT"})
+                                      "PARAM_VALUE", "NAMED_VALUE_INT", "SYS_STATUS",
+                                      "COMMAND_ACK", "AUTOPILOT_VERSION",
+                                      "FILE_TRANSFER_PROTOCOL"})
+HIL_TO_FLIGHT_COMPUTER = frozenset({"HIL_SENSOR", "DEBUG_FLOAT_ARRAY", "STATUSTEXT"}
+                                   | GCS_COMMANDS)
 
 
 class Inbound:
