@@ -33,6 +33,10 @@ FLIGHT_S = "20"  # real time: long enough for the whole session, even on a loade
 LIST_WITHIN_S = 2.0  # from the request to the last value: the requirement
 NEW_KP = 1.5
 WAIT_S = 60.0  # the longest any one step may take before the test gives up
+# MAVProxy's "watch" lines: an FTP request it sent to the vehicle (its payload is printed raw),
+# and an FTP reply it received (as a list)
+OUT_FTP = "> FILE_TRANSFER_PROTOCOL {target_network : 0, target_system : 1,"
+IN_FTP = r"< FILE_TRANSFER_PROTOCOL \{.*target_system : 255, .*payload : \[((?:\d+, ){12}\d+)"
 
 
 class Console:
@@ -85,10 +89,6 @@ class Console:
                     raise AssertionError(f"no line matching {pattern!r}: {why}; last:\n{tail}")
                 self._cond.wait(left)
 
-    def text(self) -> str:
-        with self._cond:
-            return "\n".join(line for _, line in self.lines)
-
     def close(self) -> None:
         if self.proc.poll() is None:
             try:
@@ -134,10 +134,18 @@ def session(tmp_path_factory, table_in_force):
         # MAVProxy prints what it sends (>) and receives (<) of these message types; pymavlink
         # sends at most one PARAM_REQUEST_LIST per 2 s, so the request is the one it prints,
         # which may be later than the command
-        mp.send("watch PARAM_REQUEST_LIST PARAM_VALUE")
+        mp.send("watch PARAM_REQUEST_LIST PARAM_VALUE FILE_TRANSFER_PROTOCOL")
         mp.wait_for(r"Watching \[", after=i)
-        mark = len(mp.lines)
-        t_command = mp.send("param fetch")
+        for _ in range(2):
+            mark = len(mp.lines)
+            t_command = mp.send("param fetch")
+            _, _, m = mp.wait_for(r"Requested parameter list( \(ftp\))?$", after=mark)
+            if not m.group(1):
+                break
+            # MAVProxy's param fetch tries FTP again unless an FTP download from this vehicle
+            # has failed before (its list may have come from a request it made before it knew
+            # the vehicle); refused, it keeps to the parameter protocol
+            mp.wait_for(IN_FTP, after=mark)
         i, t_request, _ = mp.wait_for(r"> PARAM_REQUEST_LIST \{target_system : 1", after=mark)
         values, last = {}, t_request
         for name in table_in_force:
@@ -160,6 +168,19 @@ def session(tmp_path_factory, table_in_force):
         mark = len(mp.lines)
         mp.send("param show RR_KP")
         seen["shown_after_set"] = float(mp.wait_for(r"\bRR_KP\s+(\S+)$", after=mark)[2].group(1))
+
+        # MAVProxy's own first FTP request may have timed out before the flight was up (it
+        # retries for 10 s from its start); a request made now must be refused at once
+        mark = len(mp.lines)
+        mp.send("ftp get @PARAM/param.pck")
+        end, _, m = mp.wait_for(r"ftp open failed|FTP: request timed out", after=mark)
+        # what MAVProxy sent before it gave up, and the answer it printed (once it has acted
+        # on it, so after its verdict)
+        sent = [text for _, text in mp.lines[mark:end] if OUT_FTP in text]
+        nak = []
+        if m.group(0) == "ftp open failed":
+            nak = [int(x) for x in mp.wait_for(IN_FTP, after=mark)[2].group(1).split(", ")]
+        seen["ftp_get"] = (m.group(0), len(sent), nak)
     finally:
         mp.close()
         if run is not None:
@@ -172,7 +193,6 @@ def session(tmp_path_factory, table_in_force):
         err = log.read()
         log.close()
     assert run.returncode == 0, err
-    seen["console"] = mp.text()
     return out / "run", seen, json.loads((out / "run" / "summary.json").read_text())
 
 
@@ -185,11 +205,13 @@ def test_mavproxy_sees_the_vehicle_and_gets_every_parameter(session, table_in_fo
 
 def test_the_ftp_request_is_refused_so_mavproxy_falls_back_at_once(session):
     out, seen, _ = session
-    assert "FTP: request timed out" not in seen["console"]  # ten retries, 10 s, before
+    outcome, sent, nak = seen["ftp_get"]
+    assert outcome == "ftp open failed" and sent == 1  # refused at the first try, no retry
+    # seq, session | NAK, size 1, for an OpenFileRO | ... | UnknownCommand
+    assert nak[3:6] == [129, 1, 4] and nak[12] == 7
     fsw = FlightLog(out / "flight.mcap").report(c.KEY_FSW_REPORT)
-    k = fsw.counters
-    assert k["ftp_naks"] >= 1
-    assert k["commands_unsupported"] >= 1  # MAVProxy's GET_HOME_POSITION, every 2 s
+    assert fsw.counters["ftp_naks"] >= 2  # MAVProxy's own request, and this one
+    assert fsw.counters["commands_unsupported"] >= 1  # MAVProxy's GET_HOME_POSITION, every 2 s
 
 
 def test_a_parameter_list_arrives_within_2_s_of_the_request(session, table_in_force):
