@@ -122,7 +122,7 @@ class Services:
         k["commands"] += 1
         cmd = msg.command
         if cmd == mavlink2.MAV_CMD_REQUEST_MESSAGE:
-            served = int(msg.param1) == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+            served = msg.param1 == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION  # NaN: not
             result = mavlink2.MAV_RESULT_ACCEPTED if served else mavlink2.MAV_RESULT_DENIED
         elif cmd == mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             served = msg.param1 == 1

@@ -168,6 +168,15 @@ def test_other_commands_are_refused_with_an_ack_not_silence(command, param1, res
     assert srv.counters["commands"] == 3 and srv.counters["autopilot_versions_sent"] == 0
 
 
+@pytest.mark.parametrize("param1", [float("nan"), float("inf"), -1e30, 148.5])
+def test_a_request_with_a_nonsense_argument_is_denied(param1):
+    gcs, srv = _gcs(), Services(Encoder())
+    for command in (mavlink2.MAV_CMD_REQUEST_MESSAGE,
+                    mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+        (ack,) = _answers(srv, _command_long(gcs, command, param1))
+        assert ack.result == mavlink2.MAV_RESULT_DENIED
+
+
 def test_commands_for_another_system_or_component_are_left_to_it():
     gcs, srv = _gcs(), Services(Encoder())
     for target in ((2, 1), (1, 240)):
