@@ -18,9 +18,10 @@ gap-free sequence a ground station expects from a link that loses nothing. With 
 (``arc-bridge --signing-key``) every frame forwarded is signed by the bridge, after its
 renumbering (the signature covers the number); without one, signed frames keep their numbers.
 
-Inbound bytes go through ``bridge.wire.ingress.Inbound`` (only the parameter protocol and
-heartbeats are accepted from a ground station); what it accepts is handed to a callback, which
-the bridge uses to publish the frames on ``arc/gcs/mavlink`` for the flight software.
+Inbound bytes go through ``bridge.wire.ingress.Inbound`` (from a ground station: heartbeats, the
+parameter protocol, and the commands, FTP and stream requests ground stations send at
+connection, ``GCS_COMMANDS``); what it accepts is handed to a callback, which the bridge uses
+to publish the frames on ``arc/gcs/mavlink`` for the flight software.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import threading
 import time
 from collections.abc import Callable
 
-from bridge.wire.ingress import Inbound
+from bridge.wire.ingress import Inbound, LinkCounts
 from bridge.wire.mavlink import (
     HEADER_V2,
     IFLAG_SIGNED,
@@ -164,10 +165,11 @@ class PeerLink:
         with self._lock:
             return dict(self.inbound.counters)
 
-    def drop_counts(self) -> tuple[int, int]:
-        """(frames dropped, frames accepted) so far, read under the reader thread's lock."""
+    def drop_counts(self) -> LinkCounts:
+        """What the link received, dropped and lost so far, read under the reader thread's
+        lock."""
         with self._lock:
-            return self.inbound.dropped, self.inbound.counters["accepted"]
+            return self.inbound.link_counts()
 
     def close(self) -> None:
         self._stop.set()
