@@ -1,7 +1,8 @@
-"""Hardware in the loop over a serial line: the bridge's side.
+"""Hardware in the loop, and any flight software over a MAVLink line: the bridge's side.
 
-With ``arc-bridge --hil DEVICE[:BAUD]`` the bridge stands where the flight software's Zenoh
-link was. Each sample of the plant goes down the line as its vehicle carries it
+With ``arc-bridge --hil LINE`` (a serial ``DEVICE[:BAUD]``, or a socket: ``udpin:``,
+``udpout:``, ``tcpin:``, ``tcp:``, ``bridge.hil_line``) the bridge stands where the flight
+software's Zenoh link was. Each sample of the plant goes down the line as its vehicle carries it
 (``VehicleSpec.hil_encode``: the rocket's as HIL_SENSOR, body axes FRD, rad/s, m/s^2, hPa,
 the pitot's differential pressure for a gain schedule; ``time_usec`` = the sample's simulated
 time), and the flight computer's frames come back up through ``bridge.wire.ingress.Inbound``
@@ -16,13 +17,24 @@ The link is measured, not assumed:
   ACTUATOR_OUTPUT_STATUS whose ``time_usec`` names it (median, p99, max);
 - losses up: samples answered by no command (``dropped_hil_missing_commands``) and frames the
   flight computer's sequence numbers say were lost (``dropped_hil_seq_gaps``), bad frames;
+  answers that came only after the next control period's sample had gone down
+  (``hil_late_commands``: in real time they missed their period);
 - losses down: what the flight computer counted (its sequence gaps, lost samples), sent back
   at the end as NAMED_VALUE_INT and reported as ``hil_peer_*``.
+
+The bridge sends its own HEARTBEAT down the line once a second of the wall clock (``beat``),
+so a flight software that listens on UDP learns where to answer, and can tell the simulator
+is there. In lockstep the plant waits for the command that answers each control-period sample,
+as over Zenoh; a period whose sample a fault lost (the plant's ``ClockTick``) is waited for
+too (``expect``), and answered by the flight computer's own stale-sensor timer.
 
 Heartbeat loss: no HEARTBEAT from the flight computer for ``heartbeat_timeout_s`` is a
 failsafe. The bridge publishes a neutral fin command at once and at every control period after
 it, ignores the flight computer's commands until its heartbeat is back, and says so (a
-STATUSTEXT to the ground station and a ``LinkEvent``).
+STATUSTEXT to the ground station and a ``LinkEvent``). In lockstep the neutral command is the
+answer the plant waits for, so a flight computer that stopped altogether (its heartbeat gone)
+flies on to the end with neutral fins, as in real time; one whose heartbeat goes on but whose
+answer does not come ends the run with the plant's ``answer_timeout_s`` error.
 
 A flight ends with a STATUSTEXT ``END_TEXT`` down the line; the flight computer answers with
 its counters and stops.
@@ -30,109 +42,25 @@ its counters and stops.
 
 from __future__ import annotations
 
-import queue
-import select
 import statistics
 import threading
 import time
 from collections.abc import Callable
 
+from bridge.hil_line import Line, SerialLine, open_line
 from bridge.wire.hil_protocol import (
     BRIDGE_COMPONENT,
     END_TEXT,
+    HEARTBEAT_PERIOD_S,
     PEER_DONE,
     PEER_LOSSES,
-    open_serial,
+    parse_link,
 )
 from bridge.wire.ingress import HIL_FROM_FLIGHT_COMPUTER, Inbound
 from bridge.wire.mavlink import Encoder, fin_command_of, mavlink2
 from bridge.wire.vehicle import sample_vector, vector_sample
 
 FIN_COMMANDS = ("ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW")
-
-
-class SerialLine:
-    """A serial port (pyserial) with a reader and a writer thread.
-
-    ``write`` never waits: it queues the frames for the writer thread, and when the queue is
-    full (a flight computer that stopped reading, a line slower than the traffic) the frames
-    are dropped and counted, as bytes a UART's full buffer loses; the bridge's main loop never
-    stalls on the port. Whatever was left in the port's input from an earlier session is
-    discarded on opening, so a flight never acts on another flight's bytes."""
-
-    QUEUE_FRAMES = 64  # about 0.3 s of the HIL traffic at 100 Hz
-
-    def __init__(self, device: str, baud: int, on_bytes: Callable[[bytes], None],
-                 write_timeout_s: float = 0.5, name: str = "serial"):
-        self.port = open_serial(device, baud, write_timeout_s)
-        self.device, self.baud = device, baud
-        self.on_bytes = on_bytes
-        self.bytes_in = self.bytes_out = self.write_timeouts = self.queue_full = 0
-        self._stop = threading.Event()
-        self._out: queue.Queue[bytes] = queue.Queue(maxsize=self.QUEUE_FRAMES)
-        self._thread = threading.Thread(target=self._run, daemon=True, name=f"{name}-reader")
-        self._writer = threading.Thread(target=self._write_loop, daemon=True,
-                                        name=f"{name}-writer")
-        self._thread.start()
-        self._writer.start()
-
-    def write(self, data: bytes) -> bool:
-        """Queue ``data`` for the line; False (and counted) when the queue is full."""
-        try:
-            self._out.put_nowait(data)
-        except queue.Full:
-            self.queue_full += 1
-            return False
-        return True
-
-    def _write_loop(self) -> None:
-        import serial
-
-        while True:
-            try:
-                data = self._out.get(timeout=0.1)
-            except queue.Empty:
-                if self._stop.is_set():
-                    return
-                continue
-            try:
-                self.port.write(data)
-            except (serial.SerialTimeoutException, serial.SerialException, OSError):
-                self.write_timeouts += 1
-                continue
-            self.bytes_out += len(data)
-
-    def flush(self, timeout_s: float = 1.0) -> None:
-        """Wait (at most ``timeout_s``) until what was queued has gone to the port."""
-        deadline = time.monotonic() + timeout_s
-        while not self._out.empty() and time.monotonic() < deadline:
-            time.sleep(0.005)
-
-    def _run(self) -> None:
-        fd = self.port.fileno()
-        while not self._stop.is_set():
-            try:
-                ready, _, _ = select.select([fd], [], [], 0.1)
-                if not ready:
-                    continue
-                data = self.port.read(self.port.in_waiting or 1)
-            except (OSError, ValueError, TypeError):
-                if self._stop.wait(0.1):
-                    return
-                continue
-            except Exception:  # pyserial: device gone (a pty whose other end closed)
-                if self._stop.wait(0.1):
-                    return
-                continue
-            if data:
-                self.bytes_in += len(data)
-                self.on_bytes(data)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        self._writer.join(timeout=2.0)
-        self.port.close()
 
 
 def _quantiles(xs: list[float]) -> dict[str, float]:
@@ -144,14 +72,15 @@ def _quantiles(xs: list[float]) -> dict[str, float]:
 
 
 class HilLink:
-    """The bridge's end of the HIL serial line (see the module docstring).
+    """The bridge's end of the HIL line (see the module docstring).
 
     ``publish(payload, t_ns)`` puts frames on ``arc/fsw/mavlink`` (called from the reader
-    thread and from the main loop). The main loop calls ``send_sample`` for every IMU sample
-    and ``check`` often; everything else happens on the reader thread.
+    thread and from the main loop). The main loop calls ``send_sample`` for every IMU sample,
+    ``expect`` for every clock tick, and ``beat`` and ``check`` often; everything else happens
+    on the reader thread.
     """
 
-    def __init__(self, device: str, baud: int, sc, heartbeat_timeout_s: float,
+    def __init__(self, link: str, sc, heartbeat_timeout_s: float,
                  publish: Callable[[bytes, int], None], signing_key: bytes | None = None):
         self.sc, self.spec = sc, sc.vehicle_spec
         self.sample_type = self.spec.sample
@@ -160,26 +89,31 @@ class HilLink:
         self.control_period_ns = control_period_ns
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.publish = publish
+        link_spec = parse_link(link)
         # what goes down the line; with a key, signed, and only signed frames come up
         self.encoder = Encoder(component_id=BRIDGE_COMPONENT, signing_key=signing_key)
         self.inbound = Inbound(HIL_FROM_FLIGHT_COMPUTER, sources=[(1, 1)],
-                               signing_key=signing_key)
+                               signing_key=signing_key,
+                               datagrams=link_spec.kind in ("udpin", "udpout"))
         self._lock = threading.Lock()
         self.sent_at: dict[int, float] = {}  # time_usec of unanswered control samples
         self.latencies: list[float] = []
         self.last_heartbeat: float | None = None
         self.failsafe = False
         self.last_t_ns = 0
+        self.newest_control_us = -1  # the last control period sent (or ticked) down the line
+        self.next_beat = 0.0
         self.peer: dict[str, int] = {}
         self.peer_done = threading.Event()
         self.counters = {"hil_samples_sent": 0, "hil_commands": 0, "hil_heartbeats": 0,
                          "hil_unmatched_commands": 0, "hil_duplicate_commands": 0,
                          "hil_commands_ignored": 0, "hil_heartbeat_losses": 0,
-                         "hil_neutral_commands": 0}
+                         "hil_neutral_commands": 0, "hil_late_commands": 0,
+                         "hil_timer_periods": 0, "hil_heartbeats_sent": 0}
         self._answered: set[int] = set()
         self._skipping = False
         self._pub_lock = threading.Lock()  # the failsafe flag and every fin command published
-        self.line = SerialLine(device, baud, self._on_bytes, name="hil")
+        self.line: Line = open_line(link_spec, self._on_bytes, name="hil")
 
     @property
     def sample_bytes(self) -> int:
@@ -204,6 +138,7 @@ class HilLink:
         if control:
             with self._lock:
                 self.sent_at[t_us] = time.perf_counter()
+            self.newest_control_us = t_us
         self.line.write(frame)
         self.counters["hil_samples_sent"] += 1
         self.last_t_ns = sample.t_ns
@@ -211,6 +146,32 @@ class HilLink:
             with self._pub_lock:
                 self._neutral(sample.t_ns)
         return frame
+
+    def expect(self, t_ns: int) -> None:
+        """A control period whose sample a fault lost (lockstep's ``ClockTick``): nothing goes
+        down the line, and the flight computer's stale-sensor timer answers it, with the
+        period's ``time_usec``, which the plant waits for."""
+        if t_ns % self.control_period_ns:
+            return
+        t_us = t_ns // 1000
+        with self._lock:
+            self.sent_at[t_us] = time.perf_counter()
+        self.newest_control_us = t_us
+        self.counters["hil_timer_periods"] += 1
+        self.last_t_ns = max(self.last_t_ns, t_ns)
+        if self.failsafe:
+            with self._pub_lock:
+                self._neutral(t_ns)
+
+    def beat(self, now: float | None = None) -> None:
+        """The bridge's HEARTBEAT down the line, once a second (not logged: it carries nothing
+        of the flight), once the line has a peer to go to."""
+        now = time.monotonic() if now is None else now
+        if now < self.next_beat or not self.line.ready:
+            return
+        self.next_beat = max(self.next_beat + HEARTBEAT_PERIOD_S, now)
+        self.line.write(self.encoder.heartbeat_as(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER))
+        self.counters["hil_heartbeats_sent"] += 1
 
     def write(self, frames: bytes) -> None:
         """Other frames for the flight computer (ground-station commands)."""
@@ -252,6 +213,7 @@ class HilLink:
         while self.last_heartbeat is None:
             if time.monotonic() > deadline:
                 return False
+            self.beat()  # a flight software on udpin answers once the bridge has spoken
             time.sleep(0.02)
         return True
 
@@ -296,6 +258,8 @@ class HilLink:
                     self.latencies.append(now - sent)
                     self.counters["hil_commands"] += 1
                     self._answered.add(t_us)
+                    if t_us < self.newest_control_us:  # a later period had gone down first
+                        self.counters["hil_late_commands"] += 1
                 elif t_us in self._answered:
                     self.counters["hil_duplicate_commands"] += 1
                     skipping = True  # already applied
@@ -337,12 +301,13 @@ class HilLink:
             dropped_hil_missing_commands=missing,
             hil_bytes_out=self.line.bytes_out, hil_bytes_in=self.line.bytes_in,
             dropped_hil_write_timeouts=self.line.write_timeouts,
-            dropped_hil_write_queue_full=self.line.queue_full)
+            dropped_hil_write_queue_full=self.line.queue_full, **self.line.counters())
         for name, v in self.peer.items():
             drop = name in PEER_LOSSES
             counters[f"dropped_hil_peer_{name}" if drop else f"hil_peer_{name}"] = v
         stats = {f"hil_latency_{k}": v for k, v in _quantiles(self.latencies).items()}
-        stats["hil_baud"] = float(self.line.baud)
+        if isinstance(self.line, SerialLine):
+            stats["hil_baud"] = float(self.line.baud)
         return counters, stats
 
     def close(self) -> None:

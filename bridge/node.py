@@ -8,8 +8,11 @@ where the stack meets real MAVLink peers.
   MAVLink input (``errors_comm``, ``drop_rate_comm``). What the ground station sends is read
   by a thread, filtered (``bridge.wire.ingress``) and published on ``arc/gcs/mavlink`` for the
   flight software; its answers come back on ``arc/fsw/mavlink``.
-- Hardware in the loop (``--hil DEVICE[:BAUD]``): the flight computer on a serial line takes
-  the flight software's place (``bridge.hil``).
+- Hardware in the loop (``--hil DEVICE[:BAUD]``), or any flight software over a socket
+  (``--hil udpin:HOST:PORT``, ``tcpin:``, ``udpout:``, ``tcp:``): the flight computer on that
+  line takes the flight software's place (``bridge.hil``), in real time or in lockstep. Once
+  the line is open the bridge says so on stderr, ``HIL line open on URL``, with the port it
+  listens on (a free one for port 0).
 
 It stops when every node of ``--expect`` has sent its report (or has gone away), or on
 SIGINT/SIGTERM, and always finishes the MCAP file so it stays readable.
@@ -28,7 +31,13 @@ from bridge.gcs import Decimator, PeerLink
 from bridge.hil import HilLink
 from bridge.recorder import MAVLINK_ENCODING, Recorder, mavlink_json, mavlink_schema
 from bridge.wire import contract as c
-from bridge.wire.hil_protocol import BRIDGE_COMPONENT, HilError, line_load, parse_device
+from bridge.wire.hil_protocol import (
+    BRIDGE_COMPONENT,
+    LINE_OPEN_TEXT,
+    HilError,
+    line_load,
+    parse_link,
+)
 from bridge.wire.ingress import GCS_COMMANDS, Decoder, Inbound
 from bridge.wire.mavlink import Encoder, mavlink2
 from bridge.wire.zenoh_link import LinkError, Node, Signals, add_link_args, pid
@@ -37,6 +46,7 @@ REPORT_OF = {c.KEY_PLANT_REPORT: c.NODE_PLANT, c.KEY_FSW_REPORT: c.NODE_FSW}
 WAKE_KEY = "arc/bridge/wake"
 SEQ_CHECKED = (c.KEY_TRUTH, c.KEY_FSW_CONTROL, c.KEY_FSW_MAVLINK)  # and the flight's samples
 STATUS_PERIOD_NS = 1_000_000_000  # the bridge's HEARTBEAT and SYS_STATUS
+HIL_WATCH_S = 0.1  # HIL: how often the heartbeats are looked at while no sample comes
 DECODED_PREFIX = {c.KEY_FSW_MAVLINK: c.MAVLINK_DECODED_PREFIX,
                   c.KEY_GCS_MAVLINK: f"{c.MAVLINK_DECODED_PREFIX}/gcs",
                   c.KEY_BRIDGE_MAVLINK: f"{c.MAVLINK_DECODED_PREFIX}/bridge",
@@ -74,18 +84,25 @@ class Bridge:
         self.decimator = Decimator(signing_key=signing_key)
         self.hil: HilLink | None = None
         self.sc = scenario
+        self._watch_stop = threading.Event()
         if hil:
-            device, baud = parse_device(hil)
+            spec = parse_link(hil)
             self.pub_fsw = node.publisher(c.KEY_FSW_MAVLINK)
             sc = scenario
-            self.hil = HilLink(device, baud, sc, hil_heartbeat_timeout_s, self._publish_fsw,
+            self.hil = HilLink(hil, sc, hil_heartbeat_timeout_s, self._publish_fsw,
                                signing_key)
-            down, up = line_load(sc.timing.imu_rate_hz, sc.timing.control_rate_hz, baud,
-                                 self.hil.sample_bytes, self.hil.command_bytes)
-            if max(down, up) > 0.8:
-                print(f"arc-bridge: warning: at {baud} baud the flight's traffic fills "
-                      f"{100 * down:.0f} % of the line down and {100 * up:.0f} % up: expect "
-                      f"latency and losses", file=sys.stderr)
+            if not spec.is_socket:
+                down, up = line_load(sc.timing.imu_rate_hz, sc.timing.control_rate_hz,
+                                     spec.baud, self.hil.sample_bytes, self.hil.command_bytes)
+                if max(down, up) > 0.8:
+                    print(f"arc-bridge: warning: at {spec.baud} baud the flight's traffic "
+                          f"fills {100 * down:.0f} % of the line down and {100 * up:.0f} % "
+                          f"up: expect latency and losses", file=sys.stderr)
+            print(f"arc-bridge: {LINE_OPEN_TEXT} {self.hil.line.url}", file=sys.stderr,
+                  flush=True)
+            # in lockstep nothing comes while the plant waits for an answer: the heartbeat
+            # watch must run all the same
+            threading.Thread(target=self._watch_ticker, daemon=True, name="hil-watch").start()
         if mavlink_out:
             udp = mavlink_out.startswith(("udp", "udpin", "udpout", "udpbcast"))
             self.pub_gcs = node.publisher(c.KEY_GCS_MAVLINK)
@@ -98,6 +115,10 @@ class Bridge:
     def _from_gcs(self, accepted: list[tuple[object, bytes]]) -> None:
         payload = b"".join(frame for _, frame in accepted)
         self.pub_gcs.put(payload, attachment=c.stamp(self.last_t_ns, next(self.gcs_seq)))
+
+    def _watch_ticker(self) -> None:
+        while not self._watch_stop.wait(HIL_WATCH_S):
+            self.node.wake(WAKE_KEY)
 
     def _publish_fsw(self, payload: bytes, t_ns: int) -> None:
         # from the HIL reader thread and the main loop: one at a time, so the sequence
@@ -149,6 +170,11 @@ class Bridge:
         frame = self.hil.send_sample(sample)
         self.rec.write(c.KEY_HIL_MAVLINK, t_ns, frame, MAVLINK_ENCODING)
         self.frames.append((c.KEY_HIL_MAVLINK, t_ns, frame))
+        self._hil_watch(t_ns)
+
+    def _hil_watch(self, t_ns: int) -> None:
+        """The bridge's heartbeat down the line, and the flight computer's watched."""
+        self.hil.beat()
         change = self.hil.check()
         if change is not None:
             kind, text = change
@@ -207,6 +233,8 @@ class Bridge:
         self.rec.write_contract(topic, t_ns, payload)
         if topic == self.sample_key and self.hil is not None:
             self._hil_sample(t_ns, payload)
+        elif topic == c.KEY_TICK and self.hil is not None:  # lockstep: a sample lost
+            self.hil.expect(t_ns)
         node = REPORT_OF.get(topic)
         if node is not None:
             self.waiting.discard(node)
@@ -219,8 +247,11 @@ class Bridge:
             if payload == b"":
                 if self.stop_reason:
                     break
+                if self.hil is not None:
+                    self._hil_watch(self.last_t_ns)
                 continue
             self.handle(str(msg.key_expr), payload, msg.attachment)
+        self._watch_stop.set()
         if self.hil is not None:  # the flight computer's last answers and its counters
             frame = self.hil.end()
             self.rec.write(c.KEY_HIL_MAVLINK, self.last_t_ns, frame, MAVLINK_ENCODING)
@@ -234,6 +265,7 @@ class Bridge:
         return self.stop_reason or "reports_complete"
 
     def finish(self, reason: str, wall_s: float) -> None:
+        self._watch_stop.set()
         # Decoding every frame live would cost the recorder more than the rest of its work
         # together and slow a lockstep flight down; the raw frames went to the log as they
         # came, the decoded copies for viewers are added here.
@@ -301,10 +333,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--nice", type=int, default=10,
                    help="lower this process's CPU priority by this much (default 10): the "
                         "recorder must keep up, not compete with the control loop")
-    p.add_argument("--hil", default=None, metavar="DEVICE[:BAUD]",
-                   help="hardware in the loop: IMU samples out as HIL_SENSOR on this serial "
-                        "device, the flight computer's fin commands back from it (default "
-                        "baud 230400; needs --scenario)")
+    p.add_argument("--hil", default=None, metavar="LINE",
+                   help="hardware in the loop: IMU samples out as HIL_SENSOR on this line, the "
+                        "flight computer's fin commands back from it: a serial DEVICE[:BAUD] "
+                        "(default baud 230400) or a socket, udpin:HOST:PORT, tcpin:HOST:PORT "
+                        "(port 0: a free one), udpout:HOST:PORT, tcp:HOST:PORT (needs "
+                        "--scenario)")
     p.add_argument("--hil-heartbeat-timeout", type=float, default=3.0, metavar="S",
                    help="with --hil: no HEARTBEAT from the flight computer for this long puts "
                         "the fins to neutral until it is back (default 3)")
@@ -348,7 +382,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             sc = scn.load(args.scenario)
             if args.hil:
-                parse_device(args.hil)
+                parse_link(args.hil)
         except (scn.ScenarioError, HilError) as exc:
             print(f"arc-bridge: {exc}", file=sys.stderr)
             return 2
@@ -386,8 +420,8 @@ def main(argv: list[str] | None = None) -> int:
             # computer is there.
             if bridge.hil is not None and not bridge.hil.wait_for_heartbeat(
                     args.startup_timeout):
-                raise LinkError(f"no HEARTBEAT from the flight computer on {args.hil} within "
-                                f"{args.startup_timeout:g} s")
+                raise LinkError(f"no HEARTBEAT from the flight computer on "
+                                f"{bridge.hil.line.url} within {args.startup_timeout:g} s")
         except LinkError as exc:
             bridge.finish(f"error: {exc}", 0.0)
             print(f"arc-bridge: {exc}", file=sys.stderr)

@@ -303,7 +303,8 @@ def test_only_commands_that_answer_a_sample_of_this_flight_reach_the_fins(tmp_pa
     runner.start()
     published: list[int] = []
     sc = scn.load("ksp")
-    hil = HilLink(link.names[0], BAUD, sc, 3.0, lambda payload, t_ns: published.append(t_ns))
+    hil = HilLink(f"{link.names[0]}:{BAUD}", sc, 3.0,
+                  lambda payload, t_ns: published.append(t_ns))
     fd = os.open(link.names[1], os.O_RDWR | os.O_NOCTTY)
     try:
         sample = ImuSample(seq=0, t_ns=20_000_000, gyro=(0.1, 0.0, 0.0),
