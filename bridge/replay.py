@@ -13,6 +13,11 @@ The log carries what it takes: the scenario files as attachments (``scenario/<fi
 run's options in the ``run`` metadata record, both written when it was recorded. Parameters a
 ground station changed in flight (``arc/fsw/param``) are applied at the control steps the log
 says they took effect at, so a flight with a gain change replays exactly too.
+
+What re-flies is pluggable (``refly(..., step_with=)``): a function of the configuration that
+returns the period to fly in place of ``control_step``, with its signature. ``--controller c``
+(``C_LAW``) flies the log's controller in the flight computer's C law
+(``flightsw.c_law.replay_step``, float32), so the report is the float32 effect, measured.
 """
 
 from __future__ import annotations
@@ -35,6 +40,8 @@ from flightsw.core import (
 )
 from flightsw.params import replay_changes
 
+C_LAW = "c"  # replay --controller c: the log's controller, in the C law
+
 
 @dataclass(frozen=True)
 class Divergence:
@@ -45,6 +52,10 @@ class Divergence:
     recorded: float  # in the actuator's unit
     replayed: float
 
+    @property
+    def size(self) -> float:
+        return abs(self.replayed - self.recorded)
+
 
 @dataclass(frozen=True)
 class VerifyResult:
@@ -54,6 +65,7 @@ class VerifyResult:
     max_abs_diff: float  # over every command, in the actuators' units
     max_at_t_ns: int
     unit: str = "rad"  # the first actuator's, for the report
+    differing: int = 0  # of the steps compared, those with any command different
 
     @property
     def identical(self) -> bool:
@@ -133,8 +145,11 @@ def parse_gains(items: list[str]) -> dict[str, float]:
 
 
 def refly(flight: RecordedFlight, controller: str | None = None,
-          gains: dict[str, float] | None = None) -> list[c.ControlInfo]:
+          gains: dict[str, float] | None = None, step_with=None) -> list[c.ControlInfo]:
     """Run the flight software over the recorded sensor stream; its ControlInfo per step.
+    ``step_with(cfg)``, if given, returns the period function flown instead of
+    ``control_step`` (same arguments and results; it may keep its own state, and must give
+    the state's ``steps``); such a law takes no in-flight parameter changes.
 
     The steps follow the recorded schedule: each recorded control step names the sample it
     used (``sample_seq``; -1 for a period without one), so a real-time log, whose loop took
@@ -161,13 +176,20 @@ def refly(flight: RecordedFlight, controller: str | None = None,
     at_step: dict[int, list[c.ParamChange]] = {}
     for ch in flight.params:
         at_step.setdefault(ch.step, []).append(ch)
+    step = control_step
+    if step_with is not None:
+        set_in_flight = [ch.name for ch in flight.params if ch.accepted]
+        if set_in_flight:
+            raise ValueError(f"this flight's {', '.join(sorted(set(set_in_flight)))} changed "
+                             "in flight: the law it is to be re-flown with has fixed gains")
+        step = step_with(cfg)
     state = initial_state(cfg)
     out = []
     for t_ns, sample in schedule:
         changes = at_step.get(state.steps)
         if changes:  # what a ground station set in flight, at the step it took effect
             cfg, state = replay_changes(cfg, state, changes)
-        state, _fin, info, _ = control_step(cfg, state, sample, t_ns)
+        state, _fin, info, _ = step(cfg, state, sample, t_ns)
         out.append(info)
     return out
 
@@ -181,25 +203,29 @@ def verify(flight: RecordedFlight, replayed: list) -> VerifyResult:
     worst, worst_t = 0.0, 0
     law = flight_law(flight)
     recorded = {(r.t_ns, r.sample_seq): r for r in flight.control}
-    compared = 0
+    compared = differing = 0
     for k, new in enumerate(replayed):
         old = recorded.get((new.t_ns, new.sample_seq))
         if old is None:
             continue
         compared += 1
+        differs = False
         for j, (a, b) in enumerate(zip(law.commands_of(old), law.commands_of(new),
                                        strict=True)):
             if a != b and not (a != a and b != b):  # NaN equals NaN here
+                differs = True
                 if first is None:
                     first = Divergence(k, new.t_ns, new.sample_seq, j, a, b)
                 if abs(a - b) > worst:
                     worst, worst_t = abs(a - b), new.t_ns
+        differing += differs
     steps = len(replayed)
     if flight.truncated:  # steps past the cut were never in the log
         last = max((t for t, _ in recorded), default=0)
         steps = sum(1 for r in replayed if r.t_ns <= last)
     acts = flight.scenario.vehicle_spec.actuators(flight.scenario)
-    return VerifyResult(steps, compared, first, worst, worst_t, acts[0].unit if acts else "")
+    return VerifyResult(steps, compared, first, worst, worst_t, acts[0].unit if acts else "",
+                        differing)
 
 
 def flight_law(flight: RecordedFlight):
@@ -213,11 +239,14 @@ def flight_law(flight: RecordedFlight):
 
 
 def write_reflown(flight: RecordedFlight, replayed: list, path: Path,
-                  controller: str | None, gains: dict[str, float]) -> None:
-    """A new log with the recorded sensor stream and the re-flown commands."""
+                  controller: str | None, gains: dict[str, float], with_law: str = "") -> None:
+    """A new log with the recorded sensor stream and the re-flown commands (``with_law``:
+    what flew them in place of ``control_step``, e.g. ``C_LAW``)."""
     meta = dict(flight.meta, replay_of=flight.meta.get("scenario", ""),
                 controller=controller or flight.meta.get("controller", ""),
                 gains=",".join(f"{k}={v!r}" for k, v in gains.items()))
+    if with_law:
+        meta["reflown_with"] = with_law
     if controller not in (None, flight.meta.get("controller")):
         meta.update(fin_deg="", step_at_s="")  # they belonged to the open-loop preset
     topics = c.topics(flight.scenario)
@@ -248,7 +277,8 @@ def report(result: VerifyResult, truncated: bool = False) -> str:
         u = result.unit
         lines.append(f"first divergence at step {d.step} (t = {d.t_ns * 1e-9:.3f} s, sample "
                      f"{d.sample_seq}): actuator {d.actuator} recorded {d.recorded!r} {u}, "
-                     f"now {d.replayed!r} {u}")
+                     f"now {d.replayed!r} {u}, a difference of {d.size:.6g} {u}")
         lines.append(f"largest difference {result.max_abs_diff:.6g} {u} at t = "
-                     f"{result.max_at_t_ns * 1e-9:.3f} s")
+                     f"{result.max_at_t_ns * 1e-9:.3f} s; {result.differing} of "
+                     f"{result.compared} steps differ")
     return "\n".join(lines)

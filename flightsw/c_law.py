@@ -6,6 +6,9 @@ the C control period (failsafe, dt clamp, sign, output scale, slew limit) config
 ``flightsw.laws.roll.LoopConfig``, stepped as ``flightsw.core.control_step`` is. Gains, limits
 and measurements are rounded to float32 on the way in, as the flight computer holds them.
 
+``replay_step(cfg)`` is the C period in the place of ``control_step``, as ``arc-sitl replay
+--controller c`` flies it (``bridge.replay.refly``).
+
 The library is ``flightsw/c/build/libarcpid.so``, built by ``make -C flightsw/c`` (or
 ``build()``) with the host program ``PROGRAM``; ``build("asan")`` makes the sanitized builds.
 """
@@ -148,6 +151,14 @@ def _gains_limits(gains: PidGains, limits: PidLimits) -> tuple[_Gains, _Limits]:
             _Limits(limits.output_limit, ANTI_WINDUP[limits.anti_windup]))
 
 
+def why_text(failsafe: str, stale_periods: int, measurement: float) -> str:
+    """Why the failsafe holds, worded as ``flightsw.core.control_step`` words it."""
+    if not failsafe:
+        return ""
+    return {"stale": f"no gyro for {stale_periods} periods", "not_finite": "gyro not finite",
+            "over_range": f"gyro {measurement:+.0f} rad/s over range"}[failsafe]
+
+
 def status_text(status: str, failsafe: str, stale_periods: int, measurement: float) -> str:
     """The STATUSTEXT of a change, worded as ``flightsw.core.control_step`` words it (and
     the host program, ``arc_fsw_c.c``)."""
@@ -155,9 +166,7 @@ def status_text(status: str, failsafe: str, stale_periods: int, measurement: flo
         return "FAILSAFE cleared: control resumed"
     if status != "failsafe":
         return ""
-    why = {"stale": f"no gyro for {stale_periods} periods", "not_finite": "gyro not finite",
-           "over_range": f"gyro {measurement:+.0f} rad/s over range"}[failsafe]
-    return f"FAILSAFE {why}: fins neutral"
+    return f"FAILSAFE {why_text(failsafe, stale_periods, measurement)}: fins neutral"
 
 
 class CLaw:
@@ -247,3 +256,36 @@ class CLoop:
         s = self._state
         return LoopState(_pid_state(s.pid), s.last_t_ns, s.steps, s.invalid_samples,
                          s.stale_periods, FAILSAFES[s.failsafe], s.fin_rad)
+
+
+def replay_step(cfg, law: CLaw | None = None):
+    """The C period in the place of ``flightsw.core.control_step`` for a roll-law
+    configuration: ``step(cfg, state, sample, t_ns)`` returns (the C loop's ``LoopState``,
+    the fin commands, the roll law's ``ControlInfo``, the status text); the C loop keeps its
+    own state, the one passed in is not read. A gain schedule or fixed fins are a
+    ``ValueError`` (``CLoop``); a library that is missing a ``CLawError``."""
+    from flightsw.laws.roll import ControlInfo
+
+    loop = (law or CLaw()).loop(cfg)
+    scale = cfg.sign * cfg.output_scale_rad
+
+    def step(_cfg, _state, sample, t_ns: int | None = None):
+        before = loop.state
+        fin, info = loop.step_sample(sample, t_ns)
+        pid = info.pid
+        t = sample.t_ns if sample is not None else t_ns
+        if pid.valid:
+            error, p, i, d = pid.error, pid.p, pid.i, pid.d
+            raw, saturated, why = pid.output_raw * scale, pid.saturated, ""
+        else:  # the law did not run: held, or the failsafe
+            error, p, i, d = math.nan, 0.0, before.pid.integrator, 0.0
+            raw, saturated = fin, False
+            why = why_text(info.failsafe, cfg.stale_periods, info.measurement_rad_s)
+        record = ControlInfo(
+            seq=before.steps, sample_seq=sample.seq if sample is not None else -1, t_ns=t,
+            reference_rad_s=cfg.reference_rad_s, measurement_rad_s=info.measurement_rad_s,
+            error_rad_s=error, p=p, i=i, d=d, output_raw_rad=raw, output_rad=fin,
+            saturated=saturated, failsafe=why)
+        return loop.state, (fin,) * cfg.n_fins, record, info.status
+
+    return step
