@@ -37,7 +37,8 @@ def _run_parser(sub) -> None:
                    help="integrator protection of the controller (none shows the windup)")
     p.add_argument("--mode", choices=("lockstep", "realtime"), default=None,
                    help="lockstep (default): as fast as the processes go, every sample "
-                        "answered; realtime (default with --hil): paced by the wall clock")
+                        "answered; realtime (default with a serial --hil line): paced by the "
+                        "wall clock")
     p.add_argument("--in-process", action="store_true",
                    help="step plant and flight software in this process, without Zenoh")
     p.add_argument("--until", default=None, metavar="END",
@@ -63,10 +64,21 @@ def _run_parser(sub) -> None:
     p.add_argument("--mavlink-out", "--gcs", dest="mavlink_out", default=None, metavar="URL",
                    help="forward MAVLink to this pymavlink connection string, "
                         "e.g. udpout:127.0.0.1:14550")
-    p.add_argument("--hil", default=None, metavar="DEVICE[:BAUD]",
-                   help="hardware in the loop: plant and bridge in real time, the flight "
-                        "computer on this serial device flies (HIL_SENSOR out, fin commands "
-                        "back; baud default 230400), e.g. /dev/ttyUSB0:921600")
+    p.add_argument("--hil", default=None, metavar="LINE",
+                   help="hardware in the loop: plant and bridge only, the flight computer on "
+                        "this line flies (HIL_SENSOR out, fin commands back; docs/hil-protocol"
+                        ".md): a serial DEVICE[:BAUD] (baud default 230400), e.g. "
+                        "/dev/ttyUSB0:921600, or a socket, udpin:HOST:PORT or tcpin:HOST:PORT "
+                        "(the flight software sends or connects; port 0: a free one), "
+                        "udpout:HOST:PORT or tcp:HOST:PORT (it listens)")
+    p.add_argument("--fsw-exec", default=None, metavar="COMMAND",
+                   help="with --hil: start this flight computer once the line is open, "
+                        "{url}, {host} and {port} replaced by its end of a socket line, e.g. "
+                        "'flightsw/c/build/arc-fsw-c {url}'; its output goes to fsw-exec.log "
+                        "and it is stopped at the end")
+    p.add_argument("--print-gains", action="store_true",
+                   help="print the scenario's controller gains and configuration (with "
+                        "--controller, --anti-windup, --set) and fly nothing")
     p.add_argument("--hil-heartbeat-timeout", type=float, default=None, metavar="S",
                    help="with --hil: fins neutral when the flight computer's HEARTBEAT is "
                         "missing this long (default 3)")
@@ -166,7 +178,9 @@ def _main(argv: list[str] | None = None) -> int:
     rp.add_argument("--verify", action="store_true",
                     help="compare every re-flown fin command with the recorded one; exit 1 "
                          "on the first difference")
-    rp.add_argument("--controller", default=None, help="fly this preset instead")
+    rp.add_argument("--controller", default=None,
+                    help="fly this preset instead; c: the log's controller in the flight "
+                         "computer's C law (flightsw/c, float32), to measure the difference")
     rp.add_argument("--gain", action="append", default=[], metavar="K=V",
                     help="override a gain, e.g. kp=3.5 (repeatable)")
     rp.add_argument("--out", type=Path, default=None, metavar="FILE.mcap",
@@ -397,15 +411,22 @@ def _main(argv: list[str] | None = None) -> int:
         return 0
     if args.command == "replay":
         from bridge import replay
+        from flightsw.c_law import CLawError
 
+        controller, step_with = args.controller, None
+        if controller == replay.C_LAW:  # the same controller, flown by the C law
+            from flightsw.c_law import replay_step as step_with
+
+            controller = None
         try:
             gains = replay.parse_gains(args.gain)
             flight = replay.read_flight(args.log)
-            reflown = replay.refly(flight, args.controller, gains or None)
+            reflown = replay.refly(flight, controller, gains or None, step_with)
             if args.out:
-                replay.write_reflown(flight, reflown, args.out, args.controller, gains)
+                replay.write_reflown(flight, reflown, args.out, controller, gains,
+                                     with_law=args.controller if step_with else "")
                 print(f"wrote {args.out}")
-        except (LogError, ValueError, OSError) as exc:
+        except (LogError, ValueError, OSError, CLawError) as exc:
             print(f"arc-sitl: {exc}", file=sys.stderr)
             return 2
         if args.verify or not args.out:
@@ -438,10 +459,25 @@ def _main(argv: list[str] | None = None) -> int:
         result = bench(args.runs)
         print(json.dumps(result, indent=2) if args.json else format_bench(result))
         return 0
+    if args.command == "run" and args.print_gains:
+        import json
+
+        from bridge.tools.gains import controller_gains, format_gains
+
+        try:
+            g = controller_gains(args.scenario, args.sets, args.controller, args.anti_windup)
+        except (scn.ScenarioError, ValueError) as exc:
+            print(f"arc-sitl: {exc}", file=sys.stderr)
+            return 2
+        print(json.dumps(g, indent=2) if args.json else format_gains(g))
+        return 0
     if args.command == "run":
-        mode = args.mode or ("realtime" if args.hil else "lockstep")
+        from bridge.tools.launcher import default_mode
+
+        mode = args.mode or default_mode(args.hil)
         opts = RunOptions(scenario=args.scenario, controller=args.controller,
                           anti_windup=args.anti_windup, mode=mode, hil=args.hil,
+                          fsw_exec=args.fsw_exec,
                           hil_heartbeat_timeout=args.hil_heartbeat_timeout,
                           signing_key=args.signing_key,
                           in_process=args.in_process, until=args.until, imu_rate=args.imu_rate,
