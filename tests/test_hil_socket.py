@@ -25,15 +25,17 @@ pytestmark = pytest.mark.integration
 
 KSP_FLAGS = "--kp 1.11 --ki 0.666 --unit-deg 10 --max-rate 30"  # arc-fsw-c for pi-ksp
 PEER = f"{sys.executable} {ROOT / 'tests' / 'hil_peer.py'} {{url}}"
-# The RMS roll rate of the C program's flight against the Python loop's, in-process:
-# - lockstep, within 1 %: measured identical for the Vanguard (the roll rate agrees to the
-#   truth record's float32; the commands by 6.3e-8 rad at most) and 6e-8 apart for KSP; the
-#   margin is for the program's stale-sensor timer, which runs on the wall clock and on a
-#   loaded machine may now and then answer a period with the held command first;
-# - real time, within 10 % (the 4 s KSP flight of the default suite; 25 % for the whole
-#   Vanguard flight, slow), as tests/test_hil.py holds the serial line: there the commands
-#   reach the plant a period later than in lockstep, and the wall clock jitters. Measured:
-#   KSP 0.0576 rad/s against 0.0574 in-process.
+# The RMS roll rate of the C program's flight against the Python loop's (docs/hil-protocol.md,
+# "Measured"):
+# - lockstep, within 1 % of the in-process flight: measured identical for the Vanguard (the roll
+#   rate agrees to the truth record's float32; the commands by 6.3e-8 rad at most) and 6e-8
+#   apart for KSP; the margin is for the program's stale-sensor timer, which runs on the wall
+#   clock and on a loaded machine may now and then answer a period with the held command first;
+# - real time, against the Python loop over Zenoh in real time (the command reaches the plant a
+#   period later than in lockstep either way): within 10 % for the 4 s KSP flight of the
+#   default suite, 25 % for the whole Vanguard flight (slow), as tests/test_hil.py holds the
+#   serial line: the Vanguard limit-cycles between its fin stops while dynamic pressure is
+#   high, so two real-time runs agree in size, not step by step.
 RMS_LOCKSTEP = 0.01
 RMS_REALTIME_KSP = 0.10
 RMS_REALTIME = 0.25
@@ -72,14 +74,16 @@ def _fly(out: Path, *args: str, ok: bool = True):
 
 @pytest.fixture(scope="module")
 def python_flight(tmp_path_factory):
-    """The Python loop's flights, in-process: (scenario, max_time or "") -> log."""
+    """The Python loop's flights, in-process (lockstep) or over Zenoh in real time
+    (``--mode realtime`` among the flags), each flown once: flags -> log."""
     flights = {}
 
     def fly(scenario: str, *extra: str) -> Path:
         key = (scenario, *extra)
         if key not in flights:
             out = tmp_path_factory.mktemp(f"python-{scenario}")
-            _fly(out, "--in-process", "--scenario", scenario, *extra)
+            how = () if "realtime" in extra else ("--in-process",)
+            _fly(out, *how, "--scenario", scenario, *extra)
             flights[key] = out / "flight.mcap"
         return flights[key]
 
@@ -152,7 +156,7 @@ def test_the_c_program_flies_in_real_time(tmp_path, program, python_flight):
     assert s["mode"] == "realtime hil" and s["end_reason"] == "max_time"
     assert h["samples_sent"] == h["commands"] == 400 and h["dropped_missing_commands"] == 0
     assert 0 < h["latency_median_s"] <= h["latency_p99_s"] < 0.01  # inside the period
-    reference = python_flight("ksp", "--max-time", "4")
+    reference = python_flight("ksp", "--mode", "realtime", "--max-time", "4")
     assert _rms(tmp_path / "flight.mcap") == pytest.approx(_rms(reference),
                                                             rel=RMS_REALTIME_KSP)
 
@@ -165,7 +169,8 @@ def test_the_c_program_flies_the_whole_default_flight_in_real_time(tmp_path, pro
     h = s["hil"]
     assert s["end_reason"] == "apogee" and s["final_abs_roll_rate_rad_s"] < 0.05
     assert h["dropped_missing_commands"] == 0
-    rms, ref = _rms(tmp_path / "flight.mcap"), _rms(python_flight("vanguard"))
+    rms = _rms(tmp_path / "flight.mcap")
+    ref = _rms(python_flight("vanguard", "--mode", "realtime"))
     print(json.dumps({"rms_c_realtime": rms, "rms_python": ref, "hil": h}))
     assert rms == pytest.approx(ref, rel=RMS_REALTIME)
 
