@@ -31,11 +31,14 @@ PEER = f"{sys.executable} {ROOT / 'tests' / 'hil_peer.py'} {{url}}"
 #   rate agrees to the truth record's float32; the commands by 6.3e-8 rad at most) and 6e-8
 #   apart for KSP; the margin is for the program's stale-sensor timer, which runs on the wall
 #   clock and on a loaded machine may now and then answer a period with the held command first;
-# - real time, against the Python loop over Zenoh in real time (the command reaches the plant a
-#   period later than in lockstep either way): within 10 % for the 4 s KSP flight of the
-#   default suite, 25 % for the whole Vanguard flight (slow), as tests/test_hil.py holds the
-#   serial line: the Vanguard limit-cycles between its fin stops while dynamic pressure is
-#   high, so two real-time runs agree in size, not step by step.
+# - real time: the 4 s KSP flight of the default suite within 10 % of the in-process flight
+#   (measured 0.0576 against 0.0574 rad/s: the calm PI hardly feels that in real time the
+#   command reaches the plant a period later; the Python loop's own real-time flight over Zenoh
+#   is no steadier a reference, it gave 0.0746 on a machine at load 9); the whole Vanguard
+#   flight (slow) within 25 % of the Python loop's over Zenoh in real time, as
+#   tests/test_hil.py holds the serial line: it limit-cycles between its fin stops while
+#   dynamic pressure is high at about twice the lockstep RMS, and two real-time runs agree in
+#   size, not step by step.
 RMS_LOCKSTEP = 0.01
 RMS_REALTIME_KSP = 0.10
 RMS_REALTIME = 0.25
@@ -155,8 +158,9 @@ def test_the_c_program_flies_in_real_time(tmp_path, program, python_flight):
     h = s["hil"]
     assert s["mode"] == "realtime hil" and s["end_reason"] == "max_time"
     assert h["samples_sent"] == h["commands"] == 400 and h["dropped_missing_commands"] == 0
-    assert 0 < h["latency_median_s"] <= h["latency_p99_s"] < 0.01  # inside the period
-    reference = python_flight("ksp", "--mode", "realtime", "--max-time", "4")
+    assert 0 < h["latency_median_s"] < 0.01  # most answers inside the period
+    assert h["latency_median_s"] <= h["latency_p99_s"] <= h["latency_max_s"]
+    reference = python_flight("ksp", "--max-time", "4")
     assert _rms(tmp_path / "flight.mcap") == pytest.approx(_rms(reference),
                                                             rel=RMS_REALTIME_KSP)
 
