@@ -208,10 +208,11 @@ class HilLink:
         with self._lock:
             return self.inbound.dropped, self.inbound.counters["accepted"]
 
-    def wait_for_heartbeat(self, timeout_s: float) -> bool:
+    def wait_for_heartbeat(self, timeout_s: float,
+                           stopped: Callable[[], bool] = lambda: False) -> bool:
         deadline = time.monotonic() + timeout_s
         while self.last_heartbeat is None:
-            if time.monotonic() > deadline:
+            if time.monotonic() > deadline or stopped():
                 return False
             self.beat()  # a flight software on udpin answers once the bridge has spoken
             time.sleep(0.02)

@@ -419,8 +419,9 @@ def main(argv: list[str] | None = None) -> int:
             # The flight starts when the bridge announces itself: in HIL, not before the flight
             # computer is there.
             if bridge.hil is not None and not bridge.hil.wait_for_heartbeat(
-                    args.startup_timeout):
-                raise LinkError(f"no HEARTBEAT from the flight computer on "
+                    args.startup_timeout, lambda: bridge.stop_reason is not None):
+                raise LinkError((bridge.stop_reason or "").removeprefix("error: ") or
+                                f"no HEARTBEAT from the flight computer on "
                                 f"{bridge.hil.line.url} within {args.startup_timeout:g} s")
         except LinkError as exc:
             bridge.finish(f"error: {exc}", 0.0)

@@ -134,12 +134,11 @@ def _free_port(kind: str) -> int:
         return sock.getsockname()[1]
 
 
-@pytest.mark.parametrize("kind, peer", [("udpin", "c"), ("tcpin", "c"), ("udpout", "c"),
-                                        ("tcp", "peer")])
+@pytest.mark.parametrize("kind, peer", [("udpout", "c"), ("tcp", "peer")])
 def test_each_line_kind_carries_the_flight(tmp_path, program, kind, peer):
-    """The bridge listening (udpin, tcpin: the program sends or connects) and the program
-    listening (udpout: the bridge's own heartbeat tells it where to answer; tcp: the bridge
-    connects, and connects again until it can; arc-fsw-c does not listen on TCP, so the
+    """The program listening, where the whole flights above have the bridge listen (udpin,
+    tcpin): on udpout the bridge's own heartbeat tells it where to answer; on tcp the bridge
+    connects, and connects again until it can (arc-fsw-c does not listen on TCP, so the
     scripted peer does, on pymavlink's tcpin)."""
     port = 0 if kind in ("udpin", "tcpin") else _free_port(kind)
     command = _c_command(program, "ksp") if peer == "c" else PEER
@@ -248,7 +247,7 @@ def test_a_flight_software_that_hangs_is_failsafed_and_the_flight_flies_to_its_e
     h = s["hil"]
     assert s["end_reason"] == "max_time" and s["processes"]["fsw-exec"]["stopped"]
     assert [e["kind"] for e in s["link_events"]] == ["heartbeat_lost"]
-    assert s["link_events"][0]["t_s"] == pytest.approx(0.49, abs=0.011)
+    assert s["link_events"][0]["t_s"] == pytest.approx(0.50, abs=0.011)  # the sample waited
     assert h["heartbeat_losses"] == 1 and h["commands"] == 50
     assert h["dropped_missing_commands"] == 150 and h["neutral_commands"] == 150
     log = tmp_path / "flight.mcap"
@@ -322,6 +321,9 @@ def test_a_flight_software_that_fails_at_once_ends_the_run_with_its_last_line(tm
     assert "arc-sitl: fsw-exec exited with code 2: arc-fsw-c: --kp: expected a number" \
         in proc.stderr
     assert "--kp: expected a number" in (tmp_path / "fsw-exec.log").read_text()
+    from bridge import logs
+
+    assert logs.read(tmp_path / "flight.mcap").complete  # the bridge, stopped, closed it
 
 
 @pytest.mark.parametrize("args, message", [
@@ -339,6 +341,19 @@ def test_a_flight_software_that_fails_at_once_ends_the_run_with_its_last_line(tm
 def test_a_run_that_cannot_fly_is_refused_by_name(tmp_path, args, message):
     proc, _ = _fly(tmp_path, "--max-time", "1", *args, ok=False)
     assert proc.returncode == 1 and message in proc.stderr, proc.stderr
+
+
+def test_a_line_that_cannot_be_opened_ends_the_run_naming_it(tmp_path):
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        proc, _ = _fly(tmp_path, "--max-time", "1", "--hil", f"udpin:127.0.0.1:{port}",
+                       "--fsw-exec", f"{PEER}", ok=False)
+    assert proc.returncode == 1
+    assert f"arc-bridge exited with code 2: arc-bridge: cannot listen on udpin:127.0.0.1:{port}" \
+        in proc.stderr and "in use" in proc.stderr
 
 
 def test_link_strings_are_pymavlinks():

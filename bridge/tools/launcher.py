@@ -347,10 +347,11 @@ def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
                 failure = f"the flight did not finish within {limit:.0f} s"
                 break
             time.sleep(0.02)
-        if failure:
+        if failure and not failure.startswith(FSW_EXEC):
             # The others see the failed peer's liveliness token vanish and wind down in order
             # (the plant reports, the bridge records it and closes the log); give them the
-            # chance before stopping them.
+            # chance before stopping them. The flight computer has no token to see: they are
+            # stopped at once (the bridge still closes the log).
             _wait_all(procs, GRACE_S)
     finally:
         _stop(procs)
