@@ -137,7 +137,10 @@ class Node:
     def wake(self, key: str) -> None:
         """Unblock this process's own ``recv()`` on ``key``."""
         if not self.session.is_closed():
-            self.session.put(key, WAKE, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+            try:
+                self.session.put(key, WAKE, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+            except zenoh.ZError:  # closed in the meantime (a peer lost while we close)
+                pass
 
     def close(self) -> None:
         if not self.session.is_closed():
