@@ -26,7 +26,11 @@ The bridge sends its own HEARTBEAT down the line once a second of the wall clock
 so a flight software that listens on UDP learns where to answer, and can tell the simulator
 is there. In lockstep the plant waits for the command that answers each control-period sample,
 as over Zenoh; a period whose sample a fault lost (the plant's ``ClockTick``) is waited for
-too (``expect``), and answered by the flight computer's own stale-sensor timer.
+too (``expect``), and answered by the flight computer's own stale-sensor timer. That answer
+may come before the bridge has seen the tick (the timer runs on the flight computer's wall
+clock, the tick reaches the bridge through the plant): a command for a period ahead of every
+one sent is kept until the period is known, and is the tick's answer, or, when the period's
+sample does come, an unmatched command, dropped.
 
 Heartbeat loss: no HEARTBEAT from the flight computer for ``heartbeat_timeout_s`` is a
 failsafe. The bridge publishes a neutral fin command at once and at every control period after
@@ -61,6 +65,7 @@ from bridge.wire.mavlink import Encoder, fin_command_of, mavlink2
 from bridge.wire.vehicle import sample_vector, vector_sample
 
 FIN_COMMANDS = ("ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW")
+EARLY_PERIODS = 8  # how far ahead of the newest period a command is kept for a tick to come
 
 
 def _quantiles(xs: list[float]) -> dict[str, float]:
@@ -102,6 +107,8 @@ class HilLink:
         self.failsafe = False
         self.last_t_ns = 0
         self.newest_control_us = -1  # the last control period sent (or ticked) down the line
+        self._early: dict[int, bytes] = {}  # commands for periods ahead of it, by time_usec
+        self._early_dropped = 0  # of them, those a sample of their period made unmatched
         self.next_beat = 0.0
         self.peer: dict[str, int] = {}
         self.peer_done = threading.Event()
@@ -138,7 +145,9 @@ class HilLink:
         if control:
             with self._lock:
                 self.sent_at[t_us] = time.perf_counter()
-            self.newest_control_us = t_us
+                self._new_period(t_us)
+                if self._early.pop(t_us, None) is not None:  # a timer's, before the sample
+                    self._early_dropped += 1
         self.line.write(frame)
         self.counters["hil_samples_sent"] += 1
         self.last_t_ns = sample.t_ns
@@ -155,13 +164,30 @@ class HilLink:
             return
         t_us = t_ns // 1000
         with self._lock:
-            self.sent_at[t_us] = time.perf_counter()
-        self.newest_control_us = t_us
+            self._new_period(t_us)
+            early = self._early.pop(t_us, None)
+            if early is None:
+                self.sent_at[t_us] = time.perf_counter()
+            else:  # the timer was quicker than the tick
+                self._answered.add(t_us)
+                self.latencies.append(0.0)
+                self.counters["hil_commands"] += 1
         self.counters["hil_timer_periods"] += 1
         self.last_t_ns = max(self.last_t_ns, t_ns)
-        if self.failsafe:
-            with self._pub_lock:
+        with self._pub_lock:
+            if self.failsafe:
                 self._neutral(t_ns)
+                self.counters["hil_commands_ignored"] += early is not None
+            elif early is not None:
+                self.publish(early, t_ns)
+
+    def _new_period(self, t_us: int) -> None:
+        """The newest control period down the line; commands kept for periods before it now
+        answer nothing. The caller holds ``_lock``."""
+        self.newest_control_us = t_us
+        for old in [k for k in self._early if k < t_us]:
+            del self._early[old]
+            self._early_dropped += 1
 
     def beat(self, now: float | None = None) -> None:
         """The bridge's HEARTBEAT down the line, once a second (not logged: it carries nothing
@@ -255,9 +281,18 @@ class HilLink:
                 t_ns = t_us * 1000
                 with self._lock:
                     sent = self.sent_at.pop(t_us, None)
+                    newest = self.newest_control_us
+                    early = sent is None and newest < t_us <= newest + EARLY_PERIODS * (
+                        self.control_period_ns // 1000)
+                    if early:  # perhaps a lost sample's answer, quicker than its tick
+                        self._early[t_us] = frame
+                    elif sent is not None:
+                        self.counters["hil_commands"] += 1  # expect() counts them too
+                if early:
+                    skipping = True
+                    continue
                 if sent is not None:
                     self.latencies.append(now - sent)
-                    self.counters["hil_commands"] += 1
                     self._answered.add(t_us)
                     if t_us < self.newest_control_us:  # a later period had gone down first
                         self.counters["hil_late_commands"] += 1
@@ -293,7 +328,9 @@ class HilLink:
         with self._lock:
             k = self.inbound.counters
             missing = len(self.sent_at)
+            unmatched = self._early_dropped + len(self._early)
         counters = dict(self.counters)
+        counters["hil_unmatched_commands"] += unmatched
         for name, v in k.items():  # what the line brought up, by Ingress's causes
             counters["hil_frames" if name == "accepted" else
                      f"dropped_hil_{name[8:]}" if name.startswith("dropped_") else

@@ -199,6 +199,60 @@ def test_a_sample_lost_in_lockstep_is_answered_by_the_programs_stale_timer(
     assert _rms(tmp_path / "flight.mcap") == pytest.approx(_rms(reference), rel=RMS_LOCKSTEP)
 
 
+def test_a_timer_answer_quicker_than_its_tick_is_kept_for_it():
+    """A lost period's answer comes from the flight computer's wall-clock timer and may reach
+    the bridge before the plant's tick does: it is kept, and published when the tick comes;
+    one for a period whose sample then comes is the timer's, unmatched, never published, as
+    is one far ahead of any period."""
+    import socket
+    import time
+
+    from bridge.hil import HilLink
+    from bridge.wire import scenario as scn
+    from bridge.wire.mavlink import Encoder
+    from plant_server.vehicles.rocket import ImuSample
+
+    published: list[int] = []
+    hil = HilLink("udpin:127.0.0.1:0", scn.load("ksp"), 3.0,
+                  lambda payload, t_ns: published.append(t_ns))
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    fc, sent = Encoder(), 0  # the flight computer, system 1 component 1
+
+    def answer(t_ms: int) -> None:
+        nonlocal sent
+        peer.sendto(fc.fin_command(t_ms * 1000, [0.1, 0.1], 0.2), ("127.0.0.1",
+                                                                    hil.line.spec.port))
+        sent += 2  # ACTUATOR_OUTPUT_STATUS and SERVO_OUTPUT_RAW
+        deadline = time.monotonic() + 10.0
+        while hil.drop_counts()[1] < sent:  # until the bridge has read them
+            assert time.monotonic() < deadline, "the bridge did not read the answer"
+            time.sleep(0.002)
+
+    def sample(t_ms: int) -> None:
+        hil.send_sample(ImuSample(seq=t_ms // 10, t_ns=t_ms * 1_000_000, gyro=(0.0,) * 3,
+                                  accel=(9.8, 0.0, 0.0), baro_alt_m=0.0,
+                                  diff_pressure_pa=0.0))
+
+    try:
+        sample(0)
+        answer(0)
+        answer(10)  # the timer, for the lost period at 10 ms, before its tick
+        assert published == [0]
+        hil.expect(10_000_000)
+        assert published == [0, 10_000_000]
+        answer(20)  # the timer again: but the sample of 20 ms comes after all
+        sample(20)
+        answer(20)  # and its own answer
+        answer(999_000)  # no period near it
+        assert published == [0, 10_000_000, 20_000_000]
+        counters, _ = hil.report()
+        assert counters["hil_commands"] == 3 and counters["hil_unmatched_commands"] == 2
+        assert counters["hil_timer_periods"] == 1 and counters["dropped_hil_missing_commands"] == 0
+    finally:
+        peer.close()
+        hil.close()
+
+
 def test_the_c_programs_defaults_are_the_default_flights_gains(program):
     import re
     import subprocess
