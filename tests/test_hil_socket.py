@@ -411,7 +411,8 @@ def test_a_line_that_cannot_be_opened_ends_the_run_naming_it(tmp_path):
 
 
 def test_link_strings_are_pymavlinks():
-    from bridge.tools.launcher import default_mode, fsw_exec_command
+    from bridge.tools.fsw_exec import command
+    from bridge.tools.launcher import default_mode
     from bridge.wire.hil_protocol import HilError, parse_link
 
     assert parse_link("udp:0.0.0.0:14560").peer().url == "udpout:127.0.0.1:14560"
@@ -422,6 +423,6 @@ def test_link_strings_are_pymavlinks():
         parse_link("tcp:host")
     assert [default_mode(x) for x in (None, "/dev/pts/3", "udpin:127.0.0.1:0")] == \
         ["lockstep", "realtime", "lockstep"]
-    assert fsw_exec_command("fsw {url} --port={port} '{host} x'", "udpin:0.0.0.0:0",
-                            "udpin:0.0.0.0:5000") == \
+    assert command("fsw {url} --port={port} '{host} x'", "udpin:0.0.0.0:0",
+                   "udpin:0.0.0.0:5000") == \
         ["fsw", "udpout:127.0.0.1:5000", "--port=5000", "127.0.0.1 x"]

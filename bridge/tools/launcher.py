@@ -17,18 +17,16 @@ come, so the flight starts then. Over a serial line the run is in real time by d
 socket in lockstep (``default_mode``); either mode works on either line. The bridge is on the
 loop's path there, so it runs at normal priority.
 
-``--fsw-exec COMMAND`` starts that flight computer too (``fsw_exec``): once the bridge says its
-line is open, with ``{url}``, ``{host}`` and ``{port}`` in the command replaced by the other
-end of the line (the bridge's ``udpin:0.0.0.0:0`` becomes ``udpout:127.0.0.1:<the port it
-got>``); its output goes to ``fsw-exec.log``; at the end it is stopped.
+``--fsw-exec COMMAND`` starts that flight computer too (``bridge.tools.fsw_exec``): once the
+bridge says its line is open, with ``{url}``, ``{host}`` and ``{port}`` in the command replaced
+by the other end of the line (the bridge's ``udpin:0.0.0.0:0`` becomes ``udpout:127.0.0.1:<the
+port it got>``); its output goes to ``fsw-exec.log``; at the end it is stopped.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
-import shlex
-import signal
 import socket
 import subprocess
 import sys
@@ -38,6 +36,8 @@ from pathlib import Path
 
 from bridge.wire import contract as c
 from bridge.wire import scenario as scn
+
+FSW_EXEC = "fsw-exec"  # the name of the --fsw-exec process, of its log and in the summary
 
 
 class LaunchError(RuntimeError):
@@ -104,9 +104,6 @@ def default_out_dir(sc_name: str) -> Path:
 
 
 HIL_STARTUP_S = 60  # how long a HIL run waits for the flight computer's first HEARTBEAT
-FSW_EXEC = "fsw-exec"  # the name of the --fsw-exec process, of its log and in the summary
-FSW_EXEC_GRACE_S = 2.0  # after the flight: to exit on its own, then after SIGTERM
-LINE_OPEN_TIMEOUT_S = 30.0  # how long the bridge may take to open its HIL line
 
 
 def default_mode(hil: str | None) -> str:
@@ -120,36 +117,6 @@ def default_mode(hil: str | None) -> str:
         except HilError:
             return "realtime"  # the error is named where the options are checked
     return "lockstep"
-
-
-def fsw_exec_command(command: str, hil: str, bridge_url: str | None = None) -> list[str]:
-    """``--fsw-exec``'s words, with ``{url}``, ``{host}`` and ``{port}`` the other end of the
-    line the bridge opened (``bridge_url``; before it is open, of ``hil``). A command that
-    does not split, is empty, or has a placeholder on a serial line is a ``LaunchError``."""
-    from bridge.wire.hil_protocol import parse_link
-
-    try:
-        words = shlex.split(command)
-    except ValueError as exc:
-        raise LaunchError(f"--fsw-exec {command!r}: {exc}") from None
-    if not words:
-        raise LaunchError("--fsw-exec: the command is empty")
-    spec = parse_link(bridge_url or hil)
-    marks = ("{url}", "{host}", "{port}")
-    if not spec.is_socket:
-        if any(m in w for w in words for m in marks):
-            raise LaunchError("--fsw-exec: {url}, {host} and {port} name the other end of a "
-                              f"socket line; the other end of the serial line {hil} is the "
-                              "cable's")
-        return words
-    peer = spec.peer()
-    values = {"{url}": peer.url, "{host}": peer.host, "{port}": str(peer.port)}
-    out = []
-    for w in words:
-        for mark, value in values.items():
-            w = w.replace(mark, value)
-        out.append(w)
-    return out
 
 
 def node_commands(sc_path: Path, opts: RunOptions, plant_port: int, fsw_port: int,
@@ -238,73 +205,13 @@ def _stop(procs: dict[str, subprocess.Popen]) -> None:
             p.wait()
 
 
-def _line_open(log: Path, bridge: subprocess.Popen, timeout_s: float) -> str:
-    """The URL the bridge's HIL line opened on, from its log, as soon as it says so."""
-    from bridge.wire.hil_protocol import LINE_OPEN_TEXT
-
-    mark = f"arc-bridge: {LINE_OPEN_TEXT} "
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            text = log.read_text(errors="replace")
-        except OSError:
-            text = ""
-        for line in text.splitlines():
-            if line.startswith(mark):
-                return line[len(mark):].strip()
-        code = bridge.poll()
-        if code is not None:
-            raise LaunchError(f"{c.NODE_BRIDGE} exited with code {code}: "
-                              f"{_last_line(log) or 'no output'}")
-        if time.monotonic() > deadline:
-            raise LaunchError(f"{c.NODE_BRIDGE} did not open its HIL line within "
-                              f"{timeout_s:g} s")
-        time.sleep(0.02)
-
-
-def _start_fsw_exec(words: list[str], log: Path, env: dict) -> subprocess.Popen:
-    """The flight computer's process, in a session of its own so that it and whatever it
-    starts are stopped together."""
-    try:
-        with open(log, "wb") as fh:
-            return subprocess.Popen(words, stdout=fh, stderr=subprocess.STDOUT, env=env,
-                                    stdin=subprocess.DEVNULL, start_new_session=True)
-    except OSError as exc:
-        raise LaunchError(f"--fsw-exec: cannot start {words[0]}: "
-                          f"{exc.strerror or exc}") from None
-
-
-def _stop_fsw_exec(proc: subprocess.Popen) -> bool:
-    """Give the flight computer the grace to end on its own (it was told the flight is
-    over), then SIGTERM (and SIGCONT, should it be stopped), then SIGKILL, to its process
-    group; True when it had to be stopped."""
-    try:
-        proc.wait(timeout=FSW_EXEC_GRACE_S)
-        return False
-    except subprocess.TimeoutExpired:
-        pass
-    for sig in (signal.SIGTERM, signal.SIGCONT):
-        _signal_group(proc, sig)
-    try:
-        proc.wait(timeout=FSW_EXEC_GRACE_S)
-    except subprocess.TimeoutExpired:
-        _signal_group(proc, signal.SIGKILL)
-        proc.wait()
-    return True
-
-
-def _signal_group(proc: subprocess.Popen, sig: int) -> None:
-    try:
-        os.killpg(proc.pid, sig)
-    except ProcessLookupError:
-        pass
-
-
 def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
                   meta: dict[str, str]) -> dict[str, dict]:
     """Fly the three-process run (with ``--hil``: plant and bridge, and the ``--fsw-exec``
     flight computer); returns name -> {pid, exit_code}. Raises LaunchError with the cause
     when a process fails; the others are stopped and the log is still closed."""
+    from bridge.tools import fsw_exec
+
     if opts.port is not None:
         ports = [opts.port, opts.port + 1]
         for p in ports:
@@ -330,10 +237,10 @@ def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
                 procs[name] = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT,
                                                env=env, stdin=subprocess.DEVNULL)
         if opts.fsw_exec:  # once the bridge's line is open, whoever listens
-            url = _line_open(logs[c.NODE_BRIDGE], procs[c.NODE_BRIDGE], LINE_OPEN_TIMEOUT_S)
+            url = fsw_exec.line_open(logs[c.NODE_BRIDGE], procs[c.NODE_BRIDGE])
             logs[FSW_EXEC] = out / f"{FSW_EXEC}.log"
-            fsw = _start_fsw_exec(fsw_exec_command(opts.fsw_exec, opts.hil, url),
-                                  logs[FSW_EXEC], env)
+            fsw = fsw_exec.start(fsw_exec.command(opts.fsw_exec, opts.hil, url),
+                                 logs[FSW_EXEC], env)
         watched = dict(procs, **({FSW_EXEC: fsw} if fsw is not None else {}))
         while any(p.poll() is None for p in procs.values()):
             for name, p in watched.items():
@@ -356,7 +263,7 @@ def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
     finally:
         _stop(procs)
         if fsw is not None:
-            fsw_stopped = _stop_fsw_exec(fsw)
+            fsw_stopped = fsw_exec.stop(fsw)
     result = {name: {"pid": p.pid, "exit_code": p.returncode} for name, p in procs.items()}
     if fsw is not None:  # its code after the flight is not the flight's failure
         result[FSW_EXEC] = {"pid": fsw.pid, "exit_code": fsw.returncode,
@@ -404,7 +311,9 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
         except HilError as exc:
             raise LaunchError(f"--hil {exc}") from None
         if opts.fsw_exec:  # a command that cannot be run is named before anything starts
-            fsw_exec_command(opts.fsw_exec, opts.hil)
+            from bridge.tools import fsw_exec
+
+            fsw_exec.command(opts.fsw_exec, opts.hil)
         imu_period_ns = 1_000_000_000 // sc.timing.imu_rate_hz
         if imu_period_ns % 1000:  # HIL_SENSOR's time_usec would not name the sample
             raise LaunchError(f"--hil: [timing] imu_rate_hz = {sc.timing.imu_rate_hz} gives "
