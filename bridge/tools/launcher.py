@@ -10,9 +10,17 @@ Wiring (no router, no discovery; the same in ``docker/compose.yaml``)::
 Start-up order is enforced by liveliness tokens, not by sleeping: flightsw waits for the bridge,
 and the plant publishes its first sample only once it sees both.
 
-Hardware in the loop (``--hil DEVICE[:BAUD]``): plant-server and arc-bridge only, in real time;
-the flight computer on the serial line is the flight software. The bridge announces itself
-once the flight computer's first HEARTBEAT has come, so the flight starts then.
+Hardware in the loop (``--hil LINE``): plant-server and arc-bridge only; the flight computer on
+the line (a serial device, or a socket: ``udpin:``, ``tcpin:``, ``udpout:``, ``tcp:``) is the
+flight software. The bridge announces itself once the flight computer's first HEARTBEAT has
+come, so the flight starts then. Over a serial line the run is in real time by default, over a
+socket in lockstep (``default_mode``); either mode works on either line. The bridge is on the
+loop's path there, so it runs at normal priority.
+
+``--fsw-exec COMMAND`` starts that flight computer too (``bridge.tools.fsw_exec``): once the
+bridge says its line is open, with ``{url}``, ``{host}`` and ``{port}`` in the command replaced
+by the other end of the line (the bridge's ``udpin:0.0.0.0:0`` becomes ``udpout:127.0.0.1:<the
+port it got>``); its output goes to ``fsw-exec.log``; at the end it is stopped.
 """
 
 from __future__ import annotations
@@ -28,6 +36,8 @@ from pathlib import Path
 
 from bridge.wire import contract as c
 from bridge.wire import scenario as scn
+
+FSW_EXEC = "fsw-exec"  # the name of the --fsw-exec process, of its log and in the summary
 
 
 class LaunchError(RuntimeError):
@@ -50,7 +60,8 @@ class RunOptions:
     out: Path | None = None
     port: int | None = None
     mavlink_out: str | None = None
-    hil: str | None = None  # DEVICE[:BAUD] of the flight computer's serial line
+    hil: str | None = None  # the flight computer's line: DEVICE[:BAUD], udpin:HOST:PORT, ...
+    fsw_exec: str | None = None  # with hil: the flight computer's command, started here
     hil_heartbeat_timeout: float | None = None
     signing_key: Path | None = None  # MAVLink 2 signing on the bridge's MAVLink links
     plot: bool = True
@@ -95,6 +106,19 @@ def default_out_dir(sc_name: str) -> Path:
 HIL_STARTUP_S = 60  # how long a HIL run waits for the flight computer's first HEARTBEAT
 
 
+def default_mode(hil: str | None) -> str:
+    """Lockstep, except on a serial line: a flight computer there keeps the wall clock's
+    pace; flight software on a socket is compiled for the host, as a PX4 SITL build."""
+    if hil:
+        from bridge.wire.hil_protocol import HilError, parse_link
+
+        try:
+            return "lockstep" if parse_link(hil).is_socket else "realtime"
+        except HilError:
+            return "realtime"  # the error is named where the options are checked
+    return "lockstep"
+
+
 def node_commands(sc_path: Path, opts: RunOptions, plant_port: int, fsw_port: int,
                   mcap: Path, meta: dict[str, str]) -> dict[str, list[str]]:
     """The three command lines, as lists for subprocess. ``python -m`` of the same
@@ -125,6 +149,8 @@ def node_commands(sc_path: Path, opts: RunOptions, plant_port: int, fsw_port: in
         fsw += ["--step-at", repr(opts.step_at)]
     bridge = py + ["bridge.node", "--out", str(mcap), "--connect", plant_ep,
                    "--scenario", str(sc_path)]
+    if opts.hil:  # the loop's traffic goes through the bridge: it must not wait its turn
+        bridge += ["--nice", "0"]
     if not opts.hil:
         bridge += ["--connect", fsw_ep]
     for k, v in meta.items():
@@ -181,8 +207,11 @@ def _stop(procs: dict[str, subprocess.Popen]) -> None:
 
 def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
                   meta: dict[str, str]) -> dict[str, dict]:
-    """Fly the three-process run; returns name -> {pid, exit_code}. Raises LaunchError with
-    the cause when a process fails; the others are stopped and the log is still closed."""
+    """Fly the three-process run (with ``--hil``: plant and bridge, and the ``--fsw-exec``
+    flight computer); returns name -> {pid, exit_code}. Raises LaunchError with the cause
+    when a process fails; the others are stopped and the log is still closed."""
+    from bridge.tools import fsw_exec
+
     if opts.port is not None:
         ports = [opts.port, opts.port + 1]
         for p in ports:
@@ -199,14 +228,22 @@ def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
     limit = 60.0 + (sc.timing.max_time_s * (1.5 if opts.mode == "realtime" else 5.0))
     deadline = time.monotonic() + limit
     failure = None
+    fsw: subprocess.Popen | None = None
+    fsw_stopped = False
     try:
         for name, cmd in cmds.items():
             logs[name] = out / f"{name}.log"
             with open(logs[name], "wb") as fh:
                 procs[name] = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT,
                                                env=env, stdin=subprocess.DEVNULL)
+        if opts.fsw_exec:  # once the bridge's line is open, whoever listens
+            url = fsw_exec.line_open(logs[c.NODE_BRIDGE], procs[c.NODE_BRIDGE])
+            logs[FSW_EXEC] = out / f"{FSW_EXEC}.log"
+            fsw = fsw_exec.start(fsw_exec.command(opts.fsw_exec, opts.hil, url),
+                                 logs[FSW_EXEC], env)
+        watched = dict(procs, **({FSW_EXEC: fsw} if fsw is not None else {}))
         while any(p.poll() is None for p in procs.values()):
-            for name, p in procs.items():
+            for name, p in watched.items():
                 code = p.poll()
                 if code not in (None, 0) and failure is None:
                     why = _last_line(logs[name]) or "no output"
@@ -217,16 +254,22 @@ def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
                 failure = f"the flight did not finish within {limit:.0f} s"
                 break
             time.sleep(0.02)
-        if failure:
+        if failure and not failure.startswith(FSW_EXEC):
             # The others see the failed peer's liveliness token vanish and wind down in order
             # (the plant reports, the bridge records it and closes the log); give them the
-            # chance before stopping them.
+            # chance before stopping them. The flight computer has no token to see: they are
+            # stopped at once (the bridge still closes the log).
             _wait_all(procs, GRACE_S)
     finally:
         _stop(procs)
+        if fsw is not None:
+            fsw_stopped = fsw_exec.stop(fsw)
     result = {name: {"pid": p.pid, "exit_code": p.returncode} for name, p in procs.items()}
+    if fsw is not None:  # its code after the flight is not the flight's failure
+        result[FSW_EXEC] = {"pid": fsw.pid, "exit_code": fsw.returncode,
+                            "stopped": fsw_stopped}
     if failure is None:
-        bad = [n for n, r in result.items() if r["exit_code"] != 0]
+        bad = [n for n, r in result.items() if r["exit_code"] != 0 and n != FSW_EXEC]
         if bad:
             failure = f"{bad[0]} exited with code {result[bad[0]]['exit_code']}: " \
                       f"{_last_line(logs[bad[0]])}"
@@ -254,16 +297,23 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
                 **law_options(opts.anti_windup, opts.fin_deg, opts.step_at))
     if opts.in_process and opts.mode != "lockstep":
         raise LaunchError("--in-process runs in lockstep only (there is no wall clock to pace)")
+    if opts.fsw_exec and not opts.hil:
+        raise LaunchError("--fsw-exec starts the flight computer of a --hil line: give the "
+                          "line too, e.g. --hil udpin:127.0.0.1:0")
     if opts.hil:
-        if opts.in_process or opts.mode != "realtime":
-            raise LaunchError("--hil runs in real time, as three processes: the flight "
-                              "computer on the line keeps the wall clock's pace")
-        from bridge.wire.hil_protocol import HilError, parse_device
+        if opts.in_process:
+            raise LaunchError("--hil flies plant-server and arc-bridge as processes, not "
+                              "--in-process: the flight computer is on the line")
+        from bridge.wire.hil_protocol import HilError, parse_link
 
         try:
-            parse_device(opts.hil)
+            parse_link(opts.hil)
         except HilError as exc:
             raise LaunchError(f"--hil {exc}") from None
+        if opts.fsw_exec:  # a command that cannot be run is named before anything starts
+            from bridge.tools import fsw_exec
+
+            fsw_exec.command(opts.fsw_exec, opts.hil)
         imu_period_ns = 1_000_000_000 // sc.timing.imu_rate_hz
         if imu_period_ns % 1000:  # HIL_SENSOR's time_usec would not name the sample
             raise LaunchError(f"--hil: [timing] imu_rate_hz = {sc.timing.imu_rate_hz} gives "
@@ -286,6 +336,8 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
         meta["step_at_s"] = repr(opts.step_at)
     if opts.hil:  # the flight computer's controller is its own business
         meta.update(controller="hil", hil=opts.hil)
+        if opts.fsw_exec:
+            meta["fsw_exec"] = opts.fsw_exec
     mcap = out / "flight.mcap"
     if opts.in_process:
         inprocess.fly(sc, mcap, opts.controller, meta, anti_windup=opts.anti_windup,
