@@ -70,7 +70,8 @@ class FlightSoftware:
         self.pub_mav = node.publisher(c.KEY_FSW_MAVLINK, never_block=realtime)
         self.pub_control = node.publisher(c.KEY_FSW_CONTROL, never_block=realtime)
         self.pub_report = node.publisher(c.KEY_FSW_REPORT)
-        self.pub_param = node.publisher(c.KEY_FSW_PARAM, never_block=realtime)
+        # a parameter change is rare and a log without it cannot be re-flown: it may wait
+        self.pub_param = node.publisher(c.KEY_FSW_PARAM)
         self.gcs_inbox = node.inbox(c.KEY_GCS_MAVLINK, capacity=256)
         self.gcs_in = Inbound(GCS_COMMANDS)
         self.encoder = Encoder()

@@ -224,7 +224,7 @@ def test_a_timer_answer_quicker_than_its_tick_is_kept_for_it():
                                                                     hil.line.spec.port))
         sent += 2  # ACTUATOR_OUTPUT_STATUS and SERVO_OUTPUT_RAW
         deadline = time.monotonic() + 10.0
-        while hil.drop_counts()[1] < sent:  # until the bridge has read them
+        while hil.drop_counts().received < sent:  # until the bridge has read them
             assert time.monotonic() < deadline, "the bridge did not read the answer"
             time.sleep(0.002)
 

@@ -46,6 +46,35 @@ def test_the_pendulums_lqr_is_the_documents():
         assert all(re < 0 for re, _ in d["closed_loop_poles"])
 
 
+@pytest.mark.parametrize("discrete", [False, True])
+@pytest.mark.parametrize("scenario", ["pendulum", "cart-pendulum", "booster"])
+def test_the_flight_softwares_riccati_solution_is_python_controls(scenario, discrete):
+    """``gains`` solves the Riccati equations with scipy (fast enough to design again in
+    flight); its K and poles are python-control's lqr / dlqr on the same model."""
+    import control
+
+    from flightsw.laws.lqr import augmented, gains, linear_model
+
+    sc = scn.load(scenario)
+    c = sc.controller
+    model = sc.vehicle_spec.model(sc)
+    a, b = linear_model(model)
+    integral = tuple(model.states.index(s) for s in c.integral)
+    dt = sc.timing.control_period_ns * 1e-9
+    k, poles, ad, bd = gains(a, b, c.q, c.r, discrete, dt, integral)
+    aa, ba = augmented(a, b, integral)
+    if discrete:
+        sysd = control.c2d(control.ss(aa, ba, np.eye(len(aa)), 0), dt, "zoh")
+        k_ref, _, poles_ref = control.dlqr(sysd.A, sysd.B, np.diag(c.q), np.diag(c.r))
+    else:
+        k_ref, _, poles_ref = control.lqr(aa, ba, np.diag(c.q), np.diag(c.r))
+    assert k == pytest.approx(np.asarray(k_ref), rel=1e-7)
+    assert sorted(poles, key=lambda p: (p.real, p.imag)) == pytest.approx(
+        sorted(poles_ref, key=lambda p: (p.real, p.imag)), rel=1e-7)
+    plant = control.c2d(control.ss(a, b, np.eye(len(a)), 0), dt, "zoh")
+    assert ad == pytest.approx(plant.A, rel=1e-9) and bd == pytest.approx(plant.B, rel=1e-9)
+
+
 def test_the_cart_linearisation_differs_from_the_printed_model_as_the_spec_says():
     """The printed last row has (m + M) g / (m L) and -1/(m L); the appendix's own nonlinear
     model gives M L there (SPEC section 7)."""

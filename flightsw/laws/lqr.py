@@ -2,8 +2,10 @@
 
 Design, when the flight software is configured (``configure``), from the vehicle's own
 nonlinear equations (``VehicleSpec.model``): python-control linearises them at the operating
-point (``control.linearize``), then ``control.lqr`` (or ``control.dlqr`` on the model
-discretised at the control rate, ``discrete = true``) gives K for the scenario's Q and R; with
+point (``control.linearize``), then scipy's Riccati solvers give K for the scenario's Q and
+R, continuous or (``discrete = true``) on the model discretised at the control rate with a
+zero-order hold: ``control.lqr`` and ``control.dlqr``'s K, computed ten times faster, as a
+weight changed in flight needs (``gains``); with
 ``estimator = "kalman"``, ``control.dlqe`` solves the filter's Riccati equation for the
 measurements the scenario names (``measure``) and the filter runs in its "current" form
 (``M = P C' (C P C' + V)^-1``): the estimate of step k already uses sample k. An estimator
@@ -176,24 +178,44 @@ def augmented(a, b, integral_index=()):
 
 def gains(a, b, q, r, discrete: bool, dt: float, integral_index=(), zoh: bool = True):
     """K (over the state and its integral states), the closed-loop poles and, with ``zoh``,
-    the discretised (Ad, Bd) of the plant's state (without the integral states; else None)."""
-    import control
+    the discretised (Ad, Bd) of the plant's state (without the integral states; else None).
+
+    scipy's Riccati solvers, not python-control's ``lqr``/``dlqr`` (the same K to rounding,
+    which ``tests/test_state_vehicles.py`` checks): a ground station's weight change designs
+    K again between two control steps, at every design point of a schedule, and python-control
+    spends ten times as long around the same solver."""
     import numpy as np
+    import scipy.linalg as sl
 
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    qm, rm = np.diag(q), np.diag(r)
-    sysd = control.c2d(control.ss(a, b, np.eye(len(a)), np.zeros((len(a), b.shape[1]))), dt,
-                       "zoh") if zoh else None
+    qm, rm = np.diag(np.asarray(q, dtype=float)), np.diag(np.asarray(r, dtype=float))
     aa, ba = augmented(a, b, integral_index)
     if discrete:
-        ad_aug = control.c2d(control.ss(aa, ba, np.eye(len(aa)),
-                                        np.zeros((len(aa), ba.shape[1]))), dt, "zoh")
-        k, _, poles = control.dlqr(ad_aug.A, ad_aug.B, qm, rm)
+        ad_aug, bd_aug = zoh_discretise(aa, ba, dt)
+        p = sl.solve_discrete_are(ad_aug, bd_aug, qm, rm)
+        k = np.linalg.solve(rm + bd_aug.T @ p @ bd_aug, bd_aug.T @ p @ ad_aug)
+        poles = np.linalg.eigvals(ad_aug - bd_aug @ k)
     else:
-        k, _, poles = control.lqr(aa, ba, qm, rm)
-    if sysd is None:
-        return np.asarray(k), np.asarray(poles), None, None
-    return np.asarray(k), np.asarray(poles), np.asarray(sysd.A), np.asarray(sysd.B)
+        p = sl.solve_continuous_are(aa, ba, qm, rm)
+        k = np.linalg.solve(rm, ba.T @ p)
+        poles = np.linalg.eigvals(aa - ba @ k)
+    if not zoh:
+        return k, poles, None, None
+    ad, bd = zoh_discretise(a, b, dt)
+    return k, poles, ad, bd
+
+
+def zoh_discretise(a, b, dt: float):
+    """(Ad, Bd) of ``x' = A x + B u`` with the input held over ``dt`` (zero-order hold):
+    the matrix exponential of ``[[A, B], [0, 0]] dt``."""
+    import numpy as np
+    import scipy.linalg as sl
+
+    n, m = a.shape[0], b.shape[1]
+    big = np.zeros((n + m, n + m))
+    big[:n, :n], big[:n, n:] = a, b
+    e = sl.expm(big * dt)
+    return e[:n, :n], e[:n, n:]
 
 
 def ranks(a, b, c) -> tuple[int, int]:
