@@ -38,10 +38,16 @@ def flights(tmp_path_factory) -> dict[str, tuple[Path, dict]]:
 
 
 def test_default_pi_drives_roll_rate_to_near_zero(flights):
+    """The default is the scheduled PI: it holds the roll rate under 0.3 rad/s (uncontrolled
+    the rocket spins up to tens of rad/s; the thesis's fixed gains let it reach 3.3) and
+    never saturates, and the summary says it was under control."""
     _, s = flights["a"]
+    assert s["controller"] == "pi-vanguard-scheduled"
     assert s["end_reason"] == "apogee"
     assert s["final_abs_roll_rate_rad_s"] < 0.01
-    assert s["max_abs_roll_rate_rad_s"] < 5.0  # uncontrolled, it spins up to tens of rad/s
+    assert s["max_abs_roll_rate_rad_s"] < 0.3
+    assert s["saturated_fraction"] == 0.0
+    assert s["verdict"] == {"under_control": True, "problems": []}
     assert s["control_steps"] == round(s["sim_time_s"] * 100)
 
 

@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from bridge.tools.launcher import LaunchError, RunOptions, run
-from bridge.tools.summary import LogError, table
+from bridge.tools.summary import LogError, table, verdict_line
 from bridge.wire import scenario as scn
 
 
@@ -510,6 +510,7 @@ def _main(argv: list[str] | None = None) -> int:
             print(table(result))
             print(f"\nwrote {out}/summary.json, flight.mcap" + (", flight.png" if args.plot
                                                                  else ""))
+            print(verdict_line(result))
         return 0
     return 2
 

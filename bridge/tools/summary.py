@@ -104,7 +104,85 @@ def summarize(path: Path, processes: dict[str, dict] | None = None) -> dict[str,
     out.update(_links(flight, bridge))
     if processes is not None:
         out["processes"] = processes
+    out["verdict"] = verdict(flight.scenario, truth, control, meta.get("controller") or None)
     return out
+
+
+def verdict(sc, truth: list, control: list, controller: str | None = None) -> dict[str, Any]:
+    """Was the flight under control? ``[verdict]`` (``bridge.wire.scenario.Verdict``) says
+    what counts against it: commands at a limit too often or too long, an actuator banging
+    between its stops (a limit cycle), a truth field beyond a bound. ``problems`` says each
+    with its times; ``advice`` is the scenario's, said only when there is a problem."""
+    v = sc.verdict
+    problems: list[str] = []
+    if control:
+        period = sc.timing.control_period_ns * 1e-9
+        frac = sum(1 for r in control if r.saturated) / len(control)
+        run, longest, start, longest_start = 0, 0, 0.0, 0.0
+        for r in control:
+            if r.saturated:
+                if run == 0:
+                    start = r.t_ns * 1e-9
+                run += 1
+                if run > longest:
+                    longest, longest_start = run, start
+            else:
+                run = 0
+        if frac > v.max_saturated_fraction or longest * period > v.max_saturated_run_s:
+            problems.append(f"commands at their limit for {100 * frac:.0f} % of the flight "
+                            f"(longest {longest * period:.2f} s, from {longest_start:.2f} s)")
+        law = sc.law_for(controller)
+        acts = sc.vehicle_spec.actuators(sc)
+        n = len(law.commands_of(control[0]))  # the roll law's one command moves both fins
+        for i, act in enumerate(acts[:n]):
+            name = act.name if n == len(acts) else "the command"
+            swings = _swings(control, law, i, act.limit, v.limit_cycle_gap_s)
+            if len(swings) >= v.limit_cycle_swings:
+                problems.append(f"{name} swung between its stops {len(swings)} times from "
+                                f"{swings[0]:.2f} s to {swings[-1]:.2f} s (a limit cycle)")
+    for name, bound in v.max_abs.items():
+        worst = max(truth, key=lambda r: abs(getattr(r, name)))
+        value = getattr(worst, name)
+        if not abs(value) <= bound:  # NaN too
+            problems.append(f"{name} reached {value:.4g} at {worst.t_ns * 1e-9:.2f} s "
+                            f"(the scenario's bound: {bound:g})")
+    out: dict[str, Any] = {"under_control": not problems, "problems": problems}
+    if problems and v.advice:
+        out["advice"] = v.advice
+    return out
+
+
+def _swings(control: list, law, index: int, limit: float, gap_s: float) -> list[float]:
+    """The times of the longest chain of swings of one actuator's command from one stop to
+    the other (within 2 % of its limit), each within ``gap_s`` of the one before."""
+    if limit <= 0:
+        return []
+    side, best, chain = 0, [], []
+    for r in control:
+        u = law.commands_of(r)[index]
+        at = 1 if u >= 0.98 * limit else -1 if u <= -0.98 * limit else 0
+        if at == 0 or at == side:
+            continue
+        t = r.t_ns * 1e-9
+        if side != 0:  # from the other stop
+            if chain and t - chain[-1] > gap_s:
+                chain = []
+            chain.append(t)
+            if len(chain) > len(best):
+                best = list(chain)
+        side = at
+    return best
+
+
+def verdict_line(summary: dict[str, Any]) -> str:
+    """The verdict in one line, for the end of the terminal's summary."""
+    v = summary.get("verdict")
+    if not v:
+        return ""
+    if v["under_control"]:
+        return "verdict: under control"
+    line = "verdict: NOT under control: " + "; ".join(v["problems"])
+    return line + (f". Try: {v['advice']}" if v.get("advice") else "")
 
 
 def _links(flight: FlightLog, bridge: c.NodeReport | None) -> dict[str, Any]:
@@ -139,9 +217,11 @@ def _links(flight: FlightLog, bridge: c.NodeReport | None) -> dict[str, Any]:
 
 
 def table(summary: dict[str, Any]) -> str:
-    """The summary as aligned text for the terminal."""
+    """The summary as aligned text for the terminal (the verdict is ``verdict_line``'s)."""
     lines = []
     for k, v in summary.items():
+        if k == "verdict":
+            continue
         if isinstance(v, list):
             lines.append(f"{k:28s} {'; '.join(_fmt(x) for x in v) or '-'}")
             continue

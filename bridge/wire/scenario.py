@@ -31,6 +31,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import msgspec
+
 from bridge.wire import plugins
 
 BUILTIN_DIR = Path(str(resources.files("bridge") / "scenarios"))
@@ -97,6 +99,23 @@ class StudyRun:
     sets: list[str] = ()  # PATH=VALUE overrides of this flight, as --set takes them
 
 
+@dataclass(frozen=True)
+class Verdict:
+    """``[verdict]``: when ``summary.json`` says a flight was not under control, and what to
+    try then. A flight is not under control when its commands were at a limit for more than
+    ``max_saturated_fraction`` of the control steps or ``max_saturated_run_s`` in one stretch,
+    when an actuator bangs between its stops (a limit cycle: ``limit_cycle_swings`` swings
+    from one stop to the other, each within ``limit_cycle_gap_s`` of the last), or when a
+    truth field named in ``max_abs`` goes beyond its bound."""
+
+    max_saturated_fraction: float = 0.2
+    max_saturated_run_s: float = 2.0
+    limit_cycle_swings: int = 4
+    limit_cycle_gap_s: float = 1.0
+    max_abs: dict[str, float] = dataclasses.field(default_factory=dict)  # truth field: bound
+    advice: str = ""  # what to try, said with a verdict of not under control
+
+
 @dataclass(frozen=True, kw_only=True)
 class Scenario:
     """The common part of every scenario; a vehicle's subclass adds its sections as fields
@@ -113,6 +132,7 @@ class Scenario:
     controllers: dict[str, Any] = dataclasses.field(default_factory=dict)
     faults: tuple[Fault, ...] = ()
     study: tuple[StudyRun, ...] = ()  # the flights ``arc-sitl compare`` flies
+    verdict: Verdict = Verdict()  # when a flight was not under control
 
     @property
     def vehicle_spec(self):
@@ -239,6 +259,11 @@ def convert(path: Path, where: str, typ: Any, raw: Any) -> Any:
             raise ScenarioError(f"{err}: file not found: {raw}")
         return p
     origin = typing.get_origin(typ)
+    if origin is dict:
+        _, item = typing.get_args(typ)
+        if not isinstance(raw, dict):
+            raise ScenarioError(f"{err}: expected a table, got {raw!r}")
+        return {k: convert(path, f"{where}.{k}", item, v) for k, v in raw.items()}
     if origin in (list, tuple):
         args = typing.get_args(typ)
         item = args[0] if args else Any
@@ -307,7 +332,7 @@ def parse(data: dict[str, Any], path: Path) -> Scenario:
     sections: dict[str, Any] = {}
     for f in fields(cls):
         if f.name in BASE_FIELDS and f.name not in ("timing", "controller", "controllers",
-                                                     "study"):
+                                                     "study", "verdict"):
             continue
         raw = data.get(f.name)
         if raw is None:
@@ -396,6 +421,17 @@ def validate(sc: Scenario) -> None:
         check(sc, fault.start_s >= 0 and fault.duration_s >= 0, f"[[faults]] #{i + 1}",
               "start_s and duration_s must not be negative")
         _check_fault_value(sc, f"[[faults]] #{i + 1} value", fault, imu_period)
+    v = sc.verdict
+    check(sc, 0.0 <= v.max_saturated_fraction <= 1.0, "[verdict] max_saturated_fraction",
+          "must be a fraction, 0 to 1")
+    check(sc, v.max_saturated_run_s > 0, "[verdict] max_saturated_run_s", "must be positive")
+    check(sc, v.limit_cycle_swings >= 2, "[verdict] limit_cycle_swings", "at least 2")
+    check(sc, v.limit_cycle_gap_s > 0, "[verdict] limit_cycle_gap_s", "must be positive")
+    truth = [f.name for f in msgspec.structs.fields(spec.truth)]
+    for name, bound in v.max_abs.items():
+        check(sc, name in truth, f"[verdict] max_abs.{name}",
+              f"not a field of {spec.kind}'s truth ({', '.join(truth[2:])})")
+        check(sc, bound > 0, f"[verdict] max_abs.{name}", "must be positive")
     spec.validate(sc)
     for where, section in (("[controller]", sc.controller),
                            *((f"[controllers.{k}]", v) for k, v in sc.controllers.items())):
