@@ -42,7 +42,8 @@ PATIENT = ("--data-timeout", "60", "--startup-timeout", "60")
 
 @pytest.fixture(scope="module")
 def vanguard():
-    return scn.load("vanguard")
+    """The Vanguard with the thesis's fixed PI, the gains arc-fsw-c flies by default."""
+    return scn.load("vanguard", ["controller.preset='pi-vanguard'"])
 
 
 def _compiler_or_skip() -> None:

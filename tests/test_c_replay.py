@@ -35,7 +35,8 @@ def built():
 @pytest.fixture(scope="module")
 def flight_log(tmp_path_factory, built):
     out = tmp_path_factory.mktemp("python-flight")
-    proc = arc_sitl("run", "--in-process", "--out", str(out), "--no-plot")
+    proc = arc_sitl("run", "--in-process", "--out", str(out), "--no-plot", "--set",
+                    "controller.preset='pi-vanguard'")  # the C loop's fixed gains
     assert proc.returncode == 0, proc.stderr
     return out / "flight.mcap"
 

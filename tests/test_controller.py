@@ -313,8 +313,10 @@ def test_pi_matches_scipy_with_any_first_error():
 
 def test_make_config_from_scenario(vanguard):
     cfg = core.make_config(vanguard)
-    assert cfg.controller == "pi-vanguard"
-    assert cfg.gains == presets.PRESETS["pi-vanguard"].gains
+    assert cfg.controller == "pi-vanguard-scheduled"
+    assert cfg.schedule == presets.PRESETS["pi-vanguard-scheduled"].schedule
+    cfg = core.make_config(vanguard, "pi-vanguard")
+    assert cfg.gains == presets.PRESETS["pi-vanguard"].gains and cfg.schedule is None
     assert cfg.limits.output_limit == pytest.approx(math.radians(10.0), rel=1e-15)
     assert cfg.limits.anti_windup == "conditional"
     assert cfg.sign == -1

@@ -158,7 +158,12 @@ def test_the_step_copy_takes_out_everything_but_the_step(tmp_path):
     sc = scn.load(str(path))
     c = sc.controller
     assert (c.kp, c.ki, c.kd, c.tf, c.reference_rad_s) == (2.5, 1.5, 0.0, 0.0, 0.3)
-    assert c.preset == "pi-vanguard" and c.sign == -1
+    assert c.preset == "pi-vanguard-scheduled" and c.sign == -1
+    # its own Kp and Ki fly, not the preset's schedule
+    from flightsw.core import make_config
+
+    cfg = make_config(sc)
+    assert cfg.schedule is None and (cfg.gains.kp, cfg.gains.ki) == (2.5, 1.5)
     assert sc.roll.misalignment == 0.0 and sc.roll.initial_roll_rate_rad_s == 0.0
     assert sc.sensors.gyro.noise_std == 0.0 and sc.sensors.gyro.bias == 0.0
     assert sc.sensors.gyro.resolution == 0.061  # the sensor itself stays

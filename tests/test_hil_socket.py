@@ -1,8 +1,9 @@
 """Flight software outside the stack, over a HIL socket: ``arc-sitl run --hil udpin:... (or
 tcpin:) --fsw-exec COMMAND``, real processes on real loopback sockets.
 
-The C program (``flightsw/c/build/arc-fsw-c``) flies the default flight and the KSP flight in
-lockstep and in real time, against the Python loop's flight of the same scenario; a scripted
+The C program (``flightsw/c/build/arc-fsw-c``) flies the Vanguard (the thesis's fixed PI, its
+default gains) and the KSP flight in lockstep and in real time, against the Python loop's
+flight of the same scenario and gains; a scripted
 peer (``tests/hil_peer.py``, on pymavlink's own connection) hangs, falls silent, answers late
 or sends garbage. Lockstep flights run whole at full speed; the long real-time one is slow.
 """
@@ -86,7 +87,8 @@ def python_flight(tmp_path_factory):
         if key not in flights:
             out = tmp_path_factory.mktemp(f"python-{scenario}")
             how = () if "realtime" in extra else ("--in-process",)
-            _fly(out, *how, "--scenario", scenario, *extra)
+            fixed = ("--controller", "pi-vanguard") if scenario == "vanguard" else ()
+            _fly(out, *how, "--scenario", scenario, *fixed, *extra)  # the C program's gains
             flights[key] = out / "flight.mcap"
         return flights[key]
 
@@ -253,11 +255,11 @@ def test_a_timer_answer_quicker_than_its_tick_is_kept_for_it():
         hil.close()
 
 
-def test_the_c_programs_defaults_are_the_default_flights_gains(program):
+def test_the_c_programs_defaults_are_the_thesis_fixed_gains(program):
     import re
     import subprocess
 
-    proc = arc_sitl("run", "--print-gains", "--json")
+    proc = arc_sitl("run", "--print-gains", "--json", "--controller", "pi-vanguard")
     assert proc.returncode == 0, proc.stderr
     g = json.loads(proc.stdout)
     assert g["scenario"] == "vanguard" and g["controller"] == "pi-vanguard"

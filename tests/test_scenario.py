@@ -82,7 +82,7 @@ def test_builtin_vanguard_loads():
     assert sc.aero.drag_table == (scn.BUILTIN_DIR / "vanguard_cd.csv").resolve()
     assert sc.roll.fin_moment_sign == -1
     assert sc.fins.count == 2
-    assert sc.controller.preset == "pi-vanguard"
+    assert sc.controller.preset == "pi-vanguard-scheduled"
     assert sc.controller.sign == -1
 
 

@@ -79,7 +79,8 @@ class RollController:
     stale_periods: int = 3  # failsafe after this many control periods without a gyro sample
     max_valid_rate_rad_s: float = 30.0  # failsafe on a reading beyond this
     output_rate_limit_deg_s: float = 0.0  # fin command slew limit; 0: none
-    kp: float | None = None  # gains: the preset's unless given here
+    kp: float | None = None  # gains: the preset's unless given here (Kp or Ki here: fixed
+    #                          gains, a scheduled preset's schedule not flown)
     ki: float | None = None
     kd: float | None = None
     tf: float | None = None
@@ -345,9 +346,10 @@ LAW = RollLaw()
 
 
 def _schedule(c: RollController, name: str, preset: GainSchedule | None) -> GainSchedule | None:
-    """The scenario's [controller] schedule if it gives one, else the preset's."""
+    """The scenario's [controller] schedule if it gives one, else the preset's; none when
+    [controller] gives Kp or Ki (fixed gains, whatever the preset schedules)."""
     if not c.schedule_qbar_pa:
-        return preset
+        return None if c.kp is not None or c.ki is not None else preset
     if name == OPEN_LOOP:
         raise ValueError("a gain schedule needs a controller, not open-loop")
     return GainSchedule(tuple(c.schedule_qbar_pa), tuple(c.schedule_kp), tuple(c.schedule_ki))
@@ -370,6 +372,8 @@ def _validate(sc, where: str, c: RollController) -> None:
         check(sc, all(g >= 0 for g in (*c.schedule_kp, *c.schedule_ki)),
               f"{where} schedule_kp", "gains must not be negative (the sign is [controller] "
               "sign)")
+        check(sc, c.kp is None and c.ki is None, f"{where} kp",
+              "fixed gains (kp, ki) and a schedule (schedule_kp, schedule_ki): give one")
     check(sc, c.gyro_unit in RATE_UNITS, f"{where} gyro_unit",
           f"must be 'rad/s' or 'deg/s', got {c.gyro_unit!r}")
     check(sc, c.gyro_roll_axis in AXES, f"{where} gyro_roll_axis",
