@@ -155,7 +155,8 @@ def test_the_pid_overshoots_the_disturbance_where_the_lqr_does_not(tmp_path):
 
 @pytest.mark.integration
 @pytest.mark.parametrize(("scenario", "controller"), [("pendulum", "pid"),
-                                                      ("cart-pendulum", "lqg")])
+                                                      ("cart-pendulum", "lqg"),
+                                                      ("tpvtol", "sliding-mode-slow-x")])
 def test_three_processes_command_what_one_process_does_and_replay_agrees(
         tmp_path, scenario, controller):
     one = _fly(tmp_path, scenario, controller, name="one", max_time=4.0)
@@ -164,9 +165,10 @@ def test_three_processes_command_what_one_process_does_and_replay_agrees(
     law = one.scenario.law_for(controller)
     assert [law.commands_of(r) for r in three.control] == \
         [law.commands_of(r) for r in one.control]
-    assert len(three.control) == 400
+    steps = 4 * one.scenario.timing.control_rate_hz
+    assert len(three.control) == steps
     proc = arc_sitl("replay", str(three.path), "--verify")
-    assert proc.returncode == 0 and "identical: 400 control steps" in proc.stdout
+    assert proc.returncode == 0 and f"identical: {steps} control steps" in proc.stdout
 
 
 def test_summary_has_each_state_and_the_settling_time(tmp_path):

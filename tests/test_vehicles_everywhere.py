@@ -1,17 +1,19 @@
 """Every vehicle on every path the rocket has: a real-time three-process flight seen and
 tuned by a real pymavlink ground station over UDP, replayed bit for bit with the parameter
 change, and a HIL flight over a pty cable with ``flightsw --serial`` as the flight computer.
-The pendulums need no code of their own for any of it (docs/vehicles.md)."""
+The pendulums and the tPVTOL need no code of their own for any of it (docs/vehicles.md)."""
 
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import textwrap
 
 import pytest
 
+from bridge.tools.summary import FlightLog
 from bridge.wire import scenario as scn
 
 from sitl_helpers import ROOT, arc_sitl, free_port_pair, free_ports
@@ -54,7 +56,8 @@ PEER = textwrap.dedent("""
 
 
 @pytest.mark.parametrize(("scenario", "param", "value"), [("pendulum", "LQ_Q1", 3000.0),
-                                                          ("cart-pendulum", "LQ_Q3", 20.0)])
+                                                          ("cart-pendulum", "LQ_Q3", 20.0),
+                                                          ("tpvtol", "BS_A5", 1.5)])
 def test_a_ground_station_sees_and_tunes_the_vehicle_and_replay_keeps_the_change(
         tmp_path, scenario, param, value):
     sc = scn.load(scenario)
@@ -80,13 +83,20 @@ def test_a_ground_station_sees_and_tunes_the_vehicle_and_replay_keeps_the_change
     assert (change["name"], change["new"], change["accepted"]) == (param, value, True)
     # Real time on a busy machine may lose a message on the way to the recorder (the loop's
     # publishers drop rather than block, and the bridge counts what it missed); whatever it
-    # recorded, replay re-flies bit for bit, the gain change at its step included.
+    # recorded, replay re-flies bit for bit, the gain change at its step included, up to the
+    # first control step whose record was lost: a law with state (an estimator) cannot be
+    # re-flown past a step the log does not have.
     proc = arc_sitl("replay", str(tmp_path / "flight.mcap"), "--verify")
-    assert "first divergence" not in proc.stdout, proc.stdout
+    seqs = [r.seq for r in FlightLog(tmp_path / "flight.mcap").control]
+    lost = next((a + 1 for a, b in zip(seqs, seqs[1:], strict=False) if b != a + 1), None)
+    diverged = re.search(r"first divergence at step (\d+)", proc.stdout)
     if summary["dropped_messages"] == 0:
         assert proc.returncode == 0 and proc.stdout.startswith("identical"), proc.stdout
-    else:
-        assert "no recorded command to compare" in proc.stdout
+    elif diverged:
+        assert lost is not None and int(diverged.group(1)) >= lost, proc.stdout
+    else:  # what was lost may or may not have been a control record
+        assert "no recorded command to compare" in proc.stdout or (
+            proc.returncode == 0 and proc.stdout.startswith("identical")), proc.stdout
 
 
 def _pty_link() -> tuple[subprocess.Popen, str, str]:
@@ -97,20 +107,32 @@ def _pty_link() -> tuple[subprocess.Popen, str, str]:
     return proc, a, b
 
 
-@pytest.mark.parametrize("scenario", ["pendulum", "cart-pendulum"])
-def test_the_vehicle_flies_hil_over_a_pty_with_the_serial_flight_computer(tmp_path, scenario):
+# The tPVTOL's 250 Hz loop flies HIL at 100 Hz here: on a shared two-core machine the serial
+# flight computer is starved for tenths of a second at times, which a 4 ms period cannot
+# absorb (the flight software's stale-sample failsafe is 25 periods).
+HIL_100_HZ = ("timing.imu_rate_hz=100", "timing.control_rate_hz=100")
+
+
+@pytest.mark.parametrize(("scenario", "sets"), [("pendulum", ()), ("cart-pendulum", ()),
+                                                ("tpvtol", HIL_100_HZ)])
+def test_the_vehicle_flies_hil_over_a_pty_with_the_serial_flight_computer(tmp_path, scenario,
+                                                                          sets):
+    if sets:  # both ends fly the same file
+        path, data = scn.read(scenario)
+        scenario = str(scn.write(scn.apply_sets(data, sets, path), path,
+                                 tmp_path / "scenario" / f"{scenario}.toml"))
     link, a, b = _pty_link()
     fc = subprocess.Popen([sys.executable, "-m", "flightsw.node", "--scenario", scenario,
                            "--serial", b], cwd=ROOT, stdout=subprocess.PIPE,
                           stderr=subprocess.PIPE, text=True)
     run = arc_sitl("run", "--hil", f"{a}:230400", "--scenario", scenario, "--max-time", "3",
-                   "--out", str(tmp_path), "--no-plot", "--port", str(free_port_pair()),
-                   timeout=120)
+                   "--out", str(tmp_path / "run"), "--no-plot", "--port",
+                   str(free_port_pair()), timeout=120)
     fc_out, fc_err = fc.communicate(timeout=30)
     link.communicate(timeout=30)
     assert run.returncode == 0, run.stderr
     assert fc.returncode == 0, fc_err
-    s = json.loads((tmp_path / "summary.json").read_text())
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())
     hil = s["hil"]
     # every control-period sample went down as DEBUG_FLOAT_ARRAY and was answered
     assert s["messages"]["mavlink/hil/DEBUG_FLOAT_ARRAY"] == hil["samples_sent"] > 250
