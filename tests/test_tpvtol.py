@@ -94,7 +94,8 @@ def test_the_plant_flies_the_equations_lagrange_gives(lagrange):
 def test_the_documents_equations_hold_but_for_three_terms_of_the_camera_joint(lagrange):
     """Eq. 13 (both) and eq. 14's first line are what Lagrange gives; eq. 14's second line
     differs by a2's sign of mu l2^2, the sign of its theta_B'^2 term and the thrust missing
-    from its a4 term (docs/vehicles.md): with those three put right it holds too."""
+    from its a4 term: with those three put right it holds too (docs/vehicles.md, "Its
+    equations, and where the document's differ")."""
     b = scn.load("tpvtol").tpvtol
     p = tp.body_params(b)
     m, m_b, l12, l2, g = p["m"], p["m_b"], p["l12"], p["l2"], p["g"]
@@ -199,7 +200,8 @@ def test_a_bad_value_is_refused_naming_the_field(item, named):
 @pytest.mark.parametrize("loop", lin.LOOPS)
 def test_tustin_is_scipys_and_python_controls(loop):
     """Eqs. 25-28 at the control period: our coefficients are cont2discrete's bilinear and
-    c2d's tustin, and the difference equation the law steps gives lfilter's output."""
+    c2d's tustin, and the difference equation the law steps gives lfilter's output
+    (docs/vehicles.md, "The three controller families")."""
     import control
     from scipy.signal import cont2discrete, lfilter
 
@@ -231,6 +233,7 @@ def study(tmp_path_factory):
 
 
 def test_the_linear_cascade_holds_a_small_step_and_loses_the_attitude_on_the_large_one(study):
+    """docs/vehicles.md, "What the document found, and what our SITL shows"."""
     small, large = study["linear, small step"], study["linear"]
     assert small["upset"] == 0 and small["position_final_error_m"] < 0.003
     assert abs(small["theta_c_final_error_rad"]) < 0.001 and small["settling_time_s"] < 7.0
@@ -268,6 +271,7 @@ def test_a_camera_25_percent_heavier_costs_the_sliding_mode_least(study):
 
 
 def test_the_sign_function_chatters_and_a_faster_loop_only_shrinks_what_it_leaves(study):
+    """docs/vehicles.md, "Chattering"."""
     sign, fast = study["hover, sliding-mode, sign, 250 Hz"], \
         study["hover, sliding-mode, sign, 1 kHz"]
     smooth = study["hover, sliding-mode, mu(s), 250 Hz"]
@@ -300,6 +304,7 @@ def test_the_estimate_follows_the_vehicle(tmp_path):
 
 
 def test_a_fix_that_stops_coming_holds_hover_and_a_held_one_does_not(tmp_path):
+    """docs/vehicles.md, "Estimation and the failsafe"."""
     flight = _fly(tmp_path, faults=["position_fix:off@1.0+1.0"])
     why = {r.failsafe for r in flight.control if r.failsafe}
     assert why == {"fix_age_s +1 s over range"}
