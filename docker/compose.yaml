@@ -73,7 +73,7 @@ services:
       - --meta
       - scenario=vanguard
       - --meta
-      - controller=pi-vanguard
+      - controller=pi-vanguard-scheduled
       - --meta
       - mode=lockstep
       - --meta

@@ -103,8 +103,13 @@ def test_imu_drop_loses_the_messages_and_the_gap_is_seen(tmp_path):
     assert max(b - a for a, b in zip(seqs, seqs[1:], strict=False)) == 101  # 100 lost
 
 
+# The servo faults need a fin command that moves: the thesis's fixed gains, which bang the
+# fins between their stops at high dynamic pressure, give one.
+BANGING = {"controller": "pi-vanguard"}
+
+
 def test_servo_jam_holds_the_fin_whatever_the_command(tmp_path):
-    log = _fly(tmp_path, "servo:jam@5+1")
+    log = _fly(tmp_path, "servo:jam@5+1", **BANGING)
     _check_logged(log, "servo:jam")
     truth = _during(log[c.KEY_TRUTH], T0 + 0.01, T1)
     (jammed_at,) = {d["fin_pos_rad"] for d in truth}
@@ -114,7 +119,7 @@ def test_servo_jam_holds_the_fin_whatever_the_command(tmp_path):
 
 
 def test_slow_servo_moves_at_a_fraction_of_its_speed(tmp_path):
-    log = _fly(tmp_path, "servo:slow@5+1=0.1")
+    log = _fly(tmp_path, "servo:slow@5+1=0.1", **BANGING)
     _check_logged(log, "servo:slow")
     pos = [d["fin_pos_rad"] for d in _during(log[c.KEY_TRUTH], T0 + 0.01, T1)]
     steps = np.abs(np.diff(pos))

@@ -140,8 +140,13 @@ def test_the_vehicle_flies_hil_over_a_pty_with_the_serial_flight_computer(tmp_pa
     assert s["messages"]["mavlink/hil/DEBUG_FLOAT_ARRAY"] == hil["samples_sent"] > 0.8 * periods
     assert hil["commands"] + hil["dropped_missing_commands"] == hil["samples_sent"]
     assert hil["dropped_missing_commands"] <= 1  # the last, if the flight ended before it
-    assert hil["unmatched_commands"] == 0 and hil["dropped_bad_crc"] == 0
+    assert hil["dropped_bad_crc"] == 0
     report = json.loads(fc_out)
-    assert report["counters"]["samples"] == hil["samples_sent"]
-    assert report["counters"]["lost"] == 0 and report["counters"]["failsafes"] == 0
+    k = report["counters"]
+    assert k["samples"] == hil["samples_sent"]
+    assert k["lost"] == 0 and k["failsafes"] == 0
+    # a loaded machine may delay a sample past the flight computer's period: its timer steps
+    # then, and that step's command names no sample (unmatched) or one answered twice
+    assert k["steps"] - k["timer_steps"] == k["samples"]
+    assert hil["unmatched_commands"] + hil["duplicate_commands"] <= k["timer_steps"]
     assert s["end_reason"] == "max_time"

@@ -286,7 +286,9 @@ class RollLaw(Law):
     def override(self, cfg: LoopConfig, name: str, value: float) -> LoopConfig:
         if name not in ("kp", "ki", "kd", "tf"):
             return super().override(cfg, name, value)
-        return cfg._replace(gains=cfg.gains._replace(**{name: value}))
+        # a Kp or Ki given flies fixed gains, as in [controller]: a schedule would ignore it
+        schedule = None if name in ("kp", "ki") else cfg.schedule
+        return cfg._replace(gains=cfg.gains._replace(**{name: value}), schedule=schedule)
 
     # --- parameters ---------------------------------------------------------------------------
 
