@@ -174,3 +174,56 @@ def test_trajectory_does_not_depend_on_how_the_flight_is_cut_into_steps(vanguard
         for _ in range(10):
             pieces.advance((0.05,), 1)
     assert whole.truth() == pieces.truth()
+
+
+# --- [motor] scale and [aero] drag_scale: the knobs a dispersed campaign turns ---------------
+
+
+def _scaled(sc, motor: float = 1.0, drag: float = 1.0):
+    return dataclasses.replace(sc, motor=dataclasses.replace(sc.motor, scale=motor),
+                               aero=dataclasses.replace(sc.aero, drag_scale=drag))
+
+
+def test_motor_scale_multiplies_the_thrust_curve(vanguard):
+    from plant_server.motor import read_eng
+
+    curve = read_eng(vanguard.motor.thrust_curve)
+    pl = Plant(_scaled(vanguard, motor=1.07))
+    pl.advance((0.0,), 150)  # 0.15 s: on the rail, half a metre up
+    t = pl.truth()
+    pressure = kn.air(t.altitude_m, pl.layers)[0]
+    back = (kn.P_SL - pressure) * vanguard.motor.nozzle_exit_area_m2  # not scaled: the nozzle's
+    assert t.thrust_n == pytest.approx(1.07 * curve.thrust(t.t_ns * 1e-9) + back, rel=1e-9)
+    _, nominal = _fly_open_loop(vanguard)
+    _, stronger = _fly_open_loop(_scaled(vanguard, motor=1.07))
+    assert max(r.altitude_m for r in stronger) > max(r.altitude_m for r in nominal) + 50
+
+
+def test_drag_scale_multiplies_every_drag_coefficient(vanguard):
+    from plant_server.aero import read_drag_table
+
+    table = read_drag_table(vanguard.aero.drag_table)
+    pl = Plant(_scaled(vanguard, drag=0.9))
+    pl.advance((0.0,), 2000)
+    t = pl.truth()
+    cd = t.drag_n / (t.qbar_pa * vanguard.vehicle.reference_area_m2)
+    assert cd == pytest.approx(0.9 * table(t.mach), rel=1e-9)
+
+
+def test_scales_of_one_leave_the_flight_bit_for_bit_as_it_was(vanguard):
+    a, b = Plant(vanguard), Plant(_scaled(vanguard, motor=1.0, drag=1.0))
+    for k in range(400):
+        fin = 0.1 * math.sin(k / 7)
+        a.advance((fin,), 10)
+        b.advance((fin,), 10)
+    assert a.truth() == b.truth()
+    assert (a.curve_f == b.curve_f).all() and (a.cd_tab == b.cd_tab).all()
+
+
+@pytest.mark.parametrize(("path", "value", "why"), [("motor.scale", 0.0, "must be positive"),
+                                                    ("aero.drag_scale", -0.1,
+                                                     "must not be negative")])
+def test_scales_out_of_range_are_refused_by_name(path, value, why):
+    with pytest.raises(scenario.ScenarioError, match=rf"\[{path.split('.')[0]}\] "
+                                                      rf"{path.split('.')[1]}: {why}"):
+        scenario.load("vanguard", [f"{path}={value}"])

@@ -85,9 +85,9 @@ class RocketPlant(Plant):
             self.y[kn.Y_RAIL] = v.launch_rail_m  # off the rail: nothing holds the vehicle
         self.k = k
         self.curve_t = np.array(self.curve.times_s)
-        self.curve_f = np.array(self.curve.thrusts_n)
+        self.curve_f = np.array(self.curve.thrusts_n) * m.scale  # x 1.0 is exact
         self.mach_tab = np.array(drag.mach)
-        self.cd_tab = np.array(drag.cd)
+        self.cd_tab = np.array(drag.cd) * sc.aero.drag_scale
         self.layers = np.array(_BASES, dtype=float)
         self.max_fin_rad = sc.fins.max_deflection_rad
         self.t_ns = 0

@@ -43,11 +43,13 @@ class Motor:
     thrust_curve: Path  # RASP .eng file, sea-level thrust
     burn_time_s: float  # mass falls linearly from wet to dry over this time
     nozzle_exit_area_m2: float  # for the back-pressure correction
+    scale: float = 1.0  # multiplies the thrust curve (a motor's spread in total impulse)
 
 
 @dataclass(frozen=True)
 class Aero:
     drag_table: Path  # CSV: mach,cd
+    drag_scale: float = 1.0  # multiplies every drag coefficient of the table
 
 
 @dataclass(frozen=True)
@@ -288,7 +290,8 @@ VEHICLE = RocketSpec()
 
 
 def flight_figures(truth: list[VehicleTruth]) -> dict[str, Any]:
-    """The flight's figures the thesis compares: roll rates, apogee, speed, qbar, burnout."""
+    """The flight's figures the thesis compares: roll rates, apogee, speed, qbar, burnout;
+    and how far downrange the flight ended."""
     def nz(v):
         return 0.0 if not math.isfinite(v) else v
 
@@ -308,6 +311,8 @@ def flight_figures(truth: list[VehicleTruth]) -> dict[str, Any]:
         "max_qbar_pa": qmax.qbar_pa,
         "max_qbar_time_s": qmax.t_ns * 1e-9,
         "burnout_s": burnout.t_ns * 1e-9 if burnout else None,
+        # where the flight ended: with until = "landing", the landing point
+        "final_downrange_m": truth[-1].downrange_m,
     }
 
 
@@ -351,6 +356,8 @@ def validate(sc: RocketScenario) -> None:
     check(sc, v.reference_area_m2 > 0, "[vehicle] reference_area_m2", "must be positive")
     check(sc, 0 < v.launch_angle_deg <= 90, "[vehicle] launch_angle_deg", "must be in (0, 90]")
     check(sc, sc.motor.burn_time_s > 0, "[motor] burn_time_s", "must be positive")
+    check(sc, sc.motor.scale > 0, "[motor] scale", "must be positive")
+    check(sc, sc.aero.drag_scale >= 0, "[aero] drag_scale", "must not be negative")
     check(sc, (sc.roll is None) != (sc.roll_tf is None), "[roll] / [roll_tf]",
           "give exactly one: the physics roll model or a transfer function")
     if sc.roll is not None:
