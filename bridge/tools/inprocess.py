@@ -5,16 +5,19 @@ IMU sample survives its JSON trip bit for bit, and the command is rounded to flo
 ``flightsw.core`` whichever way it then travels).
 
 The log has the same contract channels as a three-process run. There is no MAVLink link here,
-so there are no MAVLink channels; the commands are in ``arc/fsw/control``.
+so there are no MAVLink channels; the commands are in ``arc/fsw/control``. ``fly_in_memory``
+flies the same loop and keeps the messages as objects instead of a log.
 """
 
 from __future__ import annotations
 
 import os
 import time
+from collections import defaultdict
 from pathlib import Path
 
 from bridge.recorder import BULK_CHUNK_SIZE, Recorder
+from bridge.tools.summary import FlightLog
 from bridge.wire import contract as c
 from bridge.wire import scenario
 from bridge.wire.scenario import Scenario
@@ -24,48 +27,74 @@ from flightsw.core import control_step, initial_state, law_options, make_config
 def fly(sc: Scenario, mcap_path: Path, controller: str | None = None,
         metadata: dict[str, str] | None = None, anti_windup: str = "conditional",
         fin_deg: float | None = None, step_at_s: float | None = None) -> None:
-    t = sc.timing
-    plant = sc.vehicle_spec.plant(sc)
-    until = scenario.until(sc)
-    topics = c.topics(sc)
-    cfg = make_config(sc, controller, **law_options(anti_windup, fin_deg, step_at_s))
-    state = initial_state(cfg)
-    steps = t.imu_period_ns // t.physics_step_ns
-    rec = Recorder(mcap_path, metadata=metadata, chunk_size=BULK_CHUNK_SIZE, topics=topics.json)
-    write = rec.write_contract
-    outputs = state.outputs
-    reason = None
+    """Fly ``sc`` and record it to ``mcap_path``."""
+    plant, cfg = _prepare(sc, controller, anti_windup, fin_deg, step_at_s)
+    rec = Recorder(mcap_path, metadata=metadata, chunk_size=BULK_CHUNK_SIZE,
+                   topics=c.topics(sc).json)
     try:
         rec.attach_scenario(sc)  # start-up, not flight: before the clock starts
-    except BaseException:
+        write = rec.write_contract
+        _loop(sc, plant, cfg, lambda key, t_ns, msg: write(key, t_ns, msg.encode()),
+              rec.flush)  # the recording's cost belongs in the flight's wall time
+    finally:
         rec.close()
-        raise
+
+
+def fly_in_memory(sc: Scenario, controller: str | None = None,
+                  metadata: dict[str, str] | None = None, anti_windup: str = "conditional",
+                  fin_deg: float | None = None, step_at_s: float | None = None) -> FlightLog:
+    """Fly ``sc`` and keep what it would record as objects, not a log: a flight whose
+    figures are all that is wanted (a campaign's) skips encoding, writing and reading back,
+    which cost about half as much again as the flight. ``summarize`` takes the result."""
+    plant, cfg = _prepare(sc, controller, anti_windup, fin_deg, step_at_s)
+    messages: dict[str, list] = defaultdict(list)
+    _loop(sc, plant, cfg, lambda key, t_ns, msg: messages[key].append(msg), lambda: None)
+    return FlightLog.in_memory(sc, metadata or {}, messages)
+
+
+def _prepare(sc: Scenario, controller, anti_windup, fin_deg, step_at_s):
+    """The plant and the flight software's configuration; a bad choice raises here, before
+    anything is written."""
+    cfg = make_config(sc, controller, **law_options(anti_windup, fin_deg, step_at_s))
+    return sc.vehicle_spec.plant(sc), cfg
+
+
+def _loop(sc: Scenario, plant, cfg, emit, flush) -> None:
+    """The flight, each message handed to ``emit(key, t_ns, message)``; ``flush`` runs
+    before the wall clock stops."""
+    t = sc.timing
+    until = scenario.until(sc)
+    topics = c.topics(sc)
+    state = initial_state(cfg)
+    steps = t.imu_period_ns // t.physics_step_ns
+    outputs = state.outputs
+    reason = None
     t_wall = time.perf_counter()
     try:
         while True:
             for ev in plant.update_faults():
-                write(c.KEY_FAULT, ev.t_ns, ev.encode())
+                emit(c.KEY_FAULT, ev.t_ns, ev)
             for ev in plant.events():
-                write(c.KEY_PLANT_EVENT, ev.t_ns, ev.encode())
+                emit(c.KEY_PLANT_EVENT, ev.t_ns, ev)
             sample = plant.sample()
             if sample is not None:
-                write(topics.sample_key, sample.t_ns, sample.encode())
+                emit(topics.sample_key, sample.t_ns, sample)
             truth = plant.truth()
-            write(c.KEY_TRUTH, truth.t_ns, truth.encode())
+            emit(c.KEY_TRUTH, truth.t_ns, truth)
             if plant.t_ns % cfg.control_period_ns == 0:  # sample or not, the loop runs
                 state, outputs, info, _status = control_step(cfg, state, sample, plant.t_ns)
-                write(c.KEY_FSW_CONTROL, info.t_ns, info.encode())
+                emit(c.KEY_FSW_CONTROL, info.t_ns, info)
             plant.advance(outputs, steps)
             reason = plant.ended(until)
             if reason:
                 truth = plant.truth()
-                write(c.KEY_TRUTH, truth.t_ns, truth.encode())
+                emit(c.KEY_TRUTH, truth.t_ns, truth)
                 break
     except BaseException as exc:
         reason = f"error: {exc!r}"
         raise
     finally:
-        rec.flush()  # the recording's cost belongs in the flight's wall time
+        flush()
         wall = time.perf_counter() - t_wall
         sim = plant.t_ns * 1e-9
         for node, steps_done in ((c.NODE_PLANT, plant.sample_seq), (c.NODE_FSW, state.steps)):
@@ -75,5 +104,4 @@ def fly(sc: Scenario, mcap_path: Path, controller: str | None = None,
                                counters={"invalid_samples": state.invalid_samples}
                                if node == c.NODE_FSW else {})
             key = c.KEY_PLANT_REPORT if node == c.NODE_PLANT else c.KEY_FSW_REPORT
-            write(key, plant.t_ns, rep.encode())
-        rec.close()
+            emit(key, plant.t_ns, rep)

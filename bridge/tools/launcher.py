@@ -235,6 +235,20 @@ def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
     return result
 
 
+def run_metadata(sc: scn.Scenario, opts: RunOptions, controller: str) -> dict[str, str]:
+    """The ``run`` metadata record of a flight's log: what replay needs to re-fly it."""
+    mode = opts.mode + (" in-process" if opts.in_process else "") + (" hil" if opts.hil else "")
+    meta = {"scenario": sc.name, "controller": controller, "mode": mode,
+            "anti_windup": opts.anti_windup, "scenario_file": sc.source.name,
+            "imu_rate_hz": str(sc.timing.imu_rate_hz),
+            "fin_deg": "" if opts.fin_deg is None else repr(opts.fin_deg)}
+    if opts.step_at is not None:  # only then, so the metadata of other runs stays as it was
+        meta["step_at_s"] = repr(opts.step_at)
+    if opts.hil:  # the flight computer's controller is its own business
+        meta.update(controller="hil", hil=opts.hil)
+    return meta
+
+
 def run(opts: RunOptions) -> tuple[dict, Path]:
     """Fly one run as the options say; returns the summary and the output folder."""
     from bridge.tools import inprocess, summary
@@ -277,15 +291,7 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
         flown = scn.write(scn.apply_sets(data, opts.sets, path), path,
                           out / "scenario" / path.name)
         sc = dataclasses.replace(sc, source=flown)
-    mode = opts.mode + (" in-process" if opts.in_process else "") + (" hil" if opts.hil else "")
-    meta = {"scenario": sc.name, "controller": controller, "mode": mode,
-            "anti_windup": opts.anti_windup, "scenario_file": sc.source.name,
-            "imu_rate_hz": str(sc.timing.imu_rate_hz),
-            "fin_deg": "" if opts.fin_deg is None else repr(opts.fin_deg)}
-    if opts.step_at is not None:  # only then, so the metadata of other runs stays as it was
-        meta["step_at_s"] = repr(opts.step_at)
-    if opts.hil:  # the flight computer's controller is its own business
-        meta.update(controller="hil", hil=opts.hil)
+    meta = run_metadata(sc, opts, controller)
     mcap = out / "flight.mcap"
     if opts.in_process:
         inprocess.fly(sc, mcap, opts.controller, meta, anti_windup=opts.anti_windup,

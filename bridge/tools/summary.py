@@ -23,7 +23,8 @@ from bridge.wire import contract as c
 
 class FlightLog:
     """A flight's log, decoded: its scenario, topics, metadata and the messages of each
-    contract topic (``of(key)``). A truncated log is read up to its last complete chunk."""
+    contract topic (``of(key)``). A truncated log is read up to its last complete chunk.
+    ``in_memory`` makes one of a flight that was never written (a campaign's)."""
 
     def __init__(self, path: Path):
         self.path = Path(path)
@@ -34,11 +35,30 @@ class FlightLog:
         self.truncated = not self.log.complete
         self._cache: dict[str, list] = {}
 
+    @classmethod
+    def in_memory(cls, scenario, meta: dict[str, str], messages: dict[str, list]) -> FlightLog:
+        """The messages a flight wrote, as the objects it wrote (key -> list, in order), read
+        as its log would read: summarising them gives what summarising the log gives."""
+        self = cls.__new__(cls)
+        self.path = Path(f"<{scenario.name} in memory>")
+        self.log = None
+        self.scenario, self.meta, self.truncated = scenario, dict(meta), False
+        self.topics = c.topics(scenario)
+        self._cache = {k: sorted(v, key=lambda m: m.seq) if v and hasattr(v[0], "seq")
+                       else list(v) for k, v in messages.items() if k in self.topics.json}
+        self._counts = {k: len(v) for k, v in sorted(messages.items()) if v}
+        return self
+
     def of(self, key: str) -> list:
         if key not in self._cache:
             cls = self.topics.json.get(key)
-            self._cache[key] = logs.decoded(self.log, key, cls) if cls is not None else []
+            self._cache[key] = (logs.decoded(self.log, key, cls)
+                                if cls is not None and self.log is not None else [])
         return self._cache[key]
+
+    def topic_counts(self) -> dict[str, int]:
+        """Messages per topic."""
+        return self.log.topic_counts() if self.log is not None else dict(self._counts)
 
     def report(self, key: str) -> c.NodeReport | None:
         reps = self.of(key)
@@ -53,8 +73,12 @@ class FlightLog:
         return self.of(c.KEY_FSW_CONTROL)
 
 
-def summarize(path: Path, processes: dict[str, dict] | None = None) -> dict[str, Any]:
-    flight = FlightLog(path)
+def summarize(path: Path | FlightLog, processes: dict[str, dict] | None = None
+              ) -> dict[str, Any]:
+    """The figures of a flight: a log's path, or a ``FlightLog`` already read (or made in
+    memory)."""
+    flight = path if isinstance(path, FlightLog) else FlightLog(path)
+    path = flight.path
     truth, control, meta = flight.truth, flight.control, flight.meta
     plant = flight.report(c.KEY_PLANT_REPORT)
     fsw = flight.report(c.KEY_FSW_REPORT)
@@ -90,7 +114,7 @@ def summarize(path: Path, processes: dict[str, dict] | None = None) -> dict[str,
     if events:
         out["events"] = [{"t_s": e.t_ns * 1e-9, "kind": e.kind, "detail": e.detail}
                          for e in events]
-    out.update(messages=flight.log.topic_counts(), dropped_messages=sum(drops.values()),
+    out.update(messages=flight.topic_counts(), dropped_messages=sum(drops.values()),
                drops=drops, faults=faults)
     if fsw and "period_error_median_s" in fsw.stats:
         st = fsw.stats
