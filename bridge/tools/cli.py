@@ -3,6 +3,7 @@
     arc-sitl run                       fly the default scenario (three processes, lockstep)
     arc-sitl run --in-process          the same cores in one process, no Zenoh
     arc-sitl run --mode realtime       paced by the wall clock
+    arc-sitl campaign FILE             dispersed flights on a Dask cluster, pass rates
     arc-sitl bench                     the speed figures, measured on this machine
 """
 
@@ -268,6 +269,13 @@ def _main(argv: list[str] | None = None) -> int:
     from bridge.tools.ptylink import add_args as add_pty_args
 
     add_pty_args(pl)
+    from bridge.tools.campaign import command as campaign_command
+
+    campaign_command.add_args(sub.add_parser(
+        "campaign", help="a Monte Carlo campaign of dispersed flights on a Dask cluster",
+        description="Fly every controller of a campaign file on the same dispersed flights, "
+                    "on a local Dask cluster or a running one, and report pass rates.",
+        epilog=f"example: {campaign_command.EXAMPLE}"))
     b = sub.add_parser("bench", help="measure the speed figures quoted in the README")
     b.add_argument("--runs", type=int, default=5, help="flights per configuration")
     b.add_argument("--json", action="store_true")
@@ -413,6 +421,8 @@ def _main(argv: list[str] | None = None) -> int:
             print(replay.report(result, flight.truncated))
             return 0 if result.identical else 1
         return 0
+    if args.command == "campaign":
+        return campaign_command.run_from_args(args)
     if args.command == "motor":
         return motor.run_from_args(args)
     if args.command == "pty-link":
