@@ -182,6 +182,18 @@ def test_adding_a_dispersion_leaves_the_others_values_as_they_were(tmp_path):
         assert vb == a.values(i)
 
 
+def test_two_values_with_the_same_distribution_are_drawn_independently(tmp_path):
+    import numpy as np
+
+    c = spec.load(str(write(tmp_path, HEAD + """
+[dispersions]
+"motor.scale" = { normal = [1.0, 0.02] }
+"aero.drag_scale" = { normal = [1.0, 0.02] }
+""")))
+    pairs = np.array([list(c.values(i).values()) for i in range(500)])
+    assert abs(np.corrcoef(pairs.T)[0, 1]) < 0.15  # 3.4 sigma for independent draws
+
+
 def test_draws_follow_their_distributions():
     n = 4000
     normal = spec.Dispersion("x", "normal", (2.0, 0.5))
@@ -306,3 +318,24 @@ def test_a_flight_with_a_row_missing_is_not_done(tmp_path, plan):
     with store.ResultStore(tmp_path, sch) as st:
         st.append(_rows(plan, [0])[0][:1])
     assert store.ResultStore(tmp_path, sch).done(plan.campaign.controllers) == set()
+
+
+def test_a_folder_that_holds_a_campaign_is_only_resumed_and_only_by_the_same_one(tmp_path):
+    from bridge.tools.campaign.run import Options, _prepare_out
+
+    path = write(tmp_path, HEAD + DISPERSIONS)
+    out = tmp_path / "out"
+    p = make_plan(spec.load(str(path)))
+    _prepare_out(Options(str(path), out=out), p.campaign, p)
+    assert (out / "manifest.json").is_file() and (out / "scenario" / "vanguard.toml").is_file()
+    with pytest.raises(spec.CampaignError, match="already holds a campaign: --resume"):
+        _prepare_out(Options(str(path), out=out), p.campaign, p)
+    assert _prepare_out(Options(str(path), out=out, resume=True), p.campaign, p) == out
+    more = spec.load(str(path), flights=60)  # a campaign can grow
+    assert _prepare_out(Options(str(path), out=out, resume=True), more, make_plan(more)) == out
+    path.write_text(path.read_text().replace("seed = 3", "seed = 4"))
+    other = make_plan(spec.load(str(path)))
+    with pytest.raises(spec.CampaignError, match="holds another campaign"):
+        _prepare_out(Options(str(path), out=out, resume=True), other.campaign, other)
+    with pytest.raises(spec.CampaignError, match="holds no campaign to complete"):
+        _prepare_out(Options(str(path), out=tmp_path / "new", resume=True), p.campaign, p)

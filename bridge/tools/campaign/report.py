@@ -14,13 +14,14 @@ from itertools import combinations
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import binomtest
 
 PERCENTILES = (1, 5, 25, 50, 75, 95, 99)
 CONFIDENCE = 0.95
 
 
 def pass_rate(passed: int, n: int) -> dict:
+    from scipy.stats import binomtest  # here: it takes a second to import
+
     if n == 0:
         return {"passed": 0, "flights": 0, "rate": None, "ci95": None}
     ci = binomtest(passed, n).proportion_ci(confidence_level=CONFIDENCE, method="wilson")
@@ -70,6 +71,8 @@ def build(rows: list[dict], plan, worst_k: int = 5) -> dict:
 
 def paired(by: dict[str, list[dict]], controllers) -> list[dict]:
     """Each pair of controllers over the flights both flew."""
+    from scipy.stats import binomtest
+
     out = []
     for a, b in combinations(controllers, 2):
         pa_ = {r["flight"]: r["passed"] for r in by[a]}

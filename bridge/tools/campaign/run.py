@@ -40,7 +40,7 @@ from bridge.tools.campaign.flight import (
 )
 from bridge.tools.campaign.spec import CampaignError
 
-CONNECT_TIMEOUT_S = 5.0  # an unreachable scheduler is an error after this long
+CONNECT_TIMEOUT_S = 4.0  # an unreachable scheduler is an error after this long
 WORKERS_TIMEOUT_S = 60.0  # a scheduler without workers, likewise
 
 
@@ -76,24 +76,25 @@ def run(opts: Options) -> tuple[dict, Path]:
     if opts.workers is not None and opts.workers < 1:
         raise CampaignError(f"--workers must be at least 1, got {opts.workers}")
     c = spec.load(opts.campaign, opts.flights, opts.until)
-    checked = spec.check(c)
-    toml_name, files = _scenario_files(c)
-    fingerprint = _fingerprint(c, checked, files)
-    plan = Plan(c, checked.metrics, checked.seed_path, toml_name, files, fingerprint)
-    out = _prepare_out(opts, c, plan)
-    sch = store.schema(plan)
     timing: dict = {}
     kept: list[dict] = []
-    with store.ResultStore(out, sch) as st:
-        done = st.done(c.controllers)
-        todo = [i for i in range(c.flights) if i not in done]
-        with _lazy_client(opts) as client:
+    with _lazy_client(opts) as client:
+        if opts.scheduler:  # an unreachable cluster is the first thing to know
+            client()
+        checked = spec.check(c)
+        toml_name, files = _scenario_files(c)
+        fingerprint = _fingerprint(c, checked, files)
+        plan = Plan(c, checked.metrics, checked.seed_path, toml_name, files, fingerprint)
+        out = _prepare_out(opts, c, plan)
+        sch = store.schema(plan)
+        with store.ResultStore(out, sch) as st:
+            done = st.done(c.controllers)
+            todo = [i for i in range(c.flights) if i not in done]
             if todo:
                 timing = _fly(client(), plan, todo, st, opts.progress, c.flights - len(todo))
-            st.close()
-            rows = store.combine(out, sch, c.flights, c.controllers).to_pylist()
-            if opts.keep_logs:
-                kept = _keep_logs(client(), plan, rows, opts.keep_logs, out)
+        rows = store.combine(out, sch, c.flights, c.controllers).to_pylist()
+        if opts.keep_logs:
+            kept = _keep_logs(client(), plan, rows, opts.keep_logs, out)
     rep = report.build(rows, plan, worst_k=max(5, opts.keep_logs))
     rep.update(timing=timing, logs=kept)
     (out / "campaign.json").write_text(json.dumps(rep, indent=2) + "\n")
