@@ -10,6 +10,12 @@
 # when the flight ends. The log is written to the named volume "runs" at /runs/flight.mcap.
 #
 #   docker compose -f docker/compose.yaml up --build
+#
+# Profile "campaign": a Dask scheduler, two workers and a Monte Carlo campaign flown on them
+# (bridge/tools/campaign/); results in the "runs" volume at /runs/campaign-vanguard-pi.
+#
+#   docker compose -f docker/compose.yaml --profile campaign up --build \
+#       --exit-code-from campaign campaign
 
 name: arc-sitl
 
@@ -84,6 +90,51 @@ services:
       - imu_rate_hz=100
       - --meta
       - fin_deg=
+
+  dask-scheduler:
+    <<: *node
+    profiles: [campaign]
+    command:
+      - dask
+      - scheduler
+      - --host
+      - 0.0.0.0
+      - --port
+      - "8786"
+      - --no-dashboard
+
+  dask-worker:
+    <<: *node
+    profiles: [campaign]
+    depends_on: [dask-scheduler]
+    deploy:
+      replicas: 2  # one process each, one thread: the flight loop holds the GIL
+    command:
+      - dask
+      - worker
+      - tcp://dask-scheduler:8786
+      - --nthreads
+      - "1"
+      - --no-dashboard
+
+  campaign:
+    <<: *node
+    profiles: [campaign]
+    depends_on: [dask-scheduler, dask-worker]
+    volumes:
+      - runs:/runs
+    command:
+      - arc-sitl
+      - campaign
+      - vanguard-pi
+      - --scheduler
+      - tcp://dask-scheduler:8786
+      - --out
+      - /runs/campaign-vanguard-pi
+      - --resume
+      - --keep-logs
+      - worst:3
+      - --no-progress
 
 networks:
   sitl:

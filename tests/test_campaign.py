@@ -337,5 +337,11 @@ def test_a_folder_that_holds_a_campaign_is_only_resumed_and_only_by_the_same_one
     other = make_plan(spec.load(str(path)))
     with pytest.raises(spec.CampaignError, match="holds another campaign"):
         _prepare_out(Options(str(path), out=out, resume=True), other.campaign, other)
-    with pytest.raises(spec.CampaignError, match="holds no campaign to complete"):
-        _prepare_out(Options(str(path), out=tmp_path / "new", resume=True), p.campaign, p)
+    fresh = tmp_path / "new"  # --resume starts what it cannot find, so it can be retried
+    assert _prepare_out(Options(str(path), out=fresh, resume=True), p.campaign, p) == fresh
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    with pytest.raises(spec.CampaignError, match="not empty, and holds no campaign"):
+        _prepare_out(Options(str(path), out=tmp_path / "other", resume=True), p.campaign, p)
+    with pytest.raises(spec.CampaignError, match="--resume needs the --out folder"):
+        _prepare_out(Options(str(path), resume=True), p.campaign, p)

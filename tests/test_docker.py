@@ -27,6 +27,8 @@ COMPOSE = DOCKER / "compose.yaml"
 DOCKERFILE = DOCKER / "Dockerfile"
 
 NODES = (c.NODE_PLANT, c.NODE_FSW, c.NODE_BRIDGE)
+SCHEDULER, WORKER, CAMPAIGN_RUN = "dask-scheduler", "dask-worker", "campaign"
+CAMPAIGN = (SCHEDULER, WORKER, CAMPAIGN_RUN)  # the "campaign" profile
 PLANT_PORT, FSW_PORT = 7447, 7448
 LISTEN_HOST = "0.0.0.0"
 
@@ -182,7 +184,9 @@ def stage() -> list[tuple[str, str]]:
 
 
 def test_compose_defines_exactly_the_three_node_services(services):
-    assert set(services) == set(NODES)
+    # the default services (no profile) are the flight; the campaign profile's are below
+    assert {n for n, svc in services.items() if not svc.get("profiles")} == set(NODES)
+    assert {n for n, svc in services.items() if svc.get("profiles")} == set(CAMPAIGN)
 
 
 @pytest.mark.parametrize("name", NODES)
@@ -313,7 +317,7 @@ def test_bridge_writes_its_log_into_a_mounted_volume(compose, compose_args):
         assert source in (compose.get("volumes") or {}), f"volume {source} is not declared"
 
 
-@pytest.mark.parametrize("name", NODES)
+@pytest.mark.parametrize("name", NODES + CAMPAIGN)
 def test_services_build_the_image_from_the_repository_root(services, name):
     build = services[name]["build"]
     assert (DOCKER / build["context"]).resolve() == ROOT
@@ -409,3 +413,91 @@ def test_dockerfile_gives_numba_a_cache_its_user_can_write(stage):
             env.update(w.split("=", 1) for w in shlex.split(args) if "=" in w)
     assert "NUMBA_CACHE_DIR" in env, "NUMBA_CACHE_DIR is not set"
     assert PurePosixPath(env["NUMBA_CACHE_DIR"]).parts[:2] == ("/", "tmp"), env["NUMBA_CACHE_DIR"]
+
+
+# --- the campaign profile: a Dask scheduler, workers, and a campaign flown on them -------------
+
+
+def _words(services, name) -> list[str]:
+    cmd = services[name]["command"]
+    return shlex.split(cmd) if isinstance(cmd, str) else cmd
+
+
+def _campaign_args(services):
+    import argparse
+
+    from bridge.tools.campaign import command
+
+    words = _words(services, CAMPAIGN_RUN)
+    assert words[:2] == ["arc-sitl", "campaign"], words
+    parser = argparse.ArgumentParser()
+    command.add_args(parser)
+    try:
+        return parser.parse_args(words[2:])
+    except SystemExit:
+        pytest.fail(f"arc-sitl campaign rejects {words[2:]}")
+
+
+def _dask_args(words: list[str]) -> dict[str, str]:
+    """--flag value pairs of a dask command (flags without a value map to "")."""
+    out, i = {}, 0
+    while i < len(words):
+        if words[i].startswith("--"):
+            has_value = i + 1 < len(words) and not words[i + 1].startswith("--")
+            out[words[i]] = words[i + 1] if has_value else ""
+            i += 2 if has_value else 1
+        else:
+            i += 1
+    return out
+
+
+@pytest.mark.parametrize("name", CAMPAIGN)
+def test_campaign_services_are_in_the_campaign_profile_only(services, name):
+    assert services[name]["profiles"] == ["campaign"]
+    assert services[name].get("restart") == "no"
+    assert all(isinstance(a, str) for a in _words(services, name)), _words(services, name)
+
+
+def test_the_dask_command_comes_with_the_installed_dependencies():
+    from importlib.metadata import entry_points
+
+    assert entry_points(group="console_scripts", name="dask"), "no dask console script"
+    deps = " ".join(load_pyproject()["project"]["dependencies"])
+    assert "dask[distributed]" in deps and "pyarrow" in deps
+
+
+def test_workers_connect_to_the_scheduler_and_fly_one_thread_each(services):
+    sched = _words(services, SCHEDULER)
+    assert sched[:2] == ["dask", "scheduler"]
+    port = _dask_args(sched).get("--port", "8786")
+    worker = _words(services, WORKER)
+    assert worker[:2] == ["dask", "worker"]
+    assert worker[2] == f"tcp://{SCHEDULER}:{port}"
+    assert _dask_args(worker)["--nthreads"] == "1"  # the flight loop holds the GIL
+    assert SCHEDULER in services[WORKER]["depends_on"]
+    assert services[WORKER].get("deploy", {}).get("replicas", 1) >= 2
+
+
+def test_the_campaign_flies_on_the_composed_cluster_into_a_volume(services, compose):
+    from bridge.tools.campaign import spec
+
+    args = _campaign_args(services)
+    port = _dask_args(_words(services, SCHEDULER)).get("--port", "8786")
+    assert args.scheduler == f"tcp://{SCHEDULER}:{port}"
+    assert args.workers is None
+    spec.resolve(args.campaign)  # built into the package the image installs
+    assert args.resume, "a rerun of the profile must complete the campaign, not refuse it"
+    out = PurePosixPath(str(args.out))
+    mounts = [PurePosixPath(v.split(":")[1]) for v in services[CAMPAIGN_RUN]["volumes"]]
+    assert any(m in out.parents for m in mounts), f"{out} is not inside any of {mounts}"
+    assert set(services[CAMPAIGN_RUN]["depends_on"]) == {SCHEDULER, WORKER}
+
+
+def test_the_campaign_services_share_a_network(services):
+    nets = [set(services[n].get("networks", ["default"])) for n in CAMPAIGN]
+    assert set.intersection(*nets), nets
+
+
+def test_the_campaign_file_the_service_flies_is_package_data():
+    found = load_pyproject()["tool"]["setuptools"]["package-data"]["bridge"]
+    assert "campaigns/*.toml" in found

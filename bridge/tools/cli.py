@@ -277,10 +277,14 @@ def _main(argv: list[str] | None = None) -> int:
                     "on a local Dask cluster or a running one, and report pass rates.",
         epilog=f"example: {campaign_command.EXAMPLE}"))
     b = sub.add_parser("bench", help="measure the speed figures quoted in the README")
-    b.add_argument("--runs", type=int, default=5, help="flights per configuration")
+    b.add_argument("--runs", type=int, default=None,
+                   help="flights per configuration (default 5; with --campaign 100)")
     b.add_argument("--json", action="store_true")
     b.add_argument("--crash", action="store_true",
                    help="instead: kill the recorder mid-flight and report what the log lost")
+    b.add_argument("--campaign", action="store_true",
+                   help="instead: a campaign's flights a minute on 1 and on 2 local workers, "
+                        "and its overhead over the flight loop")
     args = ap.parse_args(argv)
     if args.command == "compare":
         import json
@@ -434,6 +438,13 @@ def _main(argv: list[str] | None = None) -> int:
 
         from bridge.tools.bench import bench, bench_crash, format_bench
 
+        if args.campaign:
+            from bridge.tools.campaign import bench as campaign_bench
+
+            r = campaign_bench.bench_campaign(args.runs or 100)
+            print(json.dumps(r, indent=2) if args.json else campaign_bench.format_bench(r))
+            return 0
+        args.runs = 5 if args.runs is None else args.runs
         if args.runs < 1:
             print("arc-sitl: --runs must be at least 1", file=sys.stderr)
             return 2

@@ -22,8 +22,9 @@ def add_args(p) -> None:
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default: a new folder under runs/)")
     p.add_argument("--resume", action="store_true",
-                   help="complete the interrupted campaign in --out, flying only the flights "
-                        "it does not have")
+                   help="complete the campaign in --out, flying only the flights it does not "
+                        "have (start it if the folder has none): the same command can be "
+                        "run until it succeeds")
     p.add_argument("--keep-logs", default=None, metavar="worst:K",
                    help="fly the K worst flights by each criterion again, per controller, and "
                         "keep their full logs (for arc-sitl replay --verify)")

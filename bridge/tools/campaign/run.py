@@ -129,6 +129,8 @@ def _fingerprint(c: spec.Campaign, checked: spec.Checked, files) -> str:
 def _prepare_out(opts: Options, c: spec.Campaign, plan: Plan) -> Path:
     from bridge.tools.launcher import default_out_dir
 
+    if opts.resume and not opts.out:
+        raise CampaignError("--resume needs the --out folder of the campaign to complete")
     out = Path(opts.out) if opts.out else default_out_dir(f"campaign-{c.source.stem}")
     manifest = out / "manifest.json"
     if manifest.is_file():
@@ -140,10 +142,9 @@ def _prepare_out(opts: Options, c: spec.Campaign, plan: Plan) -> Path:
             raise CampaignError(f"{out} holds another campaign (its file, scenario, seed, "
                                 "controllers, dispersions, criteria or until differ): "
                                 "--resume completes only the same campaign")
-    elif opts.resume:
-        raise CampaignError(f"--resume: {out} holds no campaign to complete")
     elif out.exists() and any(out.iterdir()):
-        raise CampaignError(f"{out} exists and is not empty: choose another --out")
+        raise CampaignError(f"{out} exists and is not empty, and holds no campaign: choose "
+                            "another --out")
     out.mkdir(parents=True, exist_ok=True)
     (out / "scenario").mkdir(exist_ok=True)
     for name, data in plan.files:
