@@ -122,9 +122,9 @@ def plot(rows: list[dict], plan, rep: dict, png: Path) -> None:
     c = plan.campaign
     landing = c.until == "landing" and "final_downrange_m" in plan.metrics
     n = len(c.criteria) + 1 + landing
-    cols = min(n, 2)
+    cols = n if n <= 3 else 2
     nrows = math.ceil(n / cols)
-    fig, axes = plt.subplots(nrows, cols, figsize=(6 * cols, 3.4 * nrows), squeeze=False)
+    fig, axes = plt.subplots(nrows, cols, figsize=(4.6 * cols, 3.4 * nrows), squeeze=False)
     axes = list(axes.flat)
     colours = {k: f"C{j}" for j, k in enumerate(c.controllers)}
     for ax, k in zip(axes, c.criteria, strict=False):
@@ -138,17 +138,24 @@ def plot(rows: list[dict], plan, rep: dict, png: Path) -> None:
         if r["rate"] is None:
             continue
         lo, hi = r["ci95"]
-        ax.errorbar([100 * r["rate"]], [j], xerr=[[100 * (r["rate"] - lo)],
-                                                  [100 * (hi - r["rate"])]],
-                    fmt="o", color=colours[name], capsize=4)
-    ax.set_yticks(range(len(names)), names, fontsize=8)
+        x = 100 * r["rate"]
+        ax.errorbar([x], [j], xerr=[[x - 100 * lo], [100 * hi - x]], fmt="o",
+                    color=colours[name], capsize=4)
+        left = x < 50
+        ax.annotate(f"{name}\n{x:.1f} % ({100 * lo:.1f}-{100 * hi:.1f})", (x, j),
+                    xytext=(0, 8), textcoords="offset points", va="bottom",
+                    ha="left" if left else "right", fontsize=8, color=colours[name])
+    ax.set_yticks([])
     ax.set_ylim(-0.5, len(names) - 0.5)
-    ax.set_xlabel("flights passing every criterion [%], 95 % interval")
+    ax.set_xlim(-3, 103)
+    ax.set_xlabel("flights passing every criterion [%]")
+    ax.set_title("pass rate, 95 % interval", fontsize=10)
     ax.grid(True, axis="x", alpha=0.3)
     if landing:
         ax = axes[len(c.criteria) + 1]
         _histograms(ax, rows, c.controllers, "final_downrange_m", colours)
-        ax.set_title("landing point", fontsize=10)
+        ax.set_xlabel("downrange at landing [m]")
+        ax.set_title("where the flights came down", fontsize=10)
     for ax in axes[n:]:
         ax.set_visible(False)
     fig.suptitle(f"{Path(str(c.scenario)).stem}: {len(rows) // max(1, len(names))} "
