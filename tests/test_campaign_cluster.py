@@ -1,8 +1,8 @@
-"""Campaigns on real Dask clusters (docs/campaigns.md): the local cluster of ``arc-sitl
-campaign``, and a ``dask scheduler`` with two ``dask worker`` processes on loopback, as a user
-would start them. The campaign runs as its own process, as a user starts it; the tests watch
-its results folder and the scheduler, and kill real processes: a worker mid-flight, and the
-campaign itself."""
+"""Campaigns on real Dask clusters (docs/campaigns.md, "On a cluster" and "When things go
+wrong"): the local cluster of ``arc-sitl campaign``, and a ``dask scheduler`` with two
+``dask worker`` processes on loopback, as a user would start them. The campaign runs as its
+own process, as a user starts it; the tests watch its results folder and the scheduler, and
+kill real processes: a worker mid-flight, and the campaign itself."""
 
 from __future__ import annotations
 
@@ -194,10 +194,12 @@ def test_a_worker_killed_mid_campaign_costs_only_its_flights(dask_cluster, files
         deadline = time.monotonic() + 300
         while victim is None and time.monotonic() < deadline and proc.poll() is None:
             if flights_recorded(out):
-                busy = [w for w, ks in client.processing().items()
-                        if any(str(k).startswith("arc-flight-") for k in ks)]
+                busy = {w: [int(str(k).split("-")[2]) for k in ks
+                            if str(k).startswith("arc-flight-")]
+                        for w, ks in client.processing().items()}
+                busy = {w: fs for w, fs in busy.items() if fs}
                 if busy:
-                    victim = busy[0]
+                    victim, its_flights = next(iter(busy.items()))
                     os.kill(pids[victim], signal.SIGKILL)
                     in_flight_left = 16 - len(flights_recorded(out))
             time.sleep(0.005)
@@ -212,6 +214,8 @@ def test_a_worker_killed_mid_campaign_costs_only_its_flights(dask_cluster, files
     assert sorted(keys(rs)) == sorted((i, k) for i in range(16)
                                       for k in ("pi-vanguard-scheduled", "pi-vanguard"))
     assert all(r["error"] is None for r in rs), [r["error"] for r in rs if r["error"]]
+    # the flights the killed worker had were flown by another, once
+    assert all(sum(r["flight"] == f for r in rs) == 2 for f in its_flights)
     assert victim not in client.scheduler_info(n_workers=-1)["workers"]
 
 

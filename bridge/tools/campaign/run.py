@@ -197,7 +197,8 @@ def connect(scheduler: str | None, workers: int | None):
             raise CampaignError(f"--scheduler {scheduler}: no worker joined within "
                                 f"{WORKERS_TIMEOUT_S:g} s") from None
         return client, None
-    n = workers or len(os.sched_getaffinity(0))
+    n = workers or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                    else os.cpu_count() or 1)
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                            host="127.0.0.1", dashboard_address=None,
                            silence_logs=logging.ERROR)
@@ -211,7 +212,12 @@ def _fly(client, plan: Plan, todo: list[int], st: store.ResultStore, progress: b
 
     c = plan.campaign
     t0 = time.perf_counter()
-    client.register_plugin(WarmWorker(plan))  # waits for every worker's warm-up
+    try:
+        client.register_plugin(WarmWorker(plan))  # waits for every worker's warm-up
+    except Exception as exc:  # noqa: BLE001 - whatever a worker raised
+        raise CampaignError(f"the workers could not get ready to fly ({type(exc).__name__}: "
+                            f"{exc}): every worker needs arc-sitl installed, the same version "
+                            "as the machine that starts the campaign") from None
     plan_f = client.scatter(plan, broadcast=True, hash=False)
     session = uuid.uuid4().hex[:8]
     futures = {client.submit(fly_flight, plan_f, i, key=f"arc-flight-{i}-{session}"): i
@@ -261,7 +267,8 @@ def _keep_logs(client, plan: Plan, rows: list[dict], k: int, out: Path) -> list[
         shutil.rmtree(logs)  # an earlier run's worst may not be the worst now
     logs.mkdir()
     by_key = {(r["flight"], r["controller"]): r for r in rows}
-    futures = {client.submit(fly_log, plan, i, name, pure=False): (i, name)
+    plan_f = client.scatter(plan, broadcast=True, hash=False)
+    futures = {client.submit(fly_log, plan_f, i, name, pure=False): (i, name)
                for i, name in wanted}
     kept = []
     for fut in as_completed(futures):
