@@ -58,6 +58,8 @@ def bench_campaign(flights: int = 100, workers=(1, 2), loop_runs: int = 5) -> di
                 "overhead_over_own_loop": per_flight / statistics.fmean(own) - 1,
                 "overhead_over_run_in_process": per_flight / out["run_in_process_loop_s_median"]
                 - 1,
+                "worker_busy_fraction": t["worker_busy_fraction"],
+                "load_average": os.getloadavg()[0],
             }
     if 1 in workers and 2 in workers:
         out["speedup_2_over_1"] = (out["workers_2"]["flights_per_minute"]
@@ -80,7 +82,9 @@ def format_bench(r: dict) -> str:
             f"its own loop's {x['flight_loop_s_mean'] * 1e3:.0f} ms "
             f"(overhead {100 * x['overhead_over_own_loop']:+.0f} %; "
             f"{100 * x['overhead_over_run_in_process']:+.0f} % against run --in-process), "
-            f"workers up in {x['startup_s']:.1f} s")
+            f"workers up in {x['startup_s']:.1f} s, busy "
+            f"{', '.join(f'{100 * b:.0f}' for b in x['worker_busy_fraction'])} % of the time, "
+            f"load average {x['load_average']:.1f}")
     if "speedup_2_over_1" in r:
         lines.append(f"2 workers fly {r['speedup_2_over_1']:.2f} times as many flights a "
                      "minute as 1")

@@ -207,6 +207,23 @@ def connect(scheduler: str | None, workers: int | None):
 
 def _fly(client, plan: Plan, todo: list[int], st: store.ResultStore, progress: bool,
          already: int) -> dict:
+    from distributed import get_task_stream
+
+    with get_task_stream(client) as stream:
+        timing = _fly_all(client, plan, todo, st, progress, already)
+    busy: dict[str, float] = {}
+    for task in stream.data:
+        for ss in task.get("startstops", ()):
+            if ss.get("action") == "compute":
+                busy[task["worker"]] = busy.get(task["worker"], 0.0) + ss["stop"] - ss["start"]
+    # how much of the flying time the workers spent flying: near 1, the cluster was never
+    # short of work, and a slower rate is the cores' (shared with other work), not Dask's
+    timing["worker_busy_fraction"] = sorted(b / timing["flying_s"] for b in busy.values())
+    return timing
+
+
+def _fly_all(client, plan: Plan, todo: list[int], st: store.ResultStore, progress: bool,
+             already: int) -> dict:
     from distributed import as_completed
     from tqdm import tqdm
 
