@@ -1,6 +1,7 @@
 """Monte Carlo campaigns: the campaign file, the dispersed values, the flight a worker flies,
-the results store and the report (docs/campaigns.md). The Dask clusters themselves, local and
-remote, are in ``test_campaign_cluster.py``."""
+the results store and the report (docs/campaigns.md, "How the values are drawn" and "Bad
+input" and "What a campaign leaves behind"). The Dask clusters themselves, local and remote,
+are in ``test_campaign_cluster.py``."""
 
 from __future__ import annotations
 
