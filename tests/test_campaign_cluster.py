@@ -249,6 +249,31 @@ def test_a_killed_campaign_resumes_without_flying_a_flight_twice(dask_cluster, f
                                       for k in ("pi-vanguard-scheduled", "pi-vanguard"))
 
 
+def test_ctrl_c_stops_a_local_campaign_in_order_for_resume(files, tmp_path):
+    """Ctrl-C reaches the whole process group, the local cluster's workers too: the campaign
+    says what it kept and how to go on; the workers leave it the signal, without a trace."""
+    out = tmp_path / "interrupted"
+    proc = subprocess.Popen([sys.executable, "-m", "bridge.tools.cli", "campaign",
+                             str(files / "long.toml"), "--workers", "1", "--out", str(out),
+                             "--no-progress"], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
+                            start_new_session=True)  # its own group, as a terminal gives it
+    try:
+        deadline = time.monotonic() + 300
+        while not flights_recorded(out) and time.monotonic() < deadline:
+            assert proc.poll() is None, proc.communicate()[1]
+            time.sleep(0.005)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "flights of this run recorded; --resume completes the campaign" in err
+    assert "Traceback" not in err, err
+    assert 1 <= len(flights_recorded(out)) < 16
+
+
 def test_an_unreachable_scheduler_is_a_clear_error_within_10_s(files, tmp_path):
     (port,) = free_ports(1)
     t0 = time.monotonic()
