@@ -332,6 +332,9 @@ def test_a_folder_that_holds_a_campaign_is_only_resumed_and_only_by_the_same_one
     with pytest.raises(spec.CampaignError, match="already holds a campaign: --resume"):
         _prepare_out(Options(str(path), out=out), p.campaign, p)
     assert _prepare_out(Options(str(path), out=out, resume=True), p.campaign, p) == out
+    copy = spec.load(str(out / "campaign.toml"))  # resumed from the folder's own copy
+    assert _prepare_out(Options(str(out / "campaign.toml"), out=out, resume=True), copy,
+                        make_plan(copy)) == out
     more = spec.load(str(path), flights=60)  # a campaign can grow
     assert _prepare_out(Options(str(path), out=out, resume=True), more, make_plan(more)) == out
     path.write_text(path.read_text().replace("seed = 3", "seed = 4"))

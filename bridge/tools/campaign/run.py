@@ -150,7 +150,8 @@ def _prepare_out(opts: Options, c: spec.Campaign, plan: Plan) -> Path:
     (out / "scenario").mkdir(exist_ok=True)
     for name, data in plan.files:
         (out / "scenario" / name).write_bytes(data)
-    shutil.copyfile(c.source, out / "campaign.toml")
+    if c.source.resolve() != (out / "campaign.toml").resolve():  # resumed from its own copy
+        shutil.copyfile(c.source, out / "campaign.toml")
     manifest.write_text(json.dumps({"fingerprint": plan.fingerprint, "flights": c.flights,
                                     "campaign": c.source.name, "scenario": plan.toml_name,
                                     "controllers": list(c.controllers),

@@ -139,6 +139,7 @@ class Campaign:
         """What decides a flight's results (the flight count does not: a campaign can grow)."""
         d = dataclasses.asdict(self)
         d.pop("flights"), d.pop("source"), d.pop("description")
+        d["scenario"] = Path(self.scenario).name  # its contents count, not where it lies
         return json.loads(json.dumps(d, default=str))
 
 
