@@ -5,7 +5,16 @@ are in ``test_campaign_cluster.py``."""
 
 from __future__ import annotations
 
+import math
+import textwrap
+
+import pyarrow.parquet as pq
+import pytest
+
 from bridge.tools import inprocess, summary
+from bridge.tools.campaign import report, spec, store
+from bridge.tools.campaign.flight import Plan, fly_flight, fly_log, same_row
+from bridge.tools.campaign.run import _fingerprint, _scenario_files
 from bridge.wire import scenario as scn
 
 MACHINE_FIELDS = ("wall_time_s", "realtime_factor")  # the machine's speed, not the flight's
@@ -26,16 +35,6 @@ def test_a_flight_kept_in_memory_summarises_as_its_log_does(tmp_path):
 
 
 # --- the campaign file ------------------------------------------------------------------------
-
-import math  # noqa: E402
-import textwrap  # noqa: E402
-
-import pyarrow as pa  # noqa: E402
-import pytest  # noqa: E402
-
-from bridge.tools.campaign import report, spec, store  # noqa: E402
-from bridge.tools.campaign.flight import Plan, fly_flight, fly_log, same_row  # noqa: E402
-from bridge.tools.campaign.run import _fingerprint, _scenario_files  # noqa: E402
 
 HEAD = """\
 scenario = "vanguard"
@@ -310,7 +309,7 @@ def test_a_store_cut_short_keeps_every_complete_flight_and_resumes_after_it(tmp_
     keys = list(zip(t.column("flight").to_pylist(), t.column("controller").to_pylist(),
                     strict=True))
     assert keys == [(i, k) for i in range(6) for k in plan.campaign.controllers]
-    back = pa.parquet.read_table(tmp_path / "results.parquet")
+    back = pq.read_table(tmp_path / "results.parquet")
     assert back.equals(t) and (tmp_path / "results.csv").read_text().count("\n") == 13
 
 
