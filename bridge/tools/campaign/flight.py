@@ -70,6 +70,7 @@ def fly_flight(plan: Plan, i: int) -> list[dict]:
     """Flight i flown by every controller: one row each. A flight that raises is a row with
     its error and every criterion failed; it does not stop the others."""
     from bridge.tools import inprocess, summary
+    from bridge.tools.launcher import RunOptions, run_metadata
     from bridge.wire import scenario as scn
 
     c = plan.campaign
@@ -80,7 +81,7 @@ def fly_flight(plan: Plan, i: int) -> list[dict]:
         return [error_row(plan, dict(base, controller=k), str(exc)) for k in c.controllers]
     rows = []
     for name in c.controllers:
-        meta = {"scenario": sc.name, "controller": name, "mode": "lockstep in-process"}
+        meta = run_metadata(sc, RunOptions(in_process=True), name)  # as arc-sitl run's
         try:
             s = summary.summarize(inprocess.fly_in_memory(sc, name, meta))
         except Exception as exc:  # noqa: BLE001 - any failure of a flight is its result
