@@ -249,8 +249,8 @@ def _fly_all(client, plan: Plan, todo: list[int], st: store.ResultStore, progres
                             f"{exc}): every worker needs arc-sitl installed, the same version "
                             "as the machine that starts the campaign") from None
     plan_f = client.scatter(plan, broadcast=True, hash=False)
-    session = uuid.uuid4().hex[:8]
-    futures = {client.submit(fly_flight, plan_f, i, key=f"arc-flight-{i}-{session}"): i
+    run_id = uuid.uuid4().hex[:8]  # keys of this run alone, whoever else uses the cluster
+    futures = {client.submit(fly_flight, plan_f, i, key=f"arc-flight-{i}-{run_id}"): i
                for i in todo}
     t1 = time.perf_counter()
     bar = tqdm(total=c.flights, initial=already, unit="flight", desc="campaign",
