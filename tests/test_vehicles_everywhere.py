@@ -14,6 +14,7 @@ import textwrap
 import pytest
 
 from bridge.tools.summary import FlightLog
+from bridge.wire import contract as c
 from bridge.wire import scenario as scn
 
 from sitl_helpers import ROOT, arc_sitl, free_port_pair, free_ports
@@ -126,8 +127,11 @@ def test_the_vehicle_flies_hil_over_a_pty_with_the_serial_flight_computer(tmp_pa
     fc = subprocess.Popen([sys.executable, "-m", "flightsw.node", "--scenario", scenario,
                            "--serial", b], cwd=ROOT, stdout=subprocess.PIPE,
                           stderr=subprocess.PIPE, text=True)
-    run = arc_sitl("run", "--hil", f"{a}:230400", "--scenario", scenario, "--max-time", "3",
-                   "--out", str(tmp_path / "run"), "--no-plot", "--port",
+    # lockstep over the pty: the plant waits for each answer, so a flight computer starved of
+    # the CPU for a moment (a loaded machine) delays the flight instead of upsetting an
+    # unstable vehicle; real-time HIL on a serial line is tests/test_hil.py's
+    run = arc_sitl("run", "--hil", f"{a}:230400", "--mode", "lockstep", "--scenario", scenario,
+                   "--max-time", "3", "--out", str(tmp_path / "run"), "--no-plot", "--port",
                    str(free_port_pair()), timeout=120)
     fc_out, fc_err = fc.communicate(timeout=30)
     link.communicate(timeout=30)
@@ -135,18 +139,23 @@ def test_the_vehicle_flies_hil_over_a_pty_with_the_serial_flight_computer(tmp_pa
     assert fc.returncode == 0, fc_err
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     hil = s["hil"]
-    # every control-period sample went down as DEBUG_FLOAT_ARRAY and was answered
-    periods = 3.0 * scn.load(scenario).timing.control_rate_hz
-    assert s["messages"]["mavlink/hil/DEBUG_FLOAT_ARRAY"] == hil["samples_sent"] > 0.8 * periods
+    # every sample the plant made reached the bridge (or was counted lost on the way) and
+    # went down the line as DEBUG_FLOAT_ARRAY; every control-period one was answered
+    sc = scn.load(scenario)
+    recorded = s["messages"][c.topics(sc).sample_key]
+    assert recorded + s["dropped_messages"] == round(s["sim_time_s"] * sc.timing.imu_rate_hz)
+    assert s["messages"]["mavlink/hil/DEBUG_FLOAT_ARRAY"] == hil["samples_sent"] == recorded
     assert hil["commands"] + hil["dropped_missing_commands"] == hil["samples_sent"]
     assert hil["dropped_missing_commands"] <= 1  # the last, if the flight ended before it
     assert hil["dropped_bad_crc"] == 0
     report = json.loads(fc_out)
     k = report["counters"]
     assert k["samples"] == hil["samples_sent"]
-    assert k["lost"] == 0 and k["failsafes"] == 0
-    # a loaded machine may delay a sample past the flight computer's period: its timer steps
-    # then, and that step's command names no sample (unmatched) or one answered twice
+    assert k["lost"] == 0
+    # the flight computer keeps its own time: while the plant waits (lockstep) or a loaded
+    # machine delays a sample past its period, its timer steps (and after 3 periods its stale
+    # failsafe holds), and that step's command names no sample (unmatched) or one answered
+    # twice; each is counted
     assert k["steps"] - k["timer_steps"] == k["samples"]
     assert hil["unmatched_commands"] + hil["duplicate_commands"] <= k["timer_steps"]
     assert s["end_reason"] == "max_time"
