@@ -242,13 +242,21 @@ class HilLink:
             time.sleep(0.02)
         return True
 
-    def end(self, grace_s: float = 1.0) -> bytes:
-        """Tell the flight computer the flight is over and wait (at most ``grace_s``) for its
-        counters; returns the frame sent."""
+    def end(self, grace_s: float = 1.0, limit_s: float = 10.0) -> bytes:
+        """Tell the flight computer the flight is over and wait for its counters; returns the
+        frame sent. ``PEER_DONE`` comes behind every frame it sent before it (the line keeps
+        order), so once it is here every answer has been counted. A flight computer whose
+        heartbeat is alive is waited for (at most ``limit_s``: a loaded machine may take a
+        while to answer); one whose heartbeat is lost gets ``grace_s``."""
         frame = self.encoder.statustext(END_TEXT, mavlink2.MAV_SEVERITY_NOTICE)
         self.line.write(frame)
-        deadline = time.monotonic() + grace_s
-        while time.monotonic() < deadline and (self.sent_at or not self.peer_done.is_set()):
+        start = time.monotonic()
+        while not self.peer_done.is_set():
+            now = time.monotonic()
+            hb = self.last_heartbeat
+            alive = hb is not None and now - hb <= self.heartbeat_timeout_s
+            if now - start > (limit_s if alive else grace_s):
+                break
             time.sleep(0.01)
         return frame
 
