@@ -76,3 +76,17 @@ def start_flight(port: int, out: Path, *extra: str):
          "--port", str(port), "--out", str(out), "--no-plot", *extra],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
+
+
+def recv_within(inbox, timeout_s: float = 60.0, what: str = "a message"):
+    """The next message of a Zenoh inbox, or a test failure after ``timeout_s``. zenoh's own
+    ``recv()`` has no timeout: a lost message would hang the suite instead of failing it.
+    The limit is only against that; nothing is judged by how long the message took."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while (msg := inbox.try_recv()) is None:
+        if time.monotonic() > deadline:
+            raise AssertionError(f"no {what} within {timeout_s:g} s")
+        time.sleep(0.001)
+    return msg

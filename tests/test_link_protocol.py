@@ -16,7 +16,7 @@ from bridge.wire.ingress import Decoder
 from bridge.wire.mavlink import Encoder, fin_command_of
 from bridge.wire.zenoh_link import Node, tcp
 
-from sitl_helpers import ROOT, arc_sitl, fin_commands, scenario_copy
+from sitl_helpers import ROOT, arc_sitl, fin_commands, recv_within, scenario_copy
 
 pytestmark = pytest.mark.integration
 
@@ -46,11 +46,11 @@ def test_flight_software_counts_lost_duplicated_and_reordered_samples(port):
             answered = []
             decoder = Decoder()
             while len(answered) < 4:
-                for m in decoder.feed(answers.recv().payload.to_bytes()):
+                for m in decoder.feed(recv_within(answers, what="answer").payload.to_bytes()):
                     if cmd := fin_command_of(m):
                         answered.append(cmd[0])
             node.session.put(c.KEY_PLANT_REPORT, b"{}")
-            report = c.NodeReport.decode(reports.recv().payload.to_bytes())
+            report = c.NodeReport.decode(recv_within(reports, what="report").payload.to_bytes())
     finally:
         fsw.wait(timeout=30)
     assert answered == [0, 10_000, 30_000, 40_000]  # time_usec of samples 0, 1, 3, 4
@@ -74,7 +74,7 @@ def test_plant_drops_stale_answers_and_waits_for_the_right_one(port):
             node.announce()
             seen = []
             while len(seen) < 5:
-                s = c.ImuSample.decode(samples.recv().payload.to_bytes())
+                s = c.ImuSample.decode(recv_within(samples, what="sample").payload.to_bytes())
                 seen.append(s.seq)
                 t_us = s.t_ns // 1000
                 if s.seq >= 1:  # first an answer to the previous sample: must be ignored
@@ -82,7 +82,7 @@ def test_plant_drops_stale_answers_and_waits_for_the_right_one(port):
                             attachment=c.stamp(s.t_ns, s.seq))
                 pub.put(enc.fin_command(t_us, [0.0, 0.0], 0.17),
                         attachment=c.stamp(s.t_ns, s.seq))
-            report = c.NodeReport.decode(reports.recv().payload.to_bytes())
+            report = c.NodeReport.decode(recv_within(reports, what="report").payload.to_bytes())
     finally:
         plant.wait(timeout=30)
     assert seen == [0, 1, 2, 3, 4]
@@ -105,10 +105,9 @@ def test_plant_gives_up_when_no_answer_comes(port, tmp_path):
 
 
 LISTENER = textwrap.dedent("""
-    import json, sys, time
+    import json, select, socket, sys
     from pymavlink import mavutil
     conn = mavutil.mavlink_connection(sys.argv[1], dialect="common")
-    import socket
     for opt in (getattr(socket, "SO_RCVBUFFORCE", 33), socket.SO_RCVBUF):
         try:  # room for the whole flight, so a busy machine cannot overflow the socket
             conn.port.setsockopt(socket.SOL_SOCKET, opt, 16 * 1024 * 1024)
@@ -116,12 +115,18 @@ LISTENER = textwrap.dedent("""
         except OSError:
             pass
     print("ready", flush=True)
-    counts, deadline, last = {}, time.time() + 60, time.time()
-    while time.time() < deadline and time.time() - last < 3:
-        m = conn.recv_match(blocking=True, timeout=0.5)
+    # Listen until told the run is over (a line on stdin), then take what is left in the
+    # socket: a silence says nothing, the run may not even have started sending.
+    counts, over = {}, False
+    while True:
+        if not over and select.select([sys.stdin], [], [], 0)[0]:
+            sys.stdin.readline()
+            over = True
+        m = conn.recv_match(blocking=not over, timeout=0.2)
         if m is None:
+            if over:
+                break
             continue
-        last = time.time()
         counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
         if m.get_type() == "HEARTBEAT":
             counts[f"heartbeat_type_{m.get_srcComponent()}"] = m.type
@@ -132,11 +137,15 @@ LISTENER = textwrap.dedent("""
 def test_bridge_forwards_mavlink_to_a_ground_station_peer(tmp_path, port):
     udp = port + 7
     listener = subprocess.Popen([sys.executable, "-c", LISTENER, f"udpin:127.0.0.1:{udp}"],
-                                stdout=subprocess.PIPE, text=True)
-    assert listener.stdout.readline().strip() == "ready"  # bound: nothing will be missed
-    run = arc_sitl("run", "--out", str(tmp_path), "--no-plot", "--port", str(port),
-                   "--gcs", f"udpout:127.0.0.1:{udp}")
-    out, _ = listener.communicate(timeout=90)
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert listener.stdout.readline().strip() == "ready"  # bound: nothing will be missed
+        run = arc_sitl("run", "--out", str(tmp_path), "--no-plot", "--port", str(port),
+                       "--gcs", f"udpout:127.0.0.1:{udp}")
+        out, _ = listener.communicate("over\n", timeout=90)  # the run has ended: it sent all
+    finally:
+        if listener.poll() is None:
+            listener.kill()
     assert run.returncode == 0, run.stderr
     counts = json.loads(out)
     steps = json.loads((tmp_path / "summary.json").read_text())["control_steps"]
