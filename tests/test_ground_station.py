@@ -20,7 +20,7 @@ pytestmark = pytest.mark.integration
 NEW_KP = 3.0  # pi-ksp flies Kp 1.11
 
 PEER = textwrap.dedent("""
-    import json, os, socket, sys, time
+    import json, os, select, socket, sys, time
     os.environ["MAVLINK20"] = "1"
     from pymavlink import mavutil
     conn = mavutil.mavlink_connection(sys.argv[1], source_system=255, source_component=190)
@@ -32,24 +32,33 @@ PEER = textwrap.dedent("""
     arrivals = {}          # "TYPE sys/comp" -> [wall times]
     last_seq, gaps = {}, {}
     params, answers, texts = {}, [], []
-    state, sent_at = "wait", None
-    last = time.time()
-    deadline = time.time() + 90
+    state, flight_ms = "wait", 0
     next_hb = 0.0
-    while time.time() < deadline and (t0 is None or time.time() - last < 2.5):
+    over = False  # told on stdin that the run has ended; then what is left is read
+    while True:
         now = time.time()
-        if t0 is not None and now >= next_hb:  # a ground station announces itself too
+        if t0 is not None and now >= next_hb and not over:  # a ground station beats too
             mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS,
                                mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             next_hb = now + 1.0
-        m = conn.recv_match(blocking=True, timeout=0.1)
-        if state == "listed" and time.time() - t0 > 2.0:
+        if not over and select.select([sys.stdin], [], [], 0)[0]:
+            sys.stdin.readline()
+            over = True
+        m = conn.recv_match(blocking=not over, timeout=0.1)
+        # the gain is changed 2 s into the flight, by the flight's own clock
+        if state == "listed" and flight_ms >= 2000:
             mav.param_set_send(1, 1, b"RR_KP", new_kp, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
-            state, sent_at = "set", time.time()
-        if m is None or m.get_type() == "BAD_DATA":
+            state = "set"
+        if m is None:
+            if over:
+                break
+            continue
+        if m.get_type() == "BAD_DATA":
             continue
         last = time.time()
         kind = m.get_type()
+        if kind == "ATTITUDE":
+            flight_ms = max(flight_ms, m.time_boot_ms)
         key = f"{kind} {m.get_srcSystem()}/{m.get_srcComponent()}"
         arrivals.setdefault(key, []).append(last - (t0 or last))
         src = (m.get_srcSystem(), m.get_srcComponent())
@@ -67,7 +76,7 @@ PEER = textwrap.dedent("""
                 mav.param_request_read_send(1, 1, b"RR_KI", -1)
                 state = "listed"
             elif state in ("set", "refused") and m.param_id == "RR_KP":
-                answers.append([m.param_value, time.time() - sent_at])
+                answers.append(m.param_value)
                 if state == "set":  # now one the flight software must refuse
                     mav.param_set_send(1, 1, b"RR_KP", -1.0,
                                        mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
@@ -86,37 +95,53 @@ def session(tmp_path_factory):
     out = tmp_path_factory.mktemp("gcs")
     (udp,) = free_ports(1)
     peer = subprocess.Popen([sys.executable, "-c", PEER, f"udpin:127.0.0.1:{udp}", str(NEW_KP)],
-                            stdout=subprocess.PIPE, text=True, cwd=ROOT)
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=ROOT)
     assert peer.stdout.readline().strip() == "ready"
     base = free_ports(1)[0]
     run = arc_sitl("run", "--scenario", "ksp", "--mode", "realtime", "--max-time", "5",
                    "--out", str(out), "--no-plot", "--port", str(base),
                    "--gcs", f"udpout:127.0.0.1:{udp}")
-    seen, _ = peer.communicate(timeout=60)
+    seen = _told_the_run_is_over(peer)
     assert run.returncode == 0, run.stderr
     assert peer.returncode == 0
     return out, json.loads(seen), json.loads((out / "summary.json").read_text())
 
 
-def _rate(arrivals: list[float]) -> float:
-    return (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
+def _told_the_run_is_over(peer: subprocess.Popen) -> str:
+    """Tell a peer the run has ended (what it sent is in the peer's socket by now) and take
+    what it saw; a peer never decides by a silence that the flight is over."""
+    try:
+        seen, _ = peer.communicate("over\n", timeout=60)
+    finally:
+        if peer.poll() is None:
+            peer.kill()
+    return seen
+
+
+def _slots(msgs: dict, topic: str, period_ns: int) -> int:
+    """How many periods of the flight's clock the log has at least one ``topic`` frame in."""
+    return len({t // period_ns for t, _ in msgs[topic]})
 
 
 def test_ground_station_gets_telemetry_at_ground_station_rates(session):
-    _, seen, _ = session
+    """Thinned by the flight's clock: the ground station gets one frame of each kind per
+    period of its rate, for every period in which the log has one (the log keeps every
+    frame), and nothing is lost on loopback UDP. By the flight's clock, not by arrival times,
+    which a loaded machine delays and bunches."""
+    out, seen, _ = session
     a = seen["arrivals"]
-    hb = a["HEARTBEAT 1/1"]
-    assert len(hb) >= 4
     assert seen["params"] and seen["state"] == "done"
-    # by the flight's clock, which in real time is the wall clock; loose: a loaded machine
-    # delays, and bunches, what it sends
-    assert 15 <= _rate(a["ATTITUDE 1/1"]) <= 35
-    assert 6 <= _rate(a["ACTUATOR_OUTPUT_STATUS 1/1"]) <= 14
-    assert 6 <= _rate(a["SERVO_OUTPUT_RAW 1/1"]) <= 14
-    assert 0.6 <= _rate(hb) <= 1.5
-    status = a["SYS_STATUS 1/240"]  # the bridge's, with the links' drop counts
-    assert len(status) >= 4 and 0.6 <= _rate(status) <= 1.5
-    assert "HEARTBEAT 1/240" in a
+    msgs = read_messages(out / "flight.mcap")
+    ms = 1_000_000
+    assert len(a["ATTITUDE 1/1"]) == _slots(msgs, "mavlink/ATTITUDE", 40 * ms) > 0  # 25 Hz
+    for kind in ("ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW"):  # 10 Hz
+        assert len(a[f"{kind} 1/1"]) == _slots(msgs, f"mavlink/{kind}", 100 * ms) > 0
+    assert len(a["HEARTBEAT 1/1"]) == _slots(msgs, "mavlink/HEARTBEAT", 1000 * ms) >= 4
+    # the bridge's own, once a second of flight, with the links' drop counts
+    assert len(a["SYS_STATUS 1/240"]) == len(msgs["mavlink/bridge/SYS_STATUS"]) >= 5
+    assert len(a["HEARTBEAT 1/240"]) == len(msgs["mavlink/bridge/HEARTBEAT"])
+    # the flight software's ATTITUDE goes out at 25 Hz by its flight time: thinning keeps all
+    assert len(a["ATTITUDE 1/1"]) == len(msgs["mavlink/ATTITUDE"])
     assert seen["gaps"] == {}  # thinned, and renumbered: no false link loss
 
 
@@ -135,10 +160,9 @@ def test_parameters_are_listed_with_their_mavlink_names_and_indices(session):
 
 def test_param_set_is_answered_with_the_value_in_force(session):
     _, seen, _ = session
-    (ok, t_ok), (refused, _t) = seen["answers"]
+    ok, refused = seen["answers"]
     assert ok == NEW_KP
     assert refused == NEW_KP  # -1 is refused: the answer is the value still in force
-    assert t_ok < 1.0
     assert any("PARAM_SET refused" in t and "RR_KP" in t for t in seen["texts"])
 
 
@@ -187,7 +211,7 @@ def test_sys_status_carries_the_ground_station_links_drop_counts(session):
 
 
 HOSTILE = textwrap.dedent("""
-    import json, os, socket, struct, sys, time
+    import json, os, select, socket, struct, sys, time
     os.environ["MAVLINK20"] = "1"
     from pymavlink.dialects.v20 import common as mavlink2
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -198,14 +222,18 @@ HOSTILE = textwrap.dedent("""
     parse = mavlink2.MAVLink(None); parse.robust_parsing = True
     def frame(msg):
         out = msg.pack(mav); mav.seq = (mav.seq + 1) % 256; return out
-    bridge, sent, answers, status, last = None, False, [], [], time.time()
-    deadline = time.time() + 60
-    while time.time() < deadline and (bridge is None or time.time() - last < 2.5):
+    bridge, sent, answers, status, over = None, False, [], [], False
+    while True:
+        if not over and select.select([sys.stdin], [], [], 0)[0]:
+            sys.stdin.readline()  # the run has ended: read what is left, then stop
+            over = True
+            sock.setblocking(False)
         try:
             data, addr = sock.recvfrom(65536)
-        except socket.timeout:
+        except (socket.timeout, BlockingIOError):
+            if over:
+                break
             continue
-        last = time.time()
         bridge = addr
         for m in parse.parse_buffer(data) or ():
             if m.get_type() == "PARAM_VALUE":
@@ -228,13 +256,13 @@ HOSTILE = textwrap.dedent("""
 
 def test_hostile_input_from_the_ground_station_is_counted_and_dropped(tmp_path):
     (udp,) = free_ports(1)
-    peer = subprocess.Popen([sys.executable, "-c", HOSTILE, str(udp)], stdout=subprocess.PIPE,
-                            text=True, cwd=ROOT)
+    peer = subprocess.Popen([sys.executable, "-c", HOSTILE, str(udp)], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True, cwd=ROOT)
     assert peer.stdout.readline().strip() == "ready"
     run = arc_sitl("run", "--scenario", "ksp", "--mode", "realtime", "--max-time", "3",
                    "--out", str(tmp_path), "--no-plot", "--port", str(free_ports(1)[0]),
                    "--gcs", f"udpout:127.0.0.1:{udp}")
-    seen, _ = peer.communicate(timeout=60)
+    seen = _told_the_run_is_over(peer)
     assert run.returncode == 0, run.stderr
     seen = json.loads(seen)
     s = json.loads((tmp_path / "summary.json").read_text())
@@ -252,7 +280,7 @@ def test_hostile_input_from_the_ground_station_is_counted_and_dropped(tmp_path):
 
 
 SIGNED_PEER = textwrap.dedent("""
-    import json, os, socket, sys, time, hashlib
+    import json, os, select, socket, sys, time, hashlib
     os.environ["MAVLINK20"] = "1"
     from pymavlink.dialects.v20 import common as mavlink2
     key = bytes.fromhex(open(sys.argv[2]).read().strip())
@@ -267,15 +295,19 @@ SIGNED_PEER = textwrap.dedent("""
     signed.signing.link_id = 1
     signed.signing.timestamp = int((time.time() - 1420070400) * 1e5)
     parse = mavlink2.MAVLink(None); parse.robust_parsing = True
-    bridge, sent, answers, last = None, False, [], time.time()
+    bridge, sent, answers, over = None, False, [], False
     frames = good = 0
-    deadline = time.time() + 60
-    while time.time() < deadline and (bridge is None or time.time() - last < 2.5):
+    while True:
+        if not over and select.select([sys.stdin], [], [], 0)[0]:
+            sys.stdin.readline()  # the run has ended: read what is left, then stop
+            over = True
+            sock.setblocking(False)
         try:
             data, bridge = sock.recvfrom(65536)
-        except socket.timeout:
+        except (socket.timeout, BlockingIOError):
+            if over:
+                break
             continue
-        last = time.time()
         i = 0
         while i < len(data):  # every frame from the bridge must carry a good signature
             n = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
@@ -300,12 +332,12 @@ def test_with_a_signing_key_unsigned_commands_are_refused_and_signed_ones_applie
     key.write_text(bytes(range(1, 33)).hex() + "\n")
     (udp,) = free_ports(1)
     peer = subprocess.Popen([sys.executable, "-c", SIGNED_PEER, str(udp), str(key)],
-                            stdout=subprocess.PIPE, text=True, cwd=ROOT)
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=ROOT)
     assert peer.stdout.readline().strip() == "ready"
     run = arc_sitl("run", "--scenario", "ksp", "--mode", "realtime", "--max-time", "3",
                    "--out", str(tmp_path / "run"), "--no-plot", "--port", str(free_ports(1)[0]),
                    "--gcs", f"udpout:127.0.0.1:{udp}", "--signing-key", str(key))
-    seen, _ = peer.communicate(timeout=60)
+    seen = _told_the_run_is_over(peer)
     assert run.returncode == 0, run.stderr
     seen = json.loads(seen)
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
