@@ -20,7 +20,14 @@ from bridge.tools.bench import pids_with, wait_for_flight_time
 from bridge.wire import contract as c
 from bridge.wire.zenoh_link import Node, tcp
 
-from sitl_helpers import ROOT, arc_sitl, fin_commands, free_port_pair, start_flight
+from sitl_helpers import (
+    ROOT,
+    arc_sitl,
+    fin_commands,
+    free_port_pair,
+    recv_within,
+    start_flight,
+)
 
 pytestmark = pytest.mark.integration
 
@@ -105,21 +112,49 @@ def test_publish_drives_a_separate_flight_software_process_to_the_same_commands(
     assert got == fin_commands(flight)
 
 
-def test_publish_keeps_the_recorded_pace(flight, tmp_path):
-    short = tmp_path / "short.mcap"
-    rec = Recorder(short)
-    for k in range(50):  # half a second of IMU samples
+def _paced_arrivals(tmp_path: Path, seconds: float, speed: str) -> list[float]:
+    """Wall-clock arrival times, at a subscriber of ours, of ``seconds`` of 100 Hz IMU
+    samples that ``arc-sitl replay --publish --speed`` puts back on Zenoh."""
+    log = tmp_path / f"imu-{speed}.mcap"
+    rec = Recorder(log)
+    n = round(seconds * 100)
+    for k in range(n):
         s = c.ImuSample(seq=k, t_ns=k * 10_000_000, gyro=(0.0, 0.0, 0.0),
                         accel=(0.0, 0.0, 0.0), baro_alt_m=0.0)
         rec.write_contract(c.KEY_IMU, s.t_ns, s.encode())
     rec.close()
-    t0 = time.perf_counter()
-    proc = arc_sitl("replay", str(short), "--publish", "--speed", "1", "--listen",
-                    tcp(free_port_pair()))
-    took = time.perf_counter() - t0
-    assert proc.returncode == 0, proc.stderr
-    assert "published 50 messages" in proc.stdout
-    assert took > 0.49  # the recorded half second, at least
+    port = free_port_pair()
+    with Node("pace-listener", listen=[tcp(port)]) as node:
+        inbox = node.inbox(c.KEY_IMU, capacity=1 << 14)
+        node.announce()  # the replay starts once it sees us: nothing is missed
+        proc = subprocess.Popen([sys.executable, "-m", "bridge.tools.cli", "replay", str(log),
+                                 "--publish", "--speed", speed, "--connect", tcp(port),
+                                 "--wait-for", "pace-listener"], cwd=ROOT,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            arrivals = []
+            for _ in range(n):
+                recv_within(inbox, what="replayed sample")
+                arrivals.append(time.perf_counter())
+            out, err = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert proc.returncode == 0, err
+    assert f"published {n} messages" in out
+    return arrivals
+
+
+@pytest.mark.parametrize(("seconds", "speed"), [(2.0, "1"), (20.0, "10")])
+def test_publish_keeps_the_recorded_pace(tmp_path, seconds, speed):
+    """2 s of samples at --speed 1, and 20 s at --speed 10, both take 2 s from the first
+    sample to the last: no sample is published before its time. The limits leave a loaded
+    machine a second of slack either way; unpaced, the samples arrive within milliseconds,
+    and at the wrong speed in 0.2 s or 20 s."""
+    arrivals = _paced_arrivals(tmp_path, seconds, speed)
+    span = arrivals[-1] - arrivals[0]
+    expected = (seconds - 0.01) / float(speed)
+    assert expected - 1.0 < span < expected + 5.0
 
 
 def test_a_killed_recorder_leaves_a_log_that_reads_and_replays(tmp_path):
