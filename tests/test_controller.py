@@ -492,3 +492,55 @@ def test_retune_leaves_a_fresh_state_and_equal_gains_alone():
     assert retune(g, PidGains(2.0), limits, PidState()) == PidState()
     s, _ = pid_step(g, limits, PidState(), 0.0, 0.3, 0.01)
     assert retune(g, g, limits, s) is s
+
+
+# --- the fin command's slew limit ---------------------------------------------------------------
+
+
+def _with_slew(sc, deg_s: float):
+    return dataclasses.replace(sc, controller=dataclasses.replace(
+        sc.controller, output_rate_limit_deg_s=deg_s))
+
+
+def test_the_slew_limit_moves_the_fin_command_at_most_rate_times_dt_per_step(vanguard):
+    """A roll rate that makes the PI ask for the full deflection at once: limited to 50 deg/s
+    the command walks there 0.5 deg a step, and comes back the same way."""
+    cfg = core.make_config(_with_slew(vanguard, 50.0))
+    free = core.make_config(vanguard)
+    assert cfg.output_rate_rad_s == pytest.approx(math.radians(50.0))
+    step = math.radians(50.0) * 0.01
+    state, unlimited = core.LoopState(), core.LoopState()
+    fins, free_fins = [0.0], [0.0]
+    for k in range(80):
+        p = 1.0 if k < 30 else -1.0
+        state, fin, info, _ = core.control_step(cfg, state, sample(k * 10_000_000, p, seq=k))
+        unlimited, free_fin, _, _ = core.control_step(free, unlimited,
+                                                      sample(k * 10_000_000, p, seq=k))
+        fins.append(fin)
+        free_fins.append(free_fin)
+        assert info.output_rad == fin and state.fin_rad == fin
+    moves = np.abs(np.diff(fins))
+    assert moves.max() <= step + 1e-6  # float32 on the wire
+    assert moves[0] == pytest.approx(step, rel=1e-6)  # and it binds: the request was 10 deg
+    assert np.abs(np.diff(free_fins)).max() > 10 * step
+    limit = float32(math.radians(10.0))
+    assert fins[30] == pytest.approx(limit, rel=1e-6)  # reached the stop after 20 steps
+    assert fins[-1] == pytest.approx(-limit, rel=1e-6)  # and went all the way back, in 40
+
+
+def test_a_flight_with_a_slew_limit_keeps_every_logged_command_within_it(tmp_path):
+    """The Vanguard's PI limit-cycles between its fin stops at high dynamic pressure; with a
+    100 deg/s slew limit in the scenario no two logged commands differ by more than 1 deg."""
+    from bridge.tools.launcher import RunOptions, run
+
+    from sitl_helpers import fin_commands, scenario_copy
+
+    sc = scenario_copy(tmp_path, lambda t: t.replace(
+        "[controller]\n", "[controller]\noutput_rate_limit_deg_s = 100.0\n"))
+    run(RunOptions(in_process=True, plot=False, out=tmp_path / "run", scenario=str(sc),
+                   max_time=5.0))
+    fins = np.array([f for _, f in fin_commands(tmp_path / "run" / "flight.mcap")])
+    step = math.radians(100.0) * 0.01
+    moves = np.abs(np.diff(fins))
+    assert len(fins) == 500 and moves.max() <= step + 1e-6
+    assert np.sum(moves > 0.99 * step) > 50  # it is the limit that holds the command back
