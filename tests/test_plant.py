@@ -104,6 +104,25 @@ def test_fin_command_is_limited_to_the_fins_travel(ideal, vanguard):
     assert pl.fin_pos_rad == pytest.approx(vanguard.fins.max_deflection_rad)
 
 
+def test_the_roll_responds_to_where_the_fins_are_not_to_the_command(vanguard, ideal):
+    """The Vanguard's servos lag and are speed-limited, so a square wave of commands leaves
+    the fins well behind. A second plant whose ideal fins are put, step by step, exactly where
+    the first one's servo had them, rolls the same: the roll sees the position only."""
+    real, shadow = Plant(vanguard), Plant(ideal)
+    real.advance(0.0, 2000)
+    shadow.advance(0.0, 2000)
+    assert shadow.truth().roll_rate_rad_s == real.truth().roll_rate_rad_s
+    lag = 0.0
+    for k in range(600):  # 1 ms steps, the command flipping every 50 ms
+        cmd = math.radians(8.0 if (k // 50) % 2 == 0 else -8.0)
+        real.advance(cmd, 1)
+        shadow.advance(real.fin_pos_rad, 1)
+        lag = max(lag, abs(cmd - real.fin_pos_rad))
+        assert shadow.y[kn.Y_P] == pytest.approx(real.y[kn.Y_P], rel=1e-9, abs=1e-12)
+    assert lag > math.radians(8.0)  # the fins were far from the command
+    assert real.truth().fin_cmd_rad != real.truth().fin_pos_rad
+
+
 def test_same_inputs_give_the_same_trajectory_bit_for_bit(vanguard):
     a, b = Plant(vanguard), Plant(vanguard)
     for k in range(300):
@@ -139,6 +158,20 @@ def test_roll_model_reproduces_the_thesis_table_4_2(vanguard, point, published):
     a_5deg = abs(gain_per_rad) * math.radians(5)
     assert a_5deg == pytest.approx(published[0], rel=0.015)
     assert tau == pytest.approx(published[1], rel=0.015)
+
+
+def test_the_ksp_atmosphere_is_the_thesis_s_exponential():
+    """SPEC section 2: rho = 1.225 exp(-h / 7000) in KSP. Every truth record of a KSP climb
+    has the dynamic pressure that density gives at its altitude and speed."""
+    pl = Plant(scenario.load("ksp"))
+    checked = 0
+    while pl.truth().altitude_m < 3000.0 and pl.t_ns < 60_000_000_000:
+        pl.advance(0.0, 100)
+        t = pl.truth()
+        rho = 1.225 * math.exp(-max(t.altitude_m, 0.0) / 7000.0)
+        assert t.qbar_pa == pytest.approx(0.5 * rho * t.speed_m_s ** 2, rel=1e-9)
+        checked += t.altitude_m > 1000.0
+    assert checked > 5  # high enough for the scale height to matter (15 % at 1 km)
 
 
 def test_kernel_integrates_the_same_roll_equation_as_the_first_order_model(vanguard):

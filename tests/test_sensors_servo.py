@@ -14,7 +14,6 @@ from bridge.wire.contract import ImuSample
 from bridge.wire.scenario import InertialSensor, Sensors
 from bridge.wire.units import mounting
 from flightsw.core import make_config, roll_rate_of
-from plant_server import kernel as kn
 from plant_server.dynamics import Plant
 from plant_server.sensors import Inertial
 
@@ -138,14 +137,6 @@ def test_servo_does_not_move_inside_its_dead_band(vanguard):
     assert pl.fin_pos_rad == 0.0
     pl.advance(5 * step, 1)
     assert pl.fin_pos_rad == pytest.approx(5 * step)
-
-
-def test_plant_applies_the_servo_position_not_the_command(vanguard):
-    pl = Plant(vanguard)
-    pl.advance(0.0, 3000)
-    pl.advance(math.radians(10), 3)
-    assert pl.truth().fin_pos_rad < math.radians(2)
-    assert pl.y[kn.Y_FIN] == pl.truth().fin_pos_rad
 
 
 def test_the_pitot_probe_reads_impact_pressure():
