@@ -37,6 +37,11 @@ def test_each_point_identifies_as_the_thesis_table_4_2(points):
 
 def test_the_average_time_constant_is_the_thesis_s_but_not_its_gain(fixed_points):
     avg = fixed_points[0]["average"]
+    # the mean of the six identified points, each one different
+    models = [p["model"] for p in fixed_points[0]["points"]]
+    assert len({m["gain"] for m in models}) == len({m["tau_s"] for m in models}) == 6
+    assert avg["gain"] == pytest.approx(sum(m["gain"] for m in models) / 6, rel=1e-12)
+    assert avg["tau_s"] == pytest.approx(sum(m["tau_s"] for m in models) / 6, rel=1e-12)
     assert avg["tau_s"] == pytest.approx(368.2, rel=0.01)
     assert abs(avg["gain"]) / 811.5 > 5.0  # the thesis's averaged gain is far below its table
     assert len(list(fixed_points[1].parent.glob("*.mcap"))) == 6
@@ -63,7 +68,13 @@ def test_a_point_log_reads_like_any_other(points):
 def test_one_point_in_process_is_the_command_s(points, tmp_path):
     r = identify_points(scn.load("vanguard"), tmp_path, points=[TABLE_4_1[1]])[0]
     assert r.model.gain == pytest.approx(points[1]["model"]["gain"], rel=1e-9)
-    assert average([r]) == (r.model.gain, r.model.tau_s)
+    assert r.model.tau_s == pytest.approx(points[1]["model"]["tau_s"], rel=1e-9)
+    # and the average is the mean of the points' gains and time constants
+    from dataclasses import replace
+
+    other = replace(r, model=replace(r.model, gain=r.model.gain / 2, tau_s=3 * r.model.tau_s))
+    assert average([r, other, other]) == pytest.approx(
+        (2 / 3 * r.model.gain, 7 / 3 * r.model.tau_s), rel=1e-12)
 
 
 def test_bad_fixed_conditions_name_the_field(tmp_path):
