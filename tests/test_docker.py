@@ -393,11 +393,34 @@ def test_dockerfile_default_command_is_a_declared_console_script(stage, scripts)
         assert program[0] in scripts, f"{program[0]} is not declared in [project.scripts]"
 
 
-def test_dockerfile_entrypoint_does_not_prefix_the_compose_commands(stage, services):
-    # compose's command replaces CMD only; an ENTRYPOINT would run in front of it.
-    if any(word == "ENTRYPOINT" for word, _ in stage):
-        for name in NODES:
-            assert "entrypoint" in services[name], f"{name} would run behind the ENTRYPOINT"
+def effective_argv(stage: list[tuple[str, str]], service: dict) -> list[str]:
+    """What a container of ``service`` runs: compose's ``command`` replaces the image's CMD
+    only, and runs behind the ENTRYPOINT (the service's own, or else the image's)."""
+    if "entrypoint" in service:
+        entry = service["entrypoint"]
+        entry = shlex.split(entry) if isinstance(entry, str) else list(entry or [])
+    else:
+        entries = [exec_or_shell_words(a) for w, a in stage if w == "ENTRYPOINT"]
+        entry = entries[-1] if entries else []
+    cmd = service["command"]
+    return entry + (shlex.split(cmd) if isinstance(cmd, str) else list(cmd))
+
+
+@pytest.mark.parametrize("name", NODES)
+def test_each_container_runs_its_compose_command_as_written(stage, services, name):
+    """Nothing runs in front of the node's console script: an ENTRYPOINT in the image would,
+    unless the service replaced it."""
+    argv = effective_argv(stage, services[name])
+    cmd = services[name]["command"]
+    assert argv == (shlex.split(cmd) if isinstance(cmd, str) else list(cmd))
+    assert argv[0] == name
+
+
+def test_an_image_entrypoint_would_run_in_front_of_the_compose_commands(services):
+    stage = [("FROM", "python:3.11-slim"), ("ENTRYPOINT", '["tini", "--"]')]
+    name = c.NODE_PLANT
+    assert effective_argv(stage, services[name])[:2] == ["tini", "--"]
+    assert effective_argv(stage, dict(services[name], entrypoint=[]))[0] == name
 
 
 def test_dockerfile_gives_numba_a_cache_its_user_can_write(stage):
