@@ -347,13 +347,27 @@ def test_a_directory_is_not_a_key_file(tmp_path):
         load_signing_key(tmp_path)
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root reads any file")
-def test_an_unreadable_key_file_is_an_error(tmp_path):
+def _unreadable(tmp_path, how: str):
     p = tmp_path / "secret.key"
-    p.write_text(KEY.hex())
-    p.chmod(0)
-    with pytest.raises(SigningKeyError, match="cannot read"):
+    if how == "no permission":  # root reads it anyway: then only the other two can run
+        if os.geteuid() == 0:
+            pytest.skip("root reads any file")
+        p.write_text(KEY.hex())
+        p.chmod(0)
+    elif how == "symlink loop":  # ELOOP, for root too
+        p.symlink_to(p)
+    else:  # a path through a file: ENOTDIR
+        p.write_text(KEY.hex())
+        p = p / "key"
+    return p
+
+
+@pytest.mark.parametrize("how", ["no permission", "symlink loop", "not a directory"])
+def test_an_unreadable_key_file_is_an_error(tmp_path, how):
+    p = _unreadable(tmp_path, how)
+    with pytest.raises(SigningKeyError, match="cannot read it") as e:
         load_signing_key(p)
+    assert str(p) in str(e.value)
 
 
 def test_passphrase_key_is_sha256_as_mavproxy_makes_it():
