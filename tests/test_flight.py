@@ -213,3 +213,58 @@ def test_ksp_open_loop_step_follows_the_identified_transfer_function(tmp_path):
     assert s["sim_time_s"] > 15  # long enough to see it settle
     assert np.max(np.abs(p - expected)) < 1e-6
     assert p[-1] == pytest.approx(-2.4 * u, rel=1e-3)  # negative: the KSP sign
+
+
+def test_attitude_is_the_integral_of_the_measured_roll_rate_at_25_hz(flights):
+    """README: ATTITUDE's roll is the integral of the measured roll rate, its rollspeed the
+    measured rate, pitch and yaw zero, one a 40 ms period of the flight's clock."""
+    import math
+
+    path, _ = flights["a"]
+    msgs = read_messages(path)
+    control = sorted((json.loads(d) for _, d in msgs[c.KEY_FSW_CONTROL]),
+                     key=lambda r: r["seq"])
+    att = [json.loads(d) for _, d in msgs["mavlink/ATTITUDE"]]
+    roll, rate, expected, slot = 0.0, 0.0, [], -1
+    for r in control:  # what the flight software's estimate must have been, step by step
+        m = r["measurement_rad_s"]
+        if m is not None and math.isfinite(m):
+            rate, roll = m, math.remainder(roll + m * 0.01, math.tau)
+        if r["t_ns"] // 40_000_000 != slot:
+            slot = r["t_ns"] // 40_000_000
+            expected.append((r["t_ns"] // 1_000_000, roll, rate))
+    assert len(att) == len(expected) == len(control) // 4 + (len(control) % 4 > 0)
+    for a, (t_ms, roll, rate) in zip(att, expected, strict=True):
+        assert a["time_boot_ms"] == t_ms
+        assert a["roll"] == pytest.approx(roll, rel=1e-6, abs=1e-6)  # float32 on the wire
+        assert a["rollspeed"] == pytest.approx(rate, rel=1e-6, abs=1e-6)
+        assert a["pitch"] == a["yaw"] == a["pitchspeed"] == a["yawspeed"] == 0.0
+    assert max(abs(a["roll"]) for a in att) > 0.1  # the rocket did roll
+
+
+def test_run_json_prints_the_summary_it_writes(tmp_path):
+    proc = arc_sitl("run", "--in-process", "--max-time", "1", "--no-plot", "--json",
+                    "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    printed = json.loads(proc.stdout)  # the whole of stdout is one JSON object
+    assert printed == json.loads((tmp_path / "summary.json").read_text())
+    assert printed["end_reason"] == "max_time" and printed["control_steps"] == 100
+
+
+@pytest.mark.parametrize(("mode", "loop"), [("realtime", "DROP"), ("lockstep", "BLOCK")])
+def test_the_real_time_loop_publishes_without_ever_blocking(mode, loop):
+    """README: in real time the loop's publishers drop rather than block (a full transmit
+    queue costs a message, counted as a sequence gap, never a period); in lockstep nothing may
+    be lost. The end-of-flight report is never dropped."""
+    import zenoh
+
+    from bridge.wire import scenario as scn
+    from bridge.wire.zenoh_link import Node
+    from flightsw.node import FlightSoftware
+
+    with Node(c.NODE_FSW) as node:
+        fsw = FlightSoftware(node, scn.load("ksp"), None, "conditional", mode=mode)
+        expected = getattr(zenoh.CongestionControl, loop)
+        for pub in (fsw.pub_mav, fsw.pub_control, fsw.pub_param):
+            assert pub.congestion_control == expected
+        assert fsw.pub_report.congestion_control == zenoh.CongestionControl.BLOCK
