@@ -213,3 +213,28 @@ def test_logs_from_elsewhere_get_a_clear_error(tmp_path):
     junk.write_bytes(b"not an mcap file at all" * 10)
     proc = arc_sitl("info", str(junk))
     assert proc.returncode == 2 and "not an MCAP log" in proc.stderr
+
+
+def test_info_lists_schemas_the_time_span_and_the_sequence_gaps(flight):
+    """README: 'arc-sitl info' gives channels with schemas and counts, the time span, and the
+    sequence gaps per stream. The recorded flight lost 0.1 s of IMU samples to a fault."""
+    proc = arc_sitl("info", str(flight), "--json")
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(proc.stdout)
+    log = logs.read(flight)
+    times = [t for _, t, _ in log.messages]
+    assert (r["start_s"], r["end_s"]) == (0.0, max(times) * 1e-9) and r["end_s"] > 20.0
+    by_topic = {ch["topic"]: ch for ch in r["channels"]}
+    assert set(by_topic) == set(log.topic_counts())
+    for topic, ch in by_topic.items():
+        assert ch["messages"] == log.topic_counts()[topic]
+        if topic in c.JSON_TOPICS:  # the contract's own schema, by name
+            assert ch["encoding"] == "json" and ch["schema_encoding"] == "jsonschema"
+            assert ch["schema"] == f"arc.{c.JSON_TOPICS[topic].__name__}"
+    raw = by_topic[c.KEY_FSW_MAVLINK]
+    assert (raw["encoding"], raw["schema_encoding"]) == ("mavlink2", "")  # raw frames
+    assert r["sequence_gaps"] == {c.KEY_IMU: 10}  # imu:drop@6+0.1 at 100 Hz, nothing else
+    text = arc_sitl("info", str(flight)).stdout
+    assert f"time span:   0.000 s to {r['end_s']:.3f} s" in text
+    assert f"sequence gaps: {c.KEY_IMU}: 10" in text
+    assert "arc.ImuSample [jsonschema]" in text
