@@ -119,6 +119,7 @@ def crash_loss(mode: str, at_s: float) -> float:
     import subprocess
     import sys
 
+    from bridge.logs import LogError
     from bridge.tools.info import info
     from bridge.tools.launcher import free_ports
     from bridge.wire.zenoh_link import tcp
@@ -137,7 +138,10 @@ def crash_loss(mode: str, at_s: float) -> float:
         finally:
             if launcher.poll() is None:
                 launcher.kill()
-        log_end = info(Path(tmp) / "flight.mcap")["end_s"]
+        try:
+            log_end = info(Path(tmp) / "flight.mcap")["end_s"]
+        except LogError:  # the recorder had written nothing out yet: all of it was lost
+            log_end = 0.0
         last = (Path(tmp) / "plant-server.log").read_text().split(" at ")[-1]
         return float(last.split(" s")[0]) - log_end
 
