@@ -242,7 +242,7 @@ class HilLink:
             time.sleep(0.02)
         return True
 
-    def end(self, grace_s: float = 1.0, limit_s: float = 10.0) -> bytes:
+    def end(self, grace_s: float = 1.0, limit_s: float = 5.0) -> bytes:
         """Tell the flight computer the flight is over and wait for its counters; returns the
         frame sent. ``PEER_DONE`` comes behind every frame it sent before it (the line keeps
         order), so once it is here every answer has been counted. A flight computer whose

@@ -465,7 +465,7 @@ def test_the_end_of_a_flight_waits_for_a_live_flight_computer_s_counters():
         hil.peer_done.clear()
         t0 = time.monotonic()
         hil.end(grace_s=0.5)
-        assert not hil.peer_done.is_set() and time.monotonic() - t0 < 10.0  # not the limit
+        assert not hil.peer_done.is_set() and time.monotonic() - t0 < 5.0  # not the limit
     finally:
         stop.set()
         os.close(fd)

@@ -16,7 +16,7 @@ import pytest
 
 from bridge import logs
 from bridge.recorder import Recorder
-from bridge.tools.bench import pids_with, wait_for_flight_time
+from bridge.tools.bench import pids_with
 from bridge.wire import contract as c
 from bridge.wire.zenoh_link import Node, tcp
 
@@ -157,14 +157,58 @@ def test_publish_keeps_the_recorded_pace(tmp_path, seconds, speed):
     assert expected - 1.0 < span < expected + 5.0
 
 
+def _wait_for_log_time(path: Path, seconds: float, timeout_s: float = 60.0) -> None:
+    """Until the log being written holds ``seconds`` of flight, read as a crash would leave
+    it (up to its last complete chunk), while the recorder is still recording."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            log = logs.read(path)
+        except logs.LogError:  # not there yet, or nothing written out yet
+            log = None
+        if log is not None:
+            # a recorder that closed its log has stopped (its peers gone silent for Zenoh's
+            # lease): what it held then came from closing, not from its flushes
+            assert not log.complete, f"{path} was closed before it held {seconds} s"
+            if log.messages and max(t for _, t, _ in log.messages) >= seconds * 1e9:
+                return
+        time.sleep(0.05)
+    raise AssertionError(f"{path} never held {seconds} s of flight")
+
+
 def test_a_killed_recorder_leaves_a_log_that_reads_and_replays(tmp_path):
+    """The recorder writes its open chunk out every 0.25 s of flight. The plant and the flight
+    software are frozen (SIGSTOP) once the flight has lasted 2 s; whatever the recorder then
+    still has to take in, the file must come to hold all but the last 0.25 s of it, which
+    needs the flushes (a whole chunk is seconds of flight). Then the recorder is killed: all
+    of that stays, and reads and replays. (How much the plant flies beyond the log in a real
+    crash depends on how far the recorder lagged: the machine's, measured by 'arc-sitl bench
+    --crash'.)"""
     port = free_port_pair()
     out = tmp_path / "crash"
     launcher = start_flight(port, out)
+    frozen: list[int] = []
     try:
-        wait_for_flight_time(port, 2.0)
-        (pid,) = pids_with("bridge.node", tcp(port + 1))
-        os.kill(pid, signal.SIGKILL)
+        try:
+            with Node("observer", connect=[tcp(port)]) as node:
+                imu = node.inbox(c.KEY_IMU)
+                seen_ns = 0
+                while seen_ns < 2_000_000_000:
+                    msg = recv_within(imu, what="IMU sample")
+                    seen_ns = max(seen_ns, c.ImuSample.decode(msg.payload.to_bytes()).t_ns)
+                frozen = (pids_with("plant_server.node", f"127.0.0.1:{port}")
+                          + pids_with("flightsw.node", f"127.0.0.1:{port + 1}"))
+                for p in frozen:  # nothing new for the recorder; the plant has flown seen_ns
+                    os.kill(p, signal.SIGSTOP)
+            _wait_for_log_time(out / "flight.mcap", seen_ns * 1e-9 - 0.26)
+            (pid,) = pids_with("bridge.node", tcp(port + 1))
+            os.kill(pid, signal.SIGKILL)
+        finally:
+            for p in frozen:
+                try:
+                    os.kill(p, signal.SIGCONT)
+                except ProcessLookupError:
+                    pass
         _, err = launcher.communicate(timeout=60)
     finally:
         if launcher.poll() is None:
@@ -175,11 +219,7 @@ def test_a_killed_recorder_leaves_a_log_that_reads_and_replays(tmp_path):
     assert info["truncated"] and info["messages"] > 100
     text = arc_sitl("info", str(mcap)).stdout
     assert "TRUNCATED" in text and "recovered" in text
-    # what was lost: the plant's last sample against the last one in the log
-    plant_end = float((out / "plant-server.log").read_text().split(" at ")[-1].split(" s")[0])
-    loss_s = plant_end - info["end_s"]
-    # the flush bound is 0.25 s; the plant also keeps flying until it sees the recorder gone
-    assert 0 <= loss_s < 1.0, loss_s
+    assert info["end_s"] >= seen_ns * 1e-9 - 0.26  # what was written out is all there
     replay = arc_sitl("replay", str(mcap), "--verify")
     assert replay.returncode == 0 and "identical" in replay.stdout
 
