@@ -176,14 +176,12 @@ SILENT_PEER = textwrap.dedent("""
     def heartbeat():
         send(mav.heartbeat_encode(mavlink2.MAV_TYPE_ROCKET, 0, 0, 0, 4))
     t_sim, slot, start = None, -1, time.time()
-    last = start
-    while time.time() - last < 3 if t_sim is not None else time.time() - start < 60:
+    while time.time() - start < 120:  # it ends on the bridge's "flight over", not a silence
         if t_sim is None and time.time() * 4 // 1 != slot:  # before the flight: wall clock
             slot = time.time() * 4 // 1; heartbeat()
         if not select.select([port.fileno()], [], [], 0.05)[0]:
             continue
         data = port.read(port.in_waiting or 1)
-        last = time.time()
         for m in parse.parse_buffer(data) or ():
             if m.get_type() == "STATUSTEXT" and "flight over" in m.text:
                 sys.exit(0)
