@@ -119,8 +119,12 @@ def _told_the_run_is_over(peer: subprocess.Popen) -> str:
 
 
 def _slots(msgs: dict, topic: str, period_ns: int) -> int:
-    """How many periods of the flight's clock the log has at least one ``topic`` frame in."""
-    return len({t // period_ns for t, _ in msgs[topic]})
+    """How many times, in the order the frames came (the log's), a ``topic`` frame falls in
+    another period of the flight's clock than the one before it: the frames the thinning
+    keeps. (The real-time loop stamps a period without a new sample ahead of the last one's
+    time, and a late sample can then take its stamp back into a period already passed.)"""
+    slots = [t // period_ns for t, _ in msgs[topic]]
+    return sum(1 for i, slot in enumerate(slots) if i == 0 or slot != slots[i - 1])
 
 
 def test_ground_station_gets_telemetry_at_ground_station_rates(session):
