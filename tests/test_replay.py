@@ -16,13 +16,20 @@ import pytest
 
 from bridge import logs
 from bridge.recorder import Recorder
-from bridge.tools.bench import pids_with, wait_for_flight_time
+from bridge.tools.bench import pids_with
 from bridge.tools.summary import summarize
 from bridge.wire import contract as c
 from bridge.wire.zenoh_link import Node, tcp
 from plant_server.vehicles.rocket import ImuSample
 
-from sitl_helpers import ROOT, arc_sitl, fin_commands, free_port_pair, start_flight
+from sitl_helpers import (
+    ROOT,
+    arc_sitl,
+    fin_commands,
+    free_port_pair,
+    recv_within,
+    start_flight,
+)
 
 pytestmark = pytest.mark.integration
 
@@ -107,31 +114,103 @@ def test_publish_drives_a_separate_flight_software_process_to_the_same_commands(
     assert got == fin_commands(flight)
 
 
-def test_publish_keeps_the_recorded_pace(flight, tmp_path):
-    short = tmp_path / "short.mcap"
-    rec = Recorder(short)
-    for k in range(50):  # half a second of IMU samples
+def _paced_arrivals(tmp_path: Path, seconds: float, speed: str) -> list[float]:
+    """Wall-clock arrival times, at a subscriber of ours, of ``seconds`` of 100 Hz IMU
+    samples that ``arc-sitl replay --publish --speed`` puts back on Zenoh."""
+    log = tmp_path / f"imu-{speed}.mcap"
+    rec = Recorder(log)
+    n = round(seconds * 100)
+    for k in range(n):
         s = ImuSample(seq=k, t_ns=k * 10_000_000, gyro=(0.0, 0.0, 0.0),
                         accel=(0.0, 0.0, 0.0), baro_alt_m=0.0)
         rec.write_contract(c.KEY_IMU, s.t_ns, s.encode())
     rec.close()
-    t0 = time.perf_counter()
-    proc = arc_sitl("replay", str(short), "--publish", "--speed", "1", "--listen",
-                    tcp(free_port_pair()))
-    took = time.perf_counter() - t0
-    assert proc.returncode == 0, proc.stderr
-    assert "published 50 messages" in proc.stdout
-    assert took > 0.49  # the recorded half second, at least
+    port = free_port_pair()
+    with Node("pace-listener", listen=[tcp(port)]) as node:
+        inbox = node.inbox(c.KEY_IMU, capacity=1 << 14)
+        node.announce()  # the replay starts once it sees us: nothing is missed
+        proc = subprocess.Popen([sys.executable, "-m", "bridge.tools.cli", "replay", str(log),
+                                 "--publish", "--speed", speed, "--connect", tcp(port),
+                                 "--wait-for", "pace-listener"], cwd=ROOT,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            arrivals = []
+            for _ in range(n):
+                recv_within(inbox, what="replayed sample")
+                arrivals.append(time.perf_counter())
+            out, err = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert proc.returncode == 0, err
+    assert f"published {n} messages" in out
+    return arrivals
+
+
+@pytest.mark.parametrize(("seconds", "speed"), [(2.0, "1"), (20.0, "10")])
+def test_publish_keeps_the_recorded_pace(tmp_path, seconds, speed):
+    """2 s of samples at --speed 1, and 20 s at --speed 10, both take 2 s from the first
+    sample to the last: no sample is published before its time. The limits leave a loaded
+    machine a second of slack either way; unpaced, the samples arrive within milliseconds,
+    and at the wrong speed in 0.2 s or 20 s."""
+    arrivals = _paced_arrivals(tmp_path, seconds, speed)
+    span = arrivals[-1] - arrivals[0]
+    expected = (seconds - 0.01) / float(speed)
+    assert expected - 1.0 < span < expected + 5.0
+
+
+def _wait_for_log_time(path: Path, seconds: float, timeout_s: float = 60.0) -> None:
+    """Until the log being written holds ``seconds`` of flight, read as a crash would leave
+    it (up to its last complete chunk), while the recorder is still recording."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            log = logs.read(path)
+        except logs.LogError:  # not there yet, or nothing written out yet
+            log = None
+        if log is not None:
+            # a recorder that closed its log has stopped (its peers gone silent for Zenoh's
+            # lease): what it held then came from closing, not from its flushes
+            assert not log.complete, f"{path} was closed before it held {seconds} s"
+            if log.messages and max(t for _, t, _ in log.messages) >= seconds * 1e9:
+                return
+        time.sleep(0.05)
+    raise AssertionError(f"{path} never held {seconds} s of flight")
 
 
 def test_a_killed_recorder_leaves_a_log_that_reads_and_replays(tmp_path):
+    """The recorder writes its open chunk out every 0.25 s of flight. The plant and the flight
+    software are frozen (SIGSTOP) once the flight has lasted 2 s; whatever the recorder then
+    still has to take in, the file must come to hold all but the last 0.25 s of it, which
+    needs the flushes (a whole chunk is seconds of flight). Then the recorder is killed: all
+    of that stays, and reads and replays. (How much the plant flies beyond the log in a real
+    crash depends on how far the recorder lagged: the machine's, measured by 'arc-sitl bench
+    --crash'.)"""
     port = free_port_pair()
     out = tmp_path / "crash"
     launcher = start_flight(port, out)
+    frozen: list[int] = []
     try:
-        wait_for_flight_time(port, 2.0)
-        (pid,) = pids_with("bridge.node", tcp(port + 1))
-        os.kill(pid, signal.SIGKILL)
+        try:
+            with Node("observer", connect=[tcp(port)]) as node:
+                imu = node.inbox(c.KEY_IMU)
+                seen_ns = 0
+                while seen_ns < 2_000_000_000:
+                    msg = recv_within(imu, what="IMU sample")
+                    seen_ns = max(seen_ns, ImuSample.decode(msg.payload.to_bytes()).t_ns)
+                frozen = (pids_with("plant_server.node", f"127.0.0.1:{port}")
+                          + pids_with("flightsw.node", f"127.0.0.1:{port + 1}"))
+                for p in frozen:  # nothing new for the recorder; the plant has flown seen_ns
+                    os.kill(p, signal.SIGSTOP)
+            _wait_for_log_time(out / "flight.mcap", seen_ns * 1e-9 - 0.26)
+            (pid,) = pids_with("bridge.node", tcp(port + 1))
+            os.kill(pid, signal.SIGKILL)
+        finally:
+            for p in frozen:
+                try:
+                    os.kill(p, signal.SIGCONT)
+                except ProcessLookupError:
+                    pass
         _, err = launcher.communicate(timeout=60)
     finally:
         if launcher.poll() is None:
@@ -142,11 +221,7 @@ def test_a_killed_recorder_leaves_a_log_that_reads_and_replays(tmp_path):
     assert info["truncated"] and info["messages"] > 100
     text = arc_sitl("info", str(mcap)).stdout
     assert "TRUNCATED" in text and "recovered" in text
-    # what was lost: the plant's last sample against the last one in the log
-    plant_end = float((out / "plant-server.log").read_text().split(" at ")[-1].split(" s")[0])
-    loss_s = plant_end - info["end_s"]
-    # the flush bound is 0.25 s; the plant also keeps flying until it sees the recorder gone
-    assert 0 <= loss_s < 1.0, loss_s
+    assert info["end_s"] >= seen_ns * 1e-9 - 0.26  # what was written out is all there
     replay = arc_sitl("replay", str(mcap), "--verify")
     assert replay.returncode == 0 and "identical" in replay.stdout
 
@@ -210,3 +285,29 @@ def test_a_log_recorded_before_vehicles_were_plug_ins_replays_bit_for_bit():
     assert proc.stdout.strip() == "identical: 150 control steps, every command bit for bit"
     s = summarize(log)
     assert s["vehicle"] == "rocket" and s["control_steps"] == 150
+
+
+def test_info_lists_schemas_the_time_span_and_the_sequence_gaps(flight):
+    """README: 'arc-sitl info' gives channels with schemas and counts, the time span, and the
+    sequence gaps per stream. The recorded flight lost 0.1 s of IMU samples to a fault."""
+    proc = arc_sitl("info", str(flight), "--json")
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(proc.stdout)
+    log = logs.read(flight)
+    times = [t for _, t, _ in log.messages]
+    assert (r["start_s"], r["end_s"]) == (0.0, max(times) * 1e-9) and r["end_s"] > 20.0
+    by_topic = {ch["topic"]: ch for ch in r["channels"]}
+    assert set(by_topic) == set(log.topic_counts())
+    contract = c.topics(logs.flight_scenario(log)).json
+    for topic, ch in by_topic.items():
+        assert ch["messages"] == log.topic_counts()[topic]
+        if topic in contract:  # the contract's own schema, by name
+            assert ch["encoding"] == "json" and ch["schema_encoding"] == "jsonschema"
+            assert ch["schema"] == f"arc.{contract[topic].__name__}"
+    raw = by_topic[c.KEY_FSW_MAVLINK]
+    assert (raw["encoding"], raw["schema_encoding"]) == ("mavlink2", "")  # raw frames
+    assert r["sequence_gaps"] == {c.KEY_IMU: 10}  # imu:drop@6+0.1 at 100 Hz, nothing else
+    text = arc_sitl("info", str(flight)).stdout
+    assert f"time span:   0.000 s to {r['end_s']:.3f} s" in text
+    assert f"sequence gaps: {c.KEY_IMU}: 10" in text
+    assert "arc.ImuSample [jsonschema]" in text
