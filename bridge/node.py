@@ -385,7 +385,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"arc-bridge: {exc}", file=sys.stderr)
             return 2
     try:
-        node = Node(c.NODE_BRIDGE, args.listen, args.connect)
+        node = Node(c.NODE_BRIDGE, args.listen, args.connect, args.zenoh_config)
     except LinkError as exc:
         print(f"arc-bridge: {exc}", file=sys.stderr)
         return 3

@@ -320,7 +320,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"flightsw: {exc}", file=sys.stderr)
         return 2
     try:
-        with Node(c.NODE_FSW, args.listen, args.connect) as node:
+        with Node(c.NODE_FSW, args.listen, args.connect, args.zenoh_config) as node:
             fsw = FlightSoftware(node, sc, args.controller, args.anti_windup, args.fin_deg,
                                  args.mode, args.step_at)
             Signals(lambda sig: fsw.interrupt(f"error: stopped by signal {sig}"))

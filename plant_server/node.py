@@ -221,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"plant-server: {exc}", file=sys.stderr)
         return 2
     try:
-        with Node(c.NODE_PLANT, args.listen, args.connect) as node:
+        with Node(c.NODE_PLANT, args.listen, args.connect, args.zenoh_config) as node:
             flight = Flight(node, sc, args.mode, args.wait_for)
             Signals(lambda sig: flight.interrupt(f"error: stopped by signal {sig}"))
             node.announce()

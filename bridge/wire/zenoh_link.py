@@ -3,6 +3,11 @@
 - ``session_config``: peer mode, no multicast or gossip scouting, explicit TCP endpoints. The
   launcher gives each process its own listen port and the ports of the processes it connects
   to, so nothing is discovered and nothing leaves loopback.
+  ``--zenoh-config FILE`` (Zenoh's own JSON5) is read first and the node's settings are put on
+  top: its mode, scouting off, the connect retry, and the endpoints of ``--listen`` and
+  ``--connect``. So the file sets every other Zenoh option (TLS, authentication, access
+  control, buffers, ...), and no file can make a node discover peers on its own or move it off
+  the endpoints its run was wired with (a run's ports are chosen when it starts).
 - ``Node``: one process's session with its liveliness token, the peers it watches, and a way to
   wake its own blocking inbox. Inboxes are FIFO channel subscribers read with a blocking
   ``recv()``: that is the cheapest hand-off zenoh-python has (a Python callback per sample
@@ -15,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import threading
 import time
@@ -31,8 +37,22 @@ class LinkError(RuntimeError):
     """Zenoh could not be set up (port in use, bad endpoint, peer never came)."""
 
 
-def session_config(listen: Iterable[str] = (), connect: Iterable[str] = ()) -> zenoh.Config:
-    conf = zenoh.Config()
+def _zenoh_message(exc: Exception) -> str:
+    """Zenoh's error text without the Rust source location it ends with."""
+    return re.sub(r"(\s+at \S+\.rs:\d+\.?)+\s*$", "", str(exc)).strip()
+
+
+def session_config(listen: Iterable[str] = (), connect: Iterable[str] = (),
+                   file: str | os.PathLike | None = None) -> zenoh.Config:
+    """The session's configuration: ``file`` (Zenoh JSON5) if given, the node's settings on
+    top (the endpoints are always the command line's, so a node given none listens nowhere)."""
+    if file is None:
+        conf = zenoh.Config()
+    else:
+        try:
+            conf = zenoh.Config.from_file(str(file))
+        except zenoh.ZError as exc:
+            raise LinkError(f"--zenoh-config {file}: {_zenoh_message(exc)}") from None
     conf.insert_json5("mode", '"peer"')
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
@@ -56,14 +76,17 @@ class Node:
     """A process's Zenoh session. Use as a context manager so the session is always closed
     (an open session keeps the process alive after ``main`` returns)."""
 
-    def __init__(self, name: str, listen: Iterable[str] = (), connect: Iterable[str] = ()):
+    def __init__(self, name: str, listen: Iterable[str] = (), connect: Iterable[str] = (),
+                 config_file: str | os.PathLike | None = None):
         self.name = name
         listen = list(listen)
         try:
-            self.session = zenoh.open(session_config(listen, connect))
+            self.session = zenoh.open(session_config(listen, connect, config_file))
+        except LinkError as exc:
+            raise LinkError(f"{name}: {exc}") from None
         except zenoh.ZError as exc:
             raise LinkError(f"{name}: cannot open Zenoh session on {listen or connect}: "
-                            f"{exc}") from None
+                            f"{_zenoh_message(exc)}") from None
         self._token = None
         self._watch = None
         self._alive: set[str] = set()
@@ -218,3 +241,8 @@ def add_link_args(parser) -> None:
                         help="do not start until this node is up (repeatable)")
     parser.add_argument("--startup-timeout", type=float, default=30.0, metavar="S",
                         help="how long to wait for the nodes of --wait-for [s]")
+    parser.add_argument("--zenoh-config", default=None, metavar="FILE",
+                        help="Zenoh configuration (JSON5) to start from, e.g. the TLS, "
+                             "authentication and access control of a secured flight "
+                             "(arc-sitl secrets); the node's mode, scouting (off) and "
+                             "--listen/--connect endpoints are applied on top")
