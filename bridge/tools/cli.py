@@ -4,6 +4,8 @@
     arc-sitl run --in-process          the same cores in one process, no Zenoh
     arc-sitl run --mode realtime       paced by the wall clock
     arc-sitl campaign FILE             dispersed flights on a Dask cluster, pass rates
+    arc-sitl run --secure              TLS, passwords and access control on every Zenoh link
+    arc-sitl secrets DIR               a secured flight's certificates, passwords, configs
     arc-sitl bench                     the speed figures, measured on this machine
 """
 
@@ -86,6 +88,13 @@ def _run_parser(sub) -> None:
     p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                    help="MAVLink 2 signing on the ground-station and HIL links, key in FILE "
                         "(64 hex characters); a missing or empty file is an error")
+    p.add_argument("--secure", action="store_true",
+                   help="TLS with a certificate authority made for this run, a password per "
+                        "process and an access-control list on every Zenoh link "
+                        "(docs/security.md)")
+    p.add_argument("--secrets", type=Path, default=None, metavar="DIR",
+                   help="fly secured with the certificates and passwords that arc-sitl "
+                        "secrets wrote to DIR instead of new ones (implies --secure)")
     p.add_argument("--no-plot", dest="plot", action="store_false", help="skip flight.png")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
@@ -331,6 +340,16 @@ def _main(argv: list[str] | None = None) -> int:
         description="Fly every controller of a campaign file on the same dispersed flights, "
                     "on a local Dask cluster or a running one, and report pass rates.",
         epilog=f"example: {campaign_command.EXAMPLE}"))
+    sp = sub.add_parser("secrets", help="write a secured flight's certificates, passwords "
+                                        "and Zenoh configurations (one folder per node)")
+    sp.add_argument("out", type=Path, help="folder to write (DIR/<node>/zenoh.json5, ...)")
+    sp.add_argument("--host", action="append", default=[], metavar="NAME",
+                    help="another host name or address the nodes are reached at, put in every "
+                         "certificate (each node's own name, localhost and 127.0.0.1 always "
+                         "are; repeatable)")
+    sp.add_argument("--hil", action="store_true",
+                    help="for a hardware-in-the-loop flight: plant-server and arc-bridge only, "
+                         "and the bridge publishes the flight computer's commands")
     b = sub.add_parser("bench", help="measure the speed figures quoted in the README")
     b.add_argument("--runs", type=int, default=None,
                    help="flights per configuration (default 5; with --campaign 100)")
@@ -493,6 +512,18 @@ def _main(argv: list[str] | None = None) -> int:
         return campaign_command.run_from_args(args)
     if args.command == "motor":
         return motor.run_from_args(args)
+    if args.command == "secrets":
+        from bridge.wire import security
+
+        try:
+            configs = security.make_secrets(args.out, security.flight_nodes(args.hil),
+                                            args.host, hil=args.hil)
+        except security.SecretsError as exc:
+            print(f"arc-sitl: {exc}", file=sys.stderr)
+            return 2
+        for node, path in configs.items():
+            print(f"{node}: --zenoh-config {path}")
+        return 0
     if args.command == "pty-link":
         from bridge.tools.ptylink import run_from_args
 
@@ -543,7 +574,8 @@ def _main(argv: list[str] | None = None) -> int:
                           anti_windup=args.anti_windup, mode=mode, hil=args.hil,
                           fsw_exec=args.fsw_exec,
                           hil_heartbeat_timeout=args.hil_heartbeat_timeout,
-                          signing_key=args.signing_key,
+                          signing_key=args.signing_key, secure=args.secure,
+                          secrets=args.secrets,
                           in_process=args.in_process, until=args.until, imu_rate=args.imu_rate,
                           max_time=args.max_time, fin_deg=args.fin_deg,
                           step_at=args.step_at, faults=args.fault,

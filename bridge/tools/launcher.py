@@ -10,6 +10,13 @@ Wiring (no router, no discovery; the same in ``docker/compose.yaml``)::
 Start-up order is enforced by liveliness tokens, not by sleeping: flightsw waits for the bridge,
 and the plant publishes its first sample only once it sees both.
 
+``--secure``: the same wiring over ``tls/`` endpoints, each process started with its own
+``--zenoh-config`` from ``bridge.wire.security`` (mutual TLS with a certificate authority made
+for this run, a password per process, an access-control list). The secrets live in a private
+temporary folder that is deleted when the run ends; nothing of them reaches the output folder.
+``--secrets DIR`` flies with the secrets of ``arc-sitl secrets DIR`` instead (so a peer of the
+operator's can join the flight with one of its identities).
+
 Hardware in the loop (``--hil LINE``): plant-server and arc-bridge only; the flight computer on
 the line (a serial device, or a socket: ``udpin:``, ``tcpin:``, ``udpout:``, ``tcp:``) is the
 flight software. The bridge announces itself once the flight computer's first HEARTBEAT has
@@ -27,9 +34,11 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -64,6 +73,8 @@ class RunOptions:
     fsw_exec: str | None = None  # with hil: the flight computer's command, started here
     hil_heartbeat_timeout: float | None = None
     signing_key: Path | None = None  # MAVLink 2 signing on the bridge's MAVLink links
+    secure: bool = False  # TLS, authentication and access control on the Zenoh links
+    secrets: Path | None = None  # with secure: fly with these (arc-sitl secrets), not new ones
     plot: bool = True
     sets: list[str] = field(default_factory=list)  # --set PATH=VALUE scenario overrides
     extra: dict[str, list[str]] = field(default_factory=dict)  # more flags per node
@@ -120,14 +131,17 @@ def default_mode(hil: str | None) -> str:
 
 
 def node_commands(sc_path: Path, opts: RunOptions, plant_port: int, fsw_port: int,
-                  mcap: Path, meta: dict[str, str]) -> dict[str, list[str]]:
+                  mcap: Path, meta: dict[str, str],
+                  zenoh_configs: dict[str, Path] | None = None) -> dict[str, list[str]]:
     """The three command lines, as lists for subprocess. ``python -m`` of the same
-    interpreter, so the run never depends on what is on PATH."""
+    interpreter, so the run never depends on what is on PATH. With ``zenoh_configs`` (node ->
+    its secured Zenoh configuration) the links are TLS."""
     py = [sys.executable, "-m"]
     common = ["--scenario", str(sc_path), "--mode", opts.mode]
     if opts.imu_rate:
         common += ["--imu-rate", str(opts.imu_rate)]
-    plant_ep, fsw_ep = f"tcp/127.0.0.1:{plant_port}", f"tcp/127.0.0.1:{fsw_port}"
+    proto = "tls" if zenoh_configs else "tcp"
+    plant_ep, fsw_ep = f"{proto}/127.0.0.1:{plant_port}", f"{proto}/127.0.0.1:{fsw_port}"
     peers = [c.NODE_BRIDGE] if opts.hil else [c.NODE_FSW, c.NODE_BRIDGE]
     plant = py + ["plant_server.node", *common, "--listen", plant_ep]
     for peer in peers:
@@ -170,6 +184,8 @@ def node_commands(sc_path: Path, opts: RunOptions, plant_port: int, fsw_port: in
         cmds = {c.NODE_BRIDGE: bridge, c.NODE_PLANT: plant}
     else:
         cmds = {c.NODE_BRIDGE: bridge, c.NODE_FSW: fsw, c.NODE_PLANT: plant}
+    for name, path in (zenoh_configs or {}).items():
+        cmds[name] += ["--zenoh-config", str(path)]
     for name, flags in opts.extra.items():
         cmds[name] = cmds[name] + list(flags)
     return cmds
@@ -221,7 +237,24 @@ def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
     else:
         ports = free_ports(2)
     mcap = out / "flight.mcap"
-    cmds = node_commands(sc.source, opts, ports[0], ports[1], mcap, meta)
+    secrets_dir = None
+    configs = None
+    if opts.secure:
+        from bridge.wire import security
+
+        hil = bool(opts.hil)
+        try:
+            if opts.secrets is not None:
+                configs = security.flight_configs(opts.secrets, hil)
+            else:
+                secrets_dir = Path(tempfile.mkdtemp(prefix="arc-sitl-secrets-"))
+                configs = security.make_secrets(secrets_dir, security.flight_nodes(hil),
+                                                hil=hil)
+        except security.SecretsError as exc:
+            if secrets_dir is not None:
+                shutil.rmtree(secrets_dir, ignore_errors=True)
+            raise LaunchError(str(exc)) from None
+    cmds = node_commands(sc.source, opts, ports[0], ports[1], mcap, meta, configs)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
@@ -264,6 +297,8 @@ def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
         _stop(procs)
         if fsw is not None:
             fsw_stopped = fsw_exec.stop(fsw)
+        if secrets_dir is not None:
+            shutil.rmtree(secrets_dir, ignore_errors=True)
     result = {name: {"pid": p.pid, "exit_code": p.returncode} for name, p in procs.items()}
     if fsw is not None:  # its code after the flight is not the flight's failure
         result[FSW_EXEC] = {"pid": fsw.pid, "exit_code": fsw.returncode,
@@ -311,6 +346,11 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
     # names a bad choice before anything starts
     make_config(sc, opts.controller,
                 **law_options(opts.anti_windup, opts.fin_deg, opts.step_at))
+    if opts.secrets is not None:
+        opts = dataclasses.replace(opts, secure=True)
+    if opts.in_process and opts.secure:
+        raise LaunchError("--secure protects the Zenoh links between the processes; "
+                          "--in-process has none")
     if opts.in_process and opts.mode != "lockstep":
         raise LaunchError("--in-process runs in lockstep only (there is no wall clock to pace)")
     if opts.fsw_exec and not opts.hil:
