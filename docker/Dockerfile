@@ -14,10 +14,15 @@ COPY bridge ./bridge
 COPY flightsw ./flightsw
 COPY plant_server ./plant_server
 
+# /secrets/<node>: the mount points of the nodes' secrets volumes (compose.yaml). A new named
+# volume takes its mount point's owner and mode, so these are arc's and private.
 RUN pip install --no-cache-dir . \
     && useradd --create-home --uid 10001 --shell /usr/sbin/nologin arc \
     && mkdir /runs \
-    && chown arc:arc /runs
+    && chown arc:arc /runs \
+    && mkdir -p /secrets/plant-server /secrets/flightsw /secrets/arc-bridge \
+    && chown -R arc:arc /secrets \
+    && chmod -R 700 /secrets
 
 USER arc
 WORKDIR /runs

@@ -1,13 +1,18 @@
-# plant-server, flightsw and arc-bridge in three containers, wired as `arc-sitl run` wires them
-# on loopback (see bridge/tools/launcher.py):
+# plant-server, flightsw and arc-bridge in three containers, wired as `arc-sitl run --secure`
+# wires them on loopback (see bridge/tools/launcher.py):
 #
-#   plant-server  listens  tcp/0.0.0.0:7447
-#   flightsw      listens  tcp/0.0.0.0:7448, connects to plant-server:7447
+#   plant-server  listens  tls/0.0.0.0:7447
+#   flightsw      listens  tls/0.0.0.0:7448, connects to plant-server:7447
 #   arc-bridge    connects to plant-server:7447 and flightsw:7448
 #
+# Secured (docs/security.md): the one-shot service "secrets" runs `arc-sitl secrets` before
+# the flight, so every `up` gets a new certificate authority, certificates and passwords. It
+# writes each node's into that node's own volume, and a node mounts only its own, read-only.
+#
 # Start-up order is enforced by liveliness tokens (--wait-for); depends_on only makes sure a
-# container's hostname resolves before a peer connects to it. Every process exits on its own
-# when the flight ends. The log is written to the named volume "runs" at /runs/flight.mcap.
+# container's hostname resolves before a peer connects to it, and that the secrets are
+# written. Every process exits on its own when the flight ends. The log is written to the
+# named volume "runs" at /runs/flight.mcap.
 #
 #   docker compose -f docker/compose.yaml up --build
 #
@@ -19,17 +24,36 @@
 
 name: arc-sitl
 
-x-node: &node
+x-image: &image
   build:
     context: ..
     dockerfile: docker/Dockerfile
   image: arc-sitl:latest
   restart: "no"
+
+x-node: &node
+  <<: *image
   networks: [sitl]
 
 services:
+  secrets:
+    <<: *image
+    network_mode: none  # it talks to no one
+    volumes:
+      - plant-server-secrets:/secrets/plant-server
+      - flightsw-secrets:/secrets/flightsw
+      - arc-bridge-secrets:/secrets/arc-bridge
+    command:
+      - arc-sitl
+      - secrets
+      - /secrets
+
   plant-server:
     <<: *node
+    depends_on:
+      secrets: {condition: service_completed_successfully}
+    volumes:
+      - plant-server-secrets:/secrets/plant-server:ro
     command:
       - plant-server
       - --scenario
@@ -37,15 +61,21 @@ services:
       - --mode
       - lockstep
       - --listen
-      - tcp/0.0.0.0:7447
+      - tls/0.0.0.0:7447
       - --wait-for
       - flightsw
       - --wait-for
       - arc-bridge
+      - --zenoh-config
+      - /secrets/plant-server/zenoh.json5
 
   flightsw:
     <<: *node
-    depends_on: [plant-server]
+    depends_on:
+      secrets: {condition: service_completed_successfully}
+      plant-server: {condition: service_started}
+    volumes:
+      - flightsw-secrets:/secrets/flightsw:ro
     command:
       - flightsw
       - --scenario
@@ -55,25 +85,31 @@ services:
       - --anti-windup
       - conditional
       - --listen
-      - tcp/0.0.0.0:7448
+      - tls/0.0.0.0:7448
       - --connect
-      - tcp/plant-server:7447
+      - tls/plant-server:7447
       - --wait-for
       - arc-bridge
+      - --zenoh-config
+      - /secrets/flightsw/zenoh.json5
 
   arc-bridge:
     <<: *node
-    depends_on: [plant-server, flightsw]
+    depends_on:
+      secrets: {condition: service_completed_successfully}
+      plant-server: {condition: service_started}
+      flightsw: {condition: service_started}
     volumes:
       - runs:/runs
+      - arc-bridge-secrets:/secrets/arc-bridge:ro
     command:
       - arc-bridge
       - --out
       - /runs/flight.mcap
       - --connect
-      - tcp/plant-server:7447
+      - tls/plant-server:7447
       - --connect
-      - tcp/flightsw:7448
+      - tls/flightsw:7448
       - --scenario
       - vanguard
       - --meta
@@ -90,6 +126,8 @@ services:
       - imu_rate_hz=100
       - --meta
       - fin_deg=
+      - --zenoh-config
+      - /secrets/arc-bridge/zenoh.json5
 
   dask-scheduler:
     <<: *node
@@ -142,3 +180,6 @@ networks:
 
 volumes:
   runs:
+  plant-server-secrets:
+  flightsw-secrets:
+  arc-bridge-secrets:

@@ -1,8 +1,10 @@
 """Static checks of ``docker/``: no Docker engine is needed.
 
 The compose services must run the nodes' own console scripts with flags their parsers accept,
-wired as ``arc-sitl run`` wires them (``bridge/tools/launcher.py``); only the hosts differ. The
-image must install the project and may only point at declared console scripts.
+wired as ``arc-sitl run --secure`` wires them (``bridge/tools/launcher.py``); only the hosts and
+the secrets' folder differ. The one-shot ``secrets`` service must write what the nodes mount
+(its command is run here for real). The image must install the project and may only point at
+declared console scripts.
 """
 
 from __future__ import annotations
@@ -20,6 +22,9 @@ import yaml
 
 from bridge.tools import launcher
 from bridge.wire import contract as c
+from bridge.wire import security
+
+from sitl_helpers import arc_sitl
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCKER = ROOT / "docker"
@@ -31,6 +36,8 @@ SCHEDULER, WORKER, CAMPAIGN_RUN = "dask-scheduler", "dask-worker", "campaign"
 CAMPAIGN = (SCHEDULER, WORKER, CAMPAIGN_RUN)  # the "campaign" profile
 PLANT_PORT, FSW_PORT = 7447, 7448
 LISTEN_HOST = "0.0.0.0"
+SECRETS = "secrets"  # the service that makes a run's certificates and passwords
+SECRETS_DIR = PurePosixPath("/secrets")  # where it writes them: SECRETS_DIR/<node>/
 
 
 # --- helpers ---------------------------------------------------------------------------------
@@ -140,14 +147,15 @@ def launch(tmp_path_factory):
         seen.update(sc=sc, opts=opts, out=out, meta=meta)
         raise Captured
 
-    opts = launcher.RunOptions(scenario="vanguard", mode="lockstep",
+    opts = launcher.RunOptions(scenario="vanguard", mode="lockstep", secure=True,
                                out=tmp_path_factory.mktemp("run"), plot=False)
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(launcher, "run_processes", capture)
         with pytest.raises(Captured):
             launcher.run(opts)
+    configs = {n: SECRETS_DIR / n / security.CONFIG_FILE for n in NODES}
     cmds = launcher.node_commands(seen["sc"].source, seen["opts"], PLANT_PORT, FSW_PORT,
-                                  seen["out"] / "flight.mcap", seen["meta"])
+                                  seen["out"] / "flight.mcap", seen["meta"], configs)
     return {"cmds": cmds, "meta": seen["meta"], "sc": seen["sc"]}
 
 
@@ -183,9 +191,9 @@ def stage() -> list[tuple[str, str]]:
 # --- compose: services and commands ----------------------------------------------------------
 
 
-def test_compose_defines_exactly_the_three_node_services(services):
+def test_compose_defines_the_three_node_services_and_their_secrets(services):
     # the default services (no profile) are the flight; the campaign profile's are below
-    assert {n for n, svc in services.items() if not svc.get("profiles")} == set(NODES)
+    assert {n for n, svc in services.items() if not svc.get("profiles")} == {*NODES, SECRETS}
     assert {n for n, svc in services.items() if svc.get("profiles")} == set(CAMPAIGN)
 
 
@@ -247,13 +255,13 @@ def test_bridge_metadata_matches_what_the_launcher_records(compose_args, launch)
 
 def test_endpoints_form_the_launcher_topology(compose_args):
     plant, fsw, bridge = (compose_args[n] for n in NODES)
-    assert plant.listen == [f"tcp/{LISTEN_HOST}:{PLANT_PORT}"]
+    assert plant.listen == [f"tls/{LISTEN_HOST}:{PLANT_PORT}"]
     assert plant.connect == []
-    assert fsw.listen == [f"tcp/{LISTEN_HOST}:{FSW_PORT}"]
-    assert fsw.connect == [f"tcp/{c.NODE_PLANT}:{PLANT_PORT}"]
+    assert fsw.listen == [f"tls/{LISTEN_HOST}:{FSW_PORT}"]
+    assert fsw.connect == [f"tls/{c.NODE_PLANT}:{PLANT_PORT}"]
     assert bridge.listen == []
-    assert sorted(bridge.connect) == sorted([f"tcp/{c.NODE_PLANT}:{PLANT_PORT}",
-                                             f"tcp/{c.NODE_FSW}:{FSW_PORT}"])
+    assert sorted(bridge.connect) == sorted([f"tls/{c.NODE_PLANT}:{PLANT_PORT}",
+                                             f"tls/{c.NODE_FSW}:{FSW_PORT}"])
 
 
 @pytest.mark.parametrize("name", NODES)
@@ -324,6 +332,85 @@ def test_services_build_the_image_from_the_repository_root(services, name):
     assert (DOCKER / build["context"] / build["dockerfile"]).resolve() == DOCKERFILE
 
 
+# --- compose: secrets ------------------------------------------------------------------------
+
+
+def mounts_of(service: dict) -> dict[PurePosixPath, tuple[str, bool]]:
+    """target -> (source, read-only) of a service's volumes, short or long syntax."""
+    out = {}
+    for vol in service.get("volumes", []):
+        if isinstance(vol, str):
+            source, target, *mode = vol.split(":")
+            out[PurePosixPath(target)] = (source, "ro" in mode)
+        else:
+            out[PurePosixPath(vol["target"])] = (vol.get("source"), bool(vol.get("read_only")))
+    return out
+
+
+@pytest.fixture(scope="module")
+def made_secrets(services, tmp_path_factory) -> Path:
+    """The secrets service's own command, run here with its folder moved to a temporary one:
+    what the nodes would find in their volumes."""
+    cmd = services[SECRETS]["command"]
+    assert cmd[:2] == ["arc-sitl", "secrets"], cmd
+    assert PurePosixPath(cmd[2]) == SECRETS_DIR, cmd
+    out = tmp_path_factory.mktemp("docker") / "secrets"
+    r = arc_sitl("secrets", str(out), *cmd[3:])
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def test_secrets_are_made_before_any_node_starts(services):
+    assert services[SECRETS].get("network_mode") == "none"
+    assert services[SECRETS]["image"] == services[c.NODE_PLANT]["image"]
+    for name in NODES:
+        depends = services[name].get("depends_on", {})
+        assert isinstance(depends, dict), f"{name}: depends_on needs the long form"
+        assert depends.get(SECRETS) == {"condition": "service_completed_successfully"}, name
+
+
+@pytest.mark.parametrize("name", NODES)
+def test_each_node_mounts_its_own_secrets_only_and_read_only(services, compose_args, name):
+    ours = {t: m for t, m in mounts_of(services[name]).items() if t.is_relative_to(SECRETS_DIR)}
+    assert list(ours) == [SECRETS_DIR / name], ours
+    source, read_only = ours[SECRETS_DIR / name]
+    assert read_only, f"{name} could change its own secrets"
+    assert source in (yaml.safe_load(COMPOSE.read_text()).get("volumes") or {})
+    assert mounts_of(services[SECRETS])[SECRETS_DIR / name] == (source, False)
+    config = PurePosixPath(compose_args[name].zenoh_config)
+    assert config == SECRETS_DIR / name / security.CONFIG_FILE
+
+
+@pytest.mark.parametrize("name", NODES)
+def test_the_secrets_command_writes_what_each_node_reads(made_secrets, compose_args, name):
+    import zenoh
+
+    rel = PurePosixPath(compose_args[name].zenoh_config).relative_to(SECRETS_DIR)
+    path = made_secrets / rel
+    assert path.is_file(), f"{path} is not written"
+    zenoh.Config.from_file(str(path))  # Zenoh itself accepts it
+    conf = json.loads(path.read_text())
+    files = [v for v in conf["transport"]["link"]["tls"].values() if isinstance(v, str)]
+    files.append(conf["transport"]["auth"]["usrpwd"]["dictionary_file"])
+    for f in files:  # all in the node's own volume, so the container has them
+        assert Path(f).is_relative_to(made_secrets / name), f
+        assert Path(f).is_file(), f
+    rules = {r["id"]: r["key_exprs"] for r in conf["access_control"]["rules"]}
+    assert rules[f"publish-{name}"] == security.publishes(name)
+
+
+def test_certificates_name_the_hosts_the_peers_connect_to(made_secrets, compose_args):
+    from cryptography import x509
+
+    for name in NODES:
+        for endpoint in compose_args[name].connect:
+            _, host, _ = split_endpoint(endpoint)
+            pem = (made_secrets / host / security.CERT_FILE).read_bytes()
+            san = x509.load_pem_x509_certificate(pem).extensions.get_extension_for_class(
+                x509.SubjectAlternativeName).value
+            assert host in san.get_values_for_type(x509.DNSName), (name, endpoint)
+
+
 # --- Dockerfile ------------------------------------------------------------------------------
 
 
@@ -387,6 +474,17 @@ def test_dockerfile_prepares_the_log_folder_for_its_user(stage, compose_args):
         f"{folder} is not created"
     assert re.search(rf"\bchown\s+(-\S+\s+)*{re.escape(user)}(:\S+)?\s[^&;]*"
                      rf"{re.escape(folder)}(\s|$)", runs), f"{folder} is not given to {user}"
+
+
+def test_dockerfile_prepares_the_secrets_mount_points_for_its_user(stage, services):
+    user = [args.split(":")[0] for word, args in stage if word == "USER"][-1]
+    runs = " ".join(args for word, args in stage if word == "RUN")
+    for target in mounts_of(services[SECRETS]):
+        assert re.search(rf"\bmkdir\b[^&;]*\s{re.escape(str(target))}(\s|$)", runs), \
+            f"{target} is not created: a new volume there would be root's"
+    assert re.search(rf"\bchown\s+(-\S+\s+)*{re.escape(user)}(:\S+)?\s[^&;]*"
+                     rf"{re.escape(str(SECRETS_DIR))}(\s|$)", runs), \
+        f"{SECRETS_DIR} is not given to {user}"
 
 
 def test_dockerfile_default_command_is_a_declared_console_script(stage, scripts):
