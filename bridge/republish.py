@@ -44,10 +44,11 @@ def messages(path: Path, only: list[str] | None = None) -> list[tuple[str, int, 
 
 def publish(path: Path, listen: list[str], connect: list[str], speed: float = 1.0,
             only: list[str] | None = None, wait_for: list[str] | None = None,
-            startup_timeout_s: float = 30.0) -> int:
-    """Publish the log; returns how many messages went out."""
+            startup_timeout_s: float = 30.0, zenoh_config: Path | None = None) -> int:
+    """Publish the log; returns how many messages went out. ``zenoh_config``: the session's
+    Zenoh configuration, e.g. an identity of a secured flight (``arc-sitl secrets``)."""
     todo = messages(path, only)
-    with Node(REPLAY_NODE, listen, connect) as node:
+    with Node(REPLAY_NODE, listen, connect, zenoh_config) as node:
         node.announce()
         node.wait_for(wait_for or [], startup_timeout_s)
         pubs = {}

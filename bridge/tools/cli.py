@@ -477,7 +477,7 @@ def _main(argv: list[str] | None = None) -> int:
             return 2
         try:
             n = publish(args.log, args.listen, args.connect, args.speed, args.only,
-                        args.wait_for, args.startup_timeout)
+                        args.wait_for, args.startup_timeout, args.zenoh_config)
         except (LogError, LinkError, OSError) as exc:
             print(f"arc-sitl: {exc}", file=sys.stderr)
             return 2
