@@ -3,9 +3,9 @@
     arc-sitl run                       fly the default scenario (three processes, lockstep)
     arc-sitl run --in-process          the same cores in one process, no Zenoh
     arc-sitl run --mode realtime       paced by the wall clock
-    arc-sitl campaign FILE             dispersed flights on a Dask cluster, pass rates
     arc-sitl run --secure              TLS, passwords and access control on every Zenoh link
     arc-sitl secrets DIR               a secured flight's certificates, passwords, configs
+    arc-sitl campaign FILE             dispersed flights on a Dask cluster, pass rates
     arc-sitl bench                     the speed figures, measured on this machine
 """
 
