@@ -17,6 +17,7 @@ import msgspec
 import pytest
 import zenoh
 
+from bridge.tools import launcher
 from bridge.wire import contract as c
 from bridge.wire import scenario as scn
 from bridge.wire import security
@@ -193,31 +194,54 @@ class Intruder:
             self._put(c.KEY_GCS_MAVLINK, self.encoder.encode(msg), c.stamp(s.t_ns, 0))
 
 
+def secured_commands(secrets: Path, port: int, out: Path) -> dict[str, list[str]]:
+    """The command lines ``arc-sitl run --secrets`` starts for the one-second flight."""
+    opts = launcher.RunOptions(max_time=1.0, secure=True, secrets=secrets)
+    source = scn.load(opts.scenario).source
+    return launcher.node_commands(source, opts, port, port + 1, out / "flight.mcap", {},
+                                  security.flight_configs(secrets))
+
+
 def test_a_members_identity_cannot_publish_outside_its_prefixes(secrets, plain, tmp_path):
     sc = scn.load("vanguard")
     sample_key, sample_type = c.topics(sc).sample_key, sc.vehicle_spec.sample
     limits = [a.limit for a in sc.vehicle_spec.actuators(sc)]
     port = free_port_pair()
     out = tmp_path / "flight"
-    flight = start_secured(secrets, port, out)
+    out.mkdir()
+    cmds = secured_commands(secrets, port, out)
+    procs: dict[str, subprocess.Popen] = {}
     intruders: dict[str, Intruder] = {}
+
+    def start(node: str) -> None:
+        with open(out / f"{node}.log", "wb") as log:
+            procs[node] = subprocess.Popen(cmds[node], cwd=ROOT, stdout=log,
+                                           stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+
     try:
-        wait_listening(port, flight)
+        # The plant and the flight software first: the flight cannot start before the bridge
+        # is up, so the intruders are in it, subscribed and their burst sent, before it does.
+        start(c.NODE_PLANT)
+        start(c.NODE_FSW)
         # The plant's identity may publish samples, the bridge's ground-station commands:
         # each forges what the other may.
         for node, forges in ((c.NODE_PLANT, "ground commands"), (c.NODE_BRIDGE, "samples")):
             session = open_peer(node_config(secrets, node),
                                 [f"tls/127.0.0.1:{port}", f"tls/127.0.0.1:{port + 1}"],
-                                tmp_path, timeout_ms=30_000)
+                                tmp_path, timeout_ms=60_000)
             assert len(list(session.info.peers_zid())) == 2, f"{node}'s identity not admitted"
             intruders[node] = Intruder(session, sample_key, sample_type, limits, forges)
-        _, err = flight.communicate(timeout=120)
+        start(c.NODE_BRIDGE)
+        for p in procs.values():
+            p.wait(timeout=120)
     finally:
-        if flight.poll() is None:
-            flight.kill()
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
         for i in intruders.values():
             i.session.close()
-    assert flight.returncode == 0, err
+    for node, p in procs.items():
+        assert p.returncode == 0, (out / f"{node}.log").read_text()[-2000:]
     for node, i in intruders.items():  # they were in the flight while it flew
         assert i.samples_seen > 0, f"the intruder with {node}'s identity saw no sample"
     mcap = out / "flight.mcap"
@@ -241,6 +265,8 @@ def test_a_secured_hil_flight_lets_the_bridge_speak_for_the_flight_computer(tmp_
     assert r.returncode == 0, r.stderr
     plant = reports(tmp_path / "flight.mcap")[c.NODE_PLANT]
     assert plant["answers"] == 100 and plant["dropped_missing_answers"] == 0, plant
+    assert not [f.name for f in tmp_path.rglob("*") if f.suffix in (".pem", ".json5")
+                or f.name == security.USERS_FILE]  # the secrets stayed out of the run's folder
 
 
 # --- the configuration, without flying -------------------------------------------------------
