@@ -44,13 +44,17 @@ def _fly(scenario: str, in_process: bool, out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
-def bench(runs: int = 5, scenario: str = "vanguard") -> dict:
+def bench(runs: int = 5, scenario: str = "vanguard", progress: bool = False) -> dict:
+    from bridge.tools.progress import bar
+
     results: dict = {"machine": machine(), "scenario": scenario, "runs": runs}
-    with tempfile.TemporaryDirectory() as tmp:
+    with (tempfile.TemporaryDirectory() as tmp,
+          bar(2 * runs, "bench", "flight", progress) as done):
         for label, in_process in (("three_process_lockstep", False), ("in_process", True)):
             factors, per_step, dropped = [], [], 0
             for i in range(runs):
                 s = _fly(scenario, in_process, Path(tmp) / f"{label}-{i}")
+                done.update()
                 factors.append(s["realtime_factor"])
                 per_step.append(s["wall_time_s"] / s["control_steps"])
                 dropped += s["dropped_messages"]

@@ -95,6 +95,7 @@ def _design_schedule(args) -> int:
     import tempfile
 
     from bridge.tools.fixed_runs import identify_points
+    from bridge.tools.progress import shown
     from bridge.tools.schedule import (
         design_schedule,
         load_points,
@@ -109,7 +110,8 @@ def _design_schedule(args) -> int:
             points = load_points(args.points)
         else:
             with tempfile.TemporaryDirectory() as tmp:
-                found = identify_points(scn.load(args.scenario), Path(tmp))
+                found = identify_points(scn.load(args.scenario), Path(tmp),
+                                        progress=shown(args.json))
             points = points_from_identification({"points": [r.to_json() for r in found]})
         rows = design_schedule(points, args.overshoot, args.settling, args.formulas)
     except (scn.ScenarioError, ValueError, OSError) as exc:
@@ -147,12 +149,13 @@ def _identify_fixed(args) -> int:
 
     from bridge.tools.fixed_runs import average, identify_points, table
     from bridge.tools.launcher import default_out_dir
+    from bridge.tools.progress import shown
     from bridge.wire import scenario as scn
 
     try:
         sc = scn.load(args.scenario)
         out_dir = args.out_dir or default_out_dir(f"{sc.name}-fixed-points")
-        results = identify_points(sc, out_dir)
+        results = identify_points(sc, out_dir, progress=shown(args.json))
     except (scn.ScenarioError, ValueError, OSError) as exc:
         print(f"arc-sitl: {exc}", file=sys.stderr)
         return 2
@@ -346,10 +349,11 @@ def _main(argv: list[str] | None = None) -> int:
 
         from bridge.tools.compare import compare
         from bridge.tools.compare import table as compare_table
+        from bridge.tools.progress import shown
 
         try:
             names = tuple(args.controllers.split(",")) if args.controllers else None
-            results = compare(args.scenario, args.out, names, args.sets)
+            results = compare(args.scenario, args.out, names, args.sets, shown(args.json))
         except (LaunchError, ValueError, OSError) as exc:
             print(f"arc-sitl: {exc}", file=sys.stderr)
             return 1
@@ -387,6 +391,7 @@ def _main(argv: list[str] | None = None) -> int:
         import json
 
         from bridge.tools.design_fly import design_pi, format_run
+        from bridge.tools.progress import shown
 
         def usage(msg: str) -> int:
             dpi.print_usage(sys.stderr)
@@ -413,7 +418,8 @@ def _main(argv: list[str] | None = None) -> int:
             r = design_pi(args.gain, args.tau, args.overshoot, args.settling, args.unit_deg,
                           args.from_log, "lag" if args.lag else "delay" if args.delay else
                           "first", args.offset, args.scenario, args.fly, args.meeting,
-                          args.step, args.out, args.in_process, args.plot)
+                          args.step, args.out, args.in_process, args.plot,
+                          shown(args.json))
         except (LaunchError, LogError, ValueError, OSError) as exc:
             print(f"arc-sitl: {exc}", file=sys.stderr)
             return 2
@@ -520,7 +526,9 @@ def _main(argv: list[str] | None = None) -> int:
                       + ", ".join(f"{x:.3f}" for x in v) + " s (simulated)"
                       for mode, v in r["crash_loss_s"].items()))
             return 0
-        result = bench(args.runs)
+        from bridge.tools.progress import shown
+
+        result = bench(args.runs, progress=shown(args.json))
         print(json.dumps(result, indent=2) if args.json else format_bench(result))
         return 0
     if args.command == "run" and args.print_gains:

@@ -17,6 +17,7 @@ import tempfile
 from pathlib import Path
 
 from bridge.tools.launcher import RunOptions, run
+from bridge.tools.progress import bar
 from bridge.tools.summary import FlightLog
 from bridge.wire import scenario as scn
 
@@ -42,10 +43,11 @@ def metrics(mcap: Path) -> tuple[dict[str, float], dict]:
 
 
 def compare(scenario: str, out: Path | None = None,
-            controllers: tuple[str, ...] | None = None, sets: list[str] = ()
-            ) -> dict[str, dict[str, float]]:
+            controllers: tuple[str, ...] | None = None, sets: list[str] = (),
+            progress: bool = False) -> dict[str, dict[str, float]]:
     """Fly each run; returns label -> figures. Writes compare.json and compare.png. ``sets``
-    (``PATH=VALUE``) apply to every run, before the run's own."""
+    (``PATH=VALUE``) apply to every run, before the run's own; ``progress``: a bar of the
+    runs on stderr (``bridge.tools.progress``)."""
     try:
         sc = scn.load(scenario, list(sets))
     except scn.ScenarioError as exc:
@@ -53,12 +55,14 @@ def compare(scenario: str, out: Path | None = None,
     runs = study(sc, controllers)
     results: dict[str, dict[str, float]] = {}
     series: dict[str, dict] = {}
-    with tempfile.TemporaryDirectory() as tmp:
+    with (tempfile.TemporaryDirectory() as tmp,
+          bar(len(runs), "compare", "flight", progress) as done):
         for i, r in enumerate(runs):
             _, run_dir = run(RunOptions(scenario=scenario, controller=r.controller or None,
                                         sets=[*sets, *r.sets], in_process=True,
                                         plot=False, out=Path(tmp) / f"run{i}"))
             results[r.label], series[r.label] = metrics(run_dir / "flight.mcap")
+            done.update()
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         (out / "compare.json").write_text(json.dumps(results, indent=2) + "\n")

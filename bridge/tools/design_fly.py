@@ -198,13 +198,18 @@ def measure(mcap: Path, reference_rad_s: float) -> dict:
 
 
 def fly(sc: scn.Scenario, kp: float, ki: float, reference_rad_s: float, duration_s: float,
-        out: Path, in_process: bool = False, plot: bool = True) -> FlownStep:
-    """Write the step scenario into ``out``, fly it through the launcher, measure it."""
+        out: Path, in_process: bool = False, plot: bool = True,
+        progress: bool = False) -> FlownStep:
+    """Write the step scenario into ``out``, fly it through the launcher, measure it.
+    ``progress``: a bar of the one flight on stderr (``bridge.tools.progress``)."""
     from bridge.tools.launcher import RunOptions, run
+    from bridge.tools.progress import bar
 
     path = write_step_scenario(sc, out, kp, ki, reference_rad_s, duration_s)
-    result, run_dir = run(RunOptions(scenario=str(path), in_process=in_process, out=out,
-                                     plot=plot))
+    with bar(1, "design", "flight", progress) as done:
+        result, run_dir = run(RunOptions(scenario=str(path), in_process=in_process, out=out,
+                                         plot=plot))
+        done.update()
     m = measure(run_dir / "flight.mcap", reference_rad_s)
     return FlownStep(
         log=str(run_dir / "flight.mcap"), scenario_file=str(path),
@@ -288,8 +293,10 @@ def design_pi(gain: float | None, tau: float | None, overshoot: float, settling:
               unit_deg: float | None = None, log: Path | None = None, kind: str = "first",
               offset: bool = True, fly_scenario: str | None = None, fly_it: bool = False,
               use_meeting: bool = False, step_rad_s: float | None = None,
-              out: Path | None = None, in_process: bool = False, plot: bool = True) -> DesignRun:
-    """The whole command: identify (with ``log``), design, and fly (with ``fly_it``)."""
+              out: Path | None = None, in_process: bool = False, plot: bool = True,
+              progress: bool = False) -> DesignRun:
+    """The whole command: identify (with ``log``), design, and fly (with ``fly_it``; with
+    ``progress``, a bar of the flight on stderr)."""
     import tempfile
 
     from bridge.tools.design import evaluate, meeting
@@ -360,7 +367,8 @@ def design_pi(gain: float | None, tau: float | None, overshoot: float, settling:
             settle.append(run.plant_figures.settling_s)
         duration = float(min(120.0, max(5.0, 3.0 * max(settle))))
         out = Path(out) if out else default_out_dir(f"{fly_sc.name}-design")
-        run.flown = f = fly(fly_sc, kp, ki, step_rad_s, duration, out, in_process, plot)
+        run.flown = f = fly(fly_sc, kp, ki, step_rad_s, duration, out, in_process, plot,
+                            progress)
         if f.saturated_steps:
             notes.append(f"the fins saturated in {f.saturated_steps} of {f.control_steps} "
                          "control steps: the flown loop was not linear, its figures are not "

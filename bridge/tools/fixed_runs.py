@@ -116,26 +116,31 @@ def fly_point(sc: scn.Scenario, out: Path, duration_s: float) -> Path:
     return out
 
 
-def identify_points(sc: scn.Scenario, out_dir: Path, points=TABLE_4_1) -> list[PointResult]:
-    """Fly and identify every point; the gains are per ``STEP_DEG`` of fin."""
+def identify_points(sc: scn.Scenario, out_dir: Path, points=TABLE_4_1,
+                    progress: bool = False) -> list[PointResult]:
+    """Fly and identify every point; the gains are per ``STEP_DEG`` of fin. ``progress``: a
+    bar of the points on stderr (``bridge.tools.progress``)."""
+    from bridge.tools.progress import bar
     from plant_server.vehicles._rocket_plant import roll_first_order
 
     out_dir.mkdir(parents=True, exist_ok=True)
     unit = math.radians(STEP_DEG)
     results = []
-    for i, (m, v, q) in enumerate(points):
-        fsc = fixed_scenario(sc, m, v, q)
-        gain_rad, tau = roll_first_order(fsc, m, v, q)
-        log = fly_point(fsc, out_dir / f"point{i + 1}-q{q:.0f}.mcap",
-                        STEP_AT_S + DURATION_TAUS * tau)
-        t, u, y = series(log)
-        model = fit(t, u, y, "first", STEP_DEG, offset=False)
-        thesis = TABLE_4_2[TABLE_4_1.index((m, v, q))] if (m, v, q) in TABLE_4_1 else None
-        results.append(PointResult(
-            mass_kg=m, speed_m_s=v, qbar_pa=q, model=model,
-            predicted_gain=gain_rad * unit, predicted_tau_s=tau,
-            thesis_gain=thesis[0] if thesis else None,
-            thesis_tau_s=thesis[1] if thesis else None, log=log))
+    with bar(len(points), "fixed points", "point", progress) as done:
+        for i, (m, v, q) in enumerate(points):
+            fsc = fixed_scenario(sc, m, v, q)
+            gain_rad, tau = roll_first_order(fsc, m, v, q)
+            log = fly_point(fsc, out_dir / f"point{i + 1}-q{q:.0f}.mcap",
+                            STEP_AT_S + DURATION_TAUS * tau)
+            t, u, y = series(log)
+            model = fit(t, u, y, "first", STEP_DEG, offset=False)
+            thesis = TABLE_4_2[TABLE_4_1.index((m, v, q))] if (m, v, q) in TABLE_4_1 else None
+            results.append(PointResult(
+                mass_kg=m, speed_m_s=v, qbar_pa=q, model=model,
+                predicted_gain=gain_rad * unit, predicted_tau_s=tau,
+                thesis_gain=thesis[0] if thesis else None,
+                thesis_tau_s=thesis[1] if thesis else None, log=log))
+            done.update()
     return results
 
 
