@@ -32,7 +32,8 @@ def add_args(p) -> None:
                    help="end of every flight (the rocket: apogee or landing; default: the "
                         "file's, else the scenario's)")
     p.add_argument("--no-progress", dest="progress", action="store_false",
-                   help="no progress bar on stderr")
+                   help="no progress bar on stderr (there is none anyway when stderr is not a "
+                        "terminal, or with --json)")
     p.add_argument("--json", action="store_true", help="print campaign.json")
 
 
@@ -40,13 +41,14 @@ def run_from_args(args) -> int:
     from bridge.tools.campaign import report
     from bridge.tools.campaign.run import Options, parse_keep_logs, run
     from bridge.tools.campaign.spec import CampaignError
+    from bridge.tools.progress import shown
 
     try:
         keep = parse_keep_logs(args.keep_logs) if args.keep_logs else 0
         rep, out = run(Options(campaign=args.campaign, flights=args.flights,
                                workers=args.workers, scheduler=args.scheduler, out=args.out,
                                resume=args.resume, keep_logs=keep, until=args.until,
-                               progress=args.progress))
+                               progress=args.progress and shown(args.json)))
     except CampaignError as exc:
         print(f"arc-sitl: {exc}", file=sys.stderr)
         return 130 if type(exc).__name__ == "CampaignInterrupted" else 2

@@ -59,7 +59,7 @@ class Options:
     resume: bool = False
     keep_logs: int = 0  # --keep-logs worst:K
     until: str | None = None
-    progress: bool = True
+    progress: bool = False  # a bar of the flights on stderr (bridge.tools.progress)
 
 
 def parse_keep_logs(text: str) -> int:
@@ -238,7 +238,8 @@ def _fly(client, plan: Plan, todo: list[int], st: store.ResultStore, progress: b
 def _fly_all(client, plan: Plan, todo: list[int], st: store.ResultStore, progress: bool,
              already: int) -> dict:
     from distributed import as_completed
-    from tqdm import tqdm
+
+    from bridge.tools.progress import bar as progress_bar
 
     c = plan.campaign
     t0 = time.perf_counter()
@@ -253,8 +254,8 @@ def _fly_all(client, plan: Plan, todo: list[int], st: store.ResultStore, progres
     futures = {client.submit(fly_flight, plan_f, i, key=f"arc-flight-{i}-{run_id}"): i
                for i in todo}
     t1 = time.perf_counter()
-    bar = tqdm(total=c.flights, initial=already, unit="flight", desc="campaign",
-               disable=not progress, mininterval=0.5, smoothing=0.1)
+    bar = progress_bar(c.flights, "campaign", "flight", progress, initial=already,
+                       smoothing=0.1)
     try:
         for fut in as_completed(futures):
             i = futures.pop(fut)
