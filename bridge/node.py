@@ -14,6 +14,9 @@ where the stack meets real MAVLink peers.
   line takes the flight software's place (``bridge.hil``), in real time or in lockstep. Once
   the line is open the bridge says so on stderr, ``HIL line open on URL``, with the port it
   listens on (a free one for port 0).
+- Live view (``--foxglove PORT``): the flight served over the Foxglove WebSocket protocol as it
+  is recorded (``bridge.live``), on 127.0.0.1 unless ``--foxglove-host`` says otherwise; the
+  bridge says where on stderr, ``Foxglove live on ws://HOST:PORT`` (a free port for 0).
 
 It stops when every node of ``--expect`` has sent its report (or has gone away), or on
 SIGINT/SIGTERM, and always finishes the MCAP file so it stays readable.
@@ -30,6 +33,7 @@ import time
 
 from bridge.gcs import Decimator, PeerLink
 from bridge.hil import HilLink
+from bridge.live import DEFAULT_HOST, LIVE_TEXT, LiveError, LiveServer
 from bridge.recorder import MAVLINK_ENCODING, Recorder, mavlink_json, mavlink_schema
 from bridge.wire import contract as c
 from bridge.wire.hil_protocol import (
@@ -58,8 +62,10 @@ class Bridge:
     def __init__(self, node: Node, recorder: Recorder, expect: list[str],
                  mavlink_out: str | None, flush_every_s: float = 0.25,
                  hil: str | None = None, scenario=None, hil_heartbeat_timeout_s: float = 3.0,
-                 signing_key: bytes | None = None):
+                 signing_key: bytes | None = None, live: LiveServer | None = None):
         self.node, self.rec = node, recorder
+        self.live = live
+        self.live_time = live.time if live is not None else None
         self.sample_key = c.topics(scenario).sample_key if scenario is not None else None
         self.seq_checked = set(SEQ_CHECKED) | {self.sample_key}
         self.flush_every_ns = int(flush_every_s * 1e9)
@@ -205,6 +211,8 @@ class Bridge:
         t_ns, seq = st
         if t_ns > self.last_t_ns:
             self.last_t_ns = t_ns
+            if self.live_time is not None:
+                self.live_time(t_ns)
             if self.flush_every_ns and t_ns >= self.next_flush_ns:
                 # bound what a crash of this process can lose: the open chunk goes to disk
                 self.rec.flush()
@@ -305,6 +313,8 @@ class Bridge:
                               steps=self.counters["messages"], counters=self.counters,
                               stats=self.stats)
         self.rec.write_contract(c.KEY_BRIDGE_REPORT, self.last_t_ns, report.encode())
+        if self.live is not None:  # the report was the last message served
+            self.live.stop()
         self.rec.close()
 
 
@@ -344,6 +354,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MAVLink 2 signing on the ground-station and HIL links with the key "
                         "in FILE (64 hex characters): unsigned, wrongly signed and replayed "
                         "frames are dropped and counted, what the bridge sends is signed")
+    p.add_argument("--foxglove", type=int, default=None, metavar="PORT",
+                   help="serve the flight live over the Foxglove WebSocket protocol on PORT "
+                        "(0: a free one), the channels and schemas of the log")
+    p.add_argument("--foxglove-host", default=DEFAULT_HOST, metavar="HOST",
+                   help=f"with --foxglove: the address to listen on (default {DEFAULT_HOST}, "
+                        "this machine only; 0.0.0.0: every interface)")
     p.add_argument("--meta", action="append", default=[], metavar="KEY=VALUE", type=_key_value,
                    help="run metadata to store in the MCAP file (repeatable)")
     add_link_args(p)
@@ -405,10 +421,21 @@ def main(argv: list[str] | None = None) -> int:
             print(f"arc-bridge: cannot store the scenario {args.scenario}: {exc}",
                   file=sys.stderr)
             return 2
+        live = None
+        if args.foxglove is not None:
+            try:
+                live = LiveServer(recorder, args.foxglove_host, args.foxglove)
+            except LiveError as exc:
+                recorder.close()
+                print(f"arc-bridge: {exc}", file=sys.stderr)
+                return 2
+            print(f"arc-bridge: {LIVE_TEXT} {live.url}", file=sys.stderr, flush=True)
         try:
             bridge = Bridge(node, recorder, expect, args.mavlink_out, args.flush_every,
-                            args.hil, sc, args.hil_heartbeat_timeout, key)
+                            args.hil, sc, args.hil_heartbeat_timeout, key, live)
         except Exception as exc:  # a bad connection string or serial device, mostly
+            if live is not None:
+                live.stop()
             recorder.close()
             print(f"arc-bridge: {exc}", file=sys.stderr)
             return 2

@@ -91,6 +91,12 @@ class Recorder:
         if metadata:
             self._writer.write_metadata("run", {k: str(v) for k, v in metadata.items()})
 
+    @property
+    def context(self) -> foxglove.Context:
+        """The SDK context the channels log to: a live server started on it serves them too
+        (``bridge.live``)."""
+        return self._ctx
+
     def _channel(self, topic: str, encoding: str, schema: dict | None) -> foxglove.Channel:
         ch = self._channels.get(topic)
         if ch is None:

@@ -21,6 +21,7 @@ from bridge.wire import scenario as scn
 
 
 def _run_parser(sub) -> None:
+    from bridge.live import DEFAULT_HOST, DEFAULT_PORT
     from flightsw.laws.pid import ANTI_WINDUP_MODES
     from flightsw.laws.roll import PRESETS
 
@@ -95,6 +96,14 @@ def _run_parser(sub) -> None:
     p.add_argument("--secrets", type=Path, default=None, metavar="DIR",
                    help="fly secured with the certificates and passwords that arc-sitl "
                         "secrets wrote to DIR instead of new ones (implies --secure)")
+    p.add_argument("--foxglove", type=int, nargs="?", const=DEFAULT_PORT, default=None,
+                   metavar="PORT",
+                   help=f"watch the flight live: serve it over the Foxglove WebSocket protocol "
+                        f"on PORT (default {DEFAULT_PORT}), the log's channels and schemas "
+                        "(docs/foxglove.md); not with --in-process")
+    p.add_argument("--foxglove-host", default=DEFAULT_HOST, metavar="HOST",
+                   help=f"with --foxglove: the address to listen on (default {DEFAULT_HOST}, "
+                        "this machine only)")
     p.add_argument("--no-plot", dest="plot", action="store_false", help="skip flight.png")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
 
@@ -362,6 +371,9 @@ def _main(argv: list[str] | None = None) -> int:
     b.add_argument("--campaign", action="store_true",
                    help="instead: a campaign's flights a minute on 1 and on 2 local workers, "
                         "and its overhead over the flight loop")
+    b.add_argument("--foxglove", action="store_true",
+                   help="instead: lockstep flights without and with run --foxglove, with and "
+                        "without a subscribed client, and what serving costs")
     args = ap.parse_args(argv)
     if args.command == "compare":
         import json
@@ -549,6 +561,13 @@ def _main(argv: list[str] | None = None) -> int:
         if args.runs < 1:
             print("arc-sitl: --runs must be at least 1", file=sys.stderr)
             return 2
+        if args.foxglove:
+            from bridge.tools.bench_live import bench_live, format_bench_live
+            from bridge.tools.progress import shown
+
+            r = bench_live(args.runs, progress=shown(args.json))
+            print(json.dumps(r, indent=2) if args.json else format_bench_live(r))
+            return 0
         if args.crash:
             r = bench_crash(args.runs)
             print(json.dumps(r, indent=2) if args.json else
@@ -588,7 +607,8 @@ def _main(argv: list[str] | None = None) -> int:
                           max_time=args.max_time, fin_deg=args.fin_deg,
                           step_at=args.step_at, faults=args.fault,
                           out=args.out, port=args.port, mavlink_out=args.mavlink_out,
-                          plot=args.plot, sets=args.sets)
+                          plot=args.plot, sets=args.sets, foxglove=args.foxglove,
+                          foxglove_host=args.foxglove_host)
         from bridge.wire.signing import SigningKeyError
 
         try:

@@ -75,6 +75,8 @@ class RunOptions:
     signing_key: Path | None = None  # MAVLink 2 signing on the bridge's MAVLink links
     secure: bool = False  # TLS, authentication and access control on the Zenoh links
     secrets: Path | None = None  # with secure: fly with these (arc-sitl secrets), not new ones
+    foxglove: int | None = None  # serve the flight live on this port (bridge.live)
+    foxglove_host: str = "127.0.0.1"
     plot: bool = True
     sets: list[str] = field(default_factory=list)  # --set PATH=VALUE scenario overrides
     extra: dict[str, list[str]] = field(default_factory=dict)  # more flags per node
@@ -173,6 +175,8 @@ def node_commands(sc_path: Path, opts: RunOptions, plant_port: int, fsw_port: in
         bridge += ["--mavlink-out", opts.mavlink_out]
     if opts.signing_key:
         bridge += ["--signing-key", str(Path(opts.signing_key).resolve())]
+    if opts.foxglove is not None:
+        bridge += ["--foxglove", str(opts.foxglove), "--foxglove-host", opts.foxglove_host]
     if opts.hil:  # no flightsw; the flight computer on the line may take a while to come
         bridge += ["--hil", opts.hil, "--expect", c.NODE_PLANT, "--startup-timeout",
                    str(HIL_STARTUP_S)]
@@ -353,6 +357,19 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
                           "--in-process has none")
     if opts.in_process and opts.mode != "lockstep":
         raise LaunchError("--in-process runs in lockstep only (there is no wall clock to pace)")
+    if opts.foxglove is not None:
+        if opts.in_process:
+            raise LaunchError("--foxglove serves the flight from arc-bridge, and --in-process "
+                              "has none: fly without --in-process to watch it live")
+        if not 0 < opts.foxglove < 65536:
+            raise LaunchError(f"--foxglove: {opts.foxglove} is not a port (1 to 65535)")
+        if not port_free(opts.foxglove, opts.foxglove_host):
+            raise LaunchError(f"--foxglove: cannot listen on {opts.foxglove_host} port "
+                              f"{opts.foxglove}: it is in use (another live flight?) or the "
+                              "host is not an address of this machine")
+        print(f"arc-sitl: the flight is served live on ws://{opts.foxglove_host}:"
+              f"{opts.foxglove} (in Foxglove: Open connection, Foxglove WebSocket)",
+              file=sys.stderr, flush=True)
     if opts.fsw_exec and not opts.hil:
         raise LaunchError("--fsw-exec starts the flight computer of a --hil line: give the "
                           "line too, e.g. --hil udpin:127.0.0.1:0")
