@@ -6,7 +6,7 @@ The client is this file's own, on the ``websockets`` package, speaking the proto
 does: the subprotocol ``foxglove.sdk.v1``, the server's ``serverInfo`` and ``advertise`` JSON,
 a ``subscribe`` for one channel, and binary message-data frames (opcode 1, subscription id
 u32, log time u64, payload, little-endian). What it receives is checked against the MCAP file
-the same run wrote.
+the same run wrote (docs/running.md, "Watching a flight live").
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from websockets.sync.client import connect
 from bridge.wire import contract as c
 from bridge.wire import scenario as scn
 
-from sitl_helpers import ROOT, arc_sitl, free_port_pair
+from sitl_helpers import ROOT, arc_sitl, free_port_pair, read_messages
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 MESSAGE_DATA = 1  # the server's binary opcodes
@@ -157,6 +157,36 @@ def test_a_hil_flight_is_served_live_too(tmp_path):
         if run.poll() is None:
             run.kill()
             run.wait()
+
+
+@pytest.mark.integration
+def test_a_client_that_stops_reading_never_holds_a_lockstep_flight_up(tmp_path):
+    """Subscribed to every channel, then reading nothing more (the client's queue fills and it
+    leaves the rest in the socket) while a lockstep flight flies to landing: the flight goes
+    on at full speed and the log holds every message."""
+    port = free_port_pair()
+    run = _start(tmp_path, port, "--until", "landing")
+    try:
+        with _connect(port, run) as ws:
+            json.loads(ws.recv())  # serverInfo
+            subscribed = set()
+            while c.KEY_FSW_CONTROL not in subscribed:
+                msg = json.loads(ws.recv())
+                if msg["op"] == "advertise":
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                        {"id": ch["id"], "channelId": ch["id"]} for ch in msg["channels"]]}))
+                    subscribed |= {ch["topic"] for ch in msg["channels"]}
+            out, err = run.communicate(timeout=240)  # and read no more
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    assert run.returncode == 0, err
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["end_reason"] == "landing" and s["dropped_messages"] == 0  # no sequence gap
+    (report,) = [c.NodeReport.decode(d) for _, d in
+                 read_messages(tmp_path / "flight.mcap")[c.KEY_FSW_REPORT]]
+    assert report.steps == s["control_steps"] > 10_000  # every step the flight flew is logged
 
 
 def test_foxglove_is_refused_where_it_cannot_serve(tmp_path):

@@ -100,7 +100,7 @@ def _run_parser(sub) -> None:
                    metavar="PORT",
                    help=f"watch the flight live: serve it over the Foxglove WebSocket protocol "
                         f"on PORT (default {DEFAULT_PORT}), the log's channels and schemas "
-                        "(docs/foxglove.md); not with --in-process")
+                        "(docs/running.md); not with --in-process")
     p.add_argument("--foxglove-host", default=DEFAULT_HOST, metavar="HOST",
                    help=f"with --foxglove: the address to listen on (default {DEFAULT_HOST}, "
                         "this machine only)")
