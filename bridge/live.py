@@ -15,9 +15,14 @@ Two things differ from the file:
 - the server publishes its clock (the ``time`` capability): simulated time, once for each new
   time the flight reaches, so Foxglove's plots run on the flight's time, faster than the wall
   clock in lockstep, and not on the time messages happen to arrive.
+
+A client that stops reading costs the flight nothing but its own messages; at the end the
+bridge waits for it at most ``STOP_TIMEOUT_S`` (the SDK's own stop would wait for ever).
 """
 
 from __future__ import annotations
+
+import threading
 
 import foxglove
 from foxglove.websocket import Capability
@@ -28,6 +33,7 @@ DEFAULT_PORT = 8765  # Foxglove's own default for a WebSocket connection
 DEFAULT_HOST = "127.0.0.1"  # loopback: the flight is not shown to the network unless asked
 LIVE_TEXT = "Foxglove live on"  # arc-bridge's line on stderr, with the server's URL
 SERVER_NAME = "arc-sitl"
+STOP_TIMEOUT_S = 2.0  # how long the end of a flight waits for the clients' connections to close
 # Per client, the messages queued beyond this many drop the oldest; the control plane (the
 # clock) has a queue of the same size, and a client that lets it fill is disconnected. The clock
 # ticks once a sample, some thousands of times a second of wall time in lockstep: this is
@@ -47,6 +53,9 @@ class LiveServer:
     """Serves a ``Recorder``'s channels live for as long as it runs."""
 
     def __init__(self, recorder, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT):
+        # every channel advertised at once: a viewer's panels subscribe before the flight
+        # starts and miss none of it (and no subscription crosses its channel's advertisement)
+        recorder.declare_channels()
         try:
             self.server = foxglove.start_server(
                 name=SERVER_NAME, host=host, port=port, capabilities=[Capability.Time],
@@ -61,7 +70,16 @@ class LiveServer:
         self.time = self.server.broadcast_time
         self.stopped = False
 
-    def stop(self) -> None:
-        if not self.stopped:
-            self.server.stop()
-            self.stopped = True
+    def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> bool:
+        """Stop serving; False when a client kept the server from closing in ``timeout_s``.
+
+        The SDK's ``stop`` closes each connection in order and waits for it, without end
+        for a client that has stopped reading: it runs on a thread of its own here, and the
+        process ends without it (the kernel closes what is left)."""
+        if self.stopped:
+            return True
+        self.stopped = True
+        closing = threading.Thread(target=self.server.stop, daemon=True, name="foxglove-stop")
+        closing.start()
+        closing.join(timeout_s)
+        return not closing.is_alive()

@@ -313,8 +313,9 @@ class Bridge:
                               steps=self.counters["messages"], counters=self.counters,
                               stats=self.stats)
         self.rec.write_contract(c.KEY_BRIDGE_REPORT, self.last_t_ns, report.encode())
-        if self.live is not None:  # the report was the last message served
-            self.live.stop()
+        if self.live is not None and not self.live.stop():  # the report was the last served
+            print(f"arc-bridge: a Foxglove client was not reading; its connection to "
+                  f"{self.live.url} is dropped", file=sys.stderr)
         self.rec.close()
 
 

@@ -112,6 +112,16 @@ class Recorder:
             self._log[topic] = ch.base.log
         return ch
 
+    def declare_channels(self) -> None:
+        """Register now every channel the flight can have but the decoded ``mavlink/*``: a live
+        server on this context (``bridge.live``) then advertises them all to a client as it
+        connects, before their first message. The file is the same either way: the SDK writes
+        a channel into it with its first message."""
+        for topic, cls in self.topics.items():
+            self._channel(topic, "json", cls.json_schema())
+        for topic in c.RAW_MAVLINK_TOPICS:
+            self._channel(topic, MAVLINK_ENCODING, None)
+
     def write(self, topic: str, t_ns: int, data: bytes, encoding: str = "json",
               schema: dict | None = None) -> None:
         log = self._log.get(topic)

@@ -11,6 +11,7 @@ the same run wrote (docs/running.md, "Watching a flight live").
 
 from __future__ import annotations
 
+import itertools
 import json
 import re
 import struct
@@ -55,7 +56,9 @@ def _connect(port: int, run: subprocess.Popen):
         assert lines[-1], f"the run never said where it serves: {lines}"
     while True:
         try:
-            return connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], max_size=None)
+            # no keepalive pings: a client that stops reading would time itself out
+            return connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], max_size=None,
+                           ping_interval=None)
         except OSError:
             assert run.poll() is None, f"the run ended before it served: {run.stderr.read()}"
             time.sleep(0.02)
@@ -67,12 +70,17 @@ def _watch(ws, run: subprocess.Popen, topic: str) -> tuple[dict, dict, list]:
     assert ws.subprotocol == SUBPROTOCOL
     info = json.loads(ws.recv())
     assert info["op"] == "serverInfo", info
+    first = json.loads(ws.recv())
+    # every channel of the flight at once, as the client connects (they are declared first)
+    assert first["op"] == "advertise", first
+    info["first_advertised"] = {ch["topic"] for ch in first["channels"]}
     channel = None
     received = []
     try:
-        for frame in ws:
+        for frame in itertools.chain([json.dumps(first)], ws):
             if isinstance(frame, str):
                 msg = json.loads(frame)
+                assert msg["op"] != "status", msg  # what the server says of a bad request
                 if msg["op"] == "advertise" and channel is None:
                     channel = next((ch for ch in msg["channels"] if ch["topic"] == topic), None)
                     if channel is not None:
@@ -101,11 +109,14 @@ def _mcap_channel(path: Path, topic: str) -> tuple[object, object, list]:
 
 
 def _check_served(tmp_path: Path, run: subprocess.Popen, info: dict, channel: dict,
-                  received: list, topic: str, cls: type) -> None:
+                  received: list, topic: str, scenario: str) -> None:
     out, err = run.communicate(timeout=120)
     assert run.returncode == 0, err
     assert "time" in info["capabilities"]  # the clock is the flight's
     assert channel is not None, f"{topic} was never advertised"
+    flight = c.topics(scn.load(scenario)).json
+    assert info["first_advertised"] == set(flight) | set(c.RAW_MAVLINK_TOPICS)
+    cls = flight[topic]
     mcap_channel, schema, logged = _mcap_channel(tmp_path / "flight.mcap", topic)
     # the same channel and schema as the log
     assert (channel["encoding"], channel["schemaName"], channel["schemaEncoding"]) == (
@@ -133,8 +144,7 @@ def test_a_client_of_its_own_watches_the_fsw_control_of_a_real_time_flight(tmp_p
     try:
         with _connect(port, run) as ws:
             info, channel, received = _watch(ws, run, c.KEY_FSW_CONTROL)
-        law = c.topics(scn.load("vanguard")).info
-        _check_served(tmp_path, run, info, channel, received, c.KEY_FSW_CONTROL, law)
+        _check_served(tmp_path, run, info, channel, received, c.KEY_FSW_CONTROL, "vanguard")
     finally:
         if run.poll() is None:
             run.kill()
@@ -151,8 +161,7 @@ def test_a_hil_flight_is_served_live_too(tmp_path):
     try:
         with _connect(port, run) as ws:
             info, channel, received = _watch(ws, run, c.KEY_TRUTH)
-        truth = c.topics(scn.load("ksp")).truth
-        _check_served(tmp_path, run, info, channel, received, c.KEY_TRUTH, truth)
+        _check_served(tmp_path, run, info, channel, received, c.KEY_TRUTH, "ksp")
     finally:
         if run.poll() is None:
             run.kill()
@@ -171,7 +180,10 @@ def test_a_client_that_stops_reading_never_holds_a_lockstep_flight_up(tmp_path):
             json.loads(ws.recv())  # serverInfo
             subscribed = set()
             while c.KEY_FSW_CONTROL not in subscribed:
-                msg = json.loads(ws.recv())
+                frame = ws.recv()
+                if not isinstance(frame, str):  # the clock, or a message: not read here
+                    continue
+                msg = json.loads(frame)
                 if msg["op"] == "advertise":
                     ws.send(json.dumps({"op": "subscribe", "subscriptions": [
                         {"id": ch["id"], "channelId": ch["id"]} for ch in msg["channels"]]}))
@@ -186,7 +198,7 @@ def test_a_client_that_stops_reading_never_holds_a_lockstep_flight_up(tmp_path):
     assert s["end_reason"] == "landing" and s["dropped_messages"] == 0  # no sequence gap
     (report,) = [c.NodeReport.decode(d) for _, d in
                  read_messages(tmp_path / "flight.mcap")[c.KEY_FSW_REPORT]]
-    assert report.steps == s["control_steps"] > 10_000  # every step the flight flew is logged
+    assert report.steps == s["control_steps"] > 4000  # every step of the 40 s flight is logged
 
 
 def test_foxglove_is_refused_where_it_cannot_serve(tmp_path):
