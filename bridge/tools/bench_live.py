@@ -3,7 +3,9 @@
 Flies the default scenario three-process lockstep in turns without ``--foxglove``, with it and
 no client, and with it and a client subscribed to every channel (one configuration after the
 other, ``runs`` rounds, so a machine that gets busier part way slows all three alike), and
-reports each one's median realtime factor and its ratio to the flight without serving.
+reports each one's median realtime factor and the slowdown: the median over the rounds of
+each round's wall-time ratio to its flight without serving (a pair flown a few seconds apart,
+so the machine's own drift cancels better than between medians).
 
 The client is a WebSocket client of the Foxglove protocol in this process (the ``websockets``
 package, of the test extra): it subscribes to each channel as it is advertised and reads
@@ -115,7 +117,10 @@ def bench_live(runs: int = 5, scenario: str = "vanguard", progress: bool = False
         result[label] = {"realtime_factor_median": med,
                          "realtime_factor_min": min(factors[label]),
                          "realtime_factor_max": max(factors[label]),
-                         "slowdown_vs_without": base / med - 1.0}
+                         "slowdown_vs_without": base / med - 1.0,
+                         "slowdown_paired_median": statistics.median(
+                             w / x - 1.0 for w, x in zip(factors["without"], factors[label],
+                                                         strict=True))}
     result["serving_to_a_client"]["messages_received_median"] = statistics.median(received)
     return result
 
@@ -129,7 +134,8 @@ def format_bench_live(r: dict) -> str:
                 f"{x['realtime_factor_median']:5.1f}x (min {x['realtime_factor_min']:.1f}, "
                 f"max {x['realtime_factor_max']:.1f})")
         if label != "without":
-            line += f", {100 * x['slowdown_vs_without']:+.1f} % wall time"
+            line += (f", {100 * x['slowdown_paired_median']:+.1f} % wall time (paired; "
+                     f"{100 * x['slowdown_vs_without']:+.1f} % between medians)")
         if "messages_received_median" in x:
             line += f", {x['messages_received_median']:.0f} messages received"
         lines.append(line)
