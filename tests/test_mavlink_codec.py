@@ -302,3 +302,96 @@ def test_feed_first_of_a_single_frame_is_that_frame():
     enc, dec = Encoder(), Decoder()
     msgs = dec.feed_first(enc.heartbeat())
     assert [m.get_type() for m in msgs] == ["HEARTBEAT"]
+
+
+# --- the command frames packed without pymavlink, held to pymavlink -------------------------
+
+
+def _random_commands(rng, k: int):
+    n = int(rng.integers(1, 17))
+    values = [float(v) for v in rng.normal(0.0, 0.3, n)]
+    if k % 7 == 0:  # the edges: zeros (trailing-zero truncation), stops, non-finite
+        values = [0.0] * n if k % 2 else [math.nan, math.inf, -math.inf, 0.5][: n] or [0.0]
+    limits = [float(x) for x in rng.uniform(0.01, 1.0, len(values))]
+    time_usec = int(rng.integers(0, 2**63)) if k % 3 else int(rng.integers(0, 2**32))
+    return time_usec, values, limits
+
+
+def test_fast_command_frames_are_the_bytes_pymavlink_makes():
+    """3,000 random commands (1 to 16 actuators, large times, zeros, NaN, inf): our packing of
+    ACTUATOR_OUTPUT_STATUS and SERVO_OUTPUT_RAW is pymavlink's, byte for byte, sequence
+    numbers across the wrap included."""
+    rng = np.random.default_rng(11)
+    ours = Encoder(system_id=3, component_id=7)
+    ref = mavlink2.MAVLink(None, srcSystem=3, srcComponent=7)
+    for k in range(3000):
+        t, values, limits = _random_commands(rng, k)
+        got = ours.actuator_command(t, values, limits)
+        n = len(values)
+        servos = [pwm_us(v, lim) for v, lim in zip(values, limits, strict=True)][:8]
+        servos += [0] * (8 - len(servos))
+        a = ref.actuator_output_status_encode(t, (1 << n) - 1, values + [0.0] * (32 - n))
+        want = a.pack(ref)
+        ref.seq = (ref.seq + 1) % 256
+        b = ref.servo_output_raw_encode(t & 0xFFFFFFFF, 0, *servos)
+        want += b.pack(ref)
+        ref.seq = (ref.seq + 1) % 256
+        assert got == want, (k, t, values)
+
+
+def test_fast_reads_of_the_command_frames_equal_pymavlink_s():
+    """The plant's ``fin_frame_of`` and the recorder's ``command_fields_of`` read what
+    pymavlink decodes, on the same random frames."""
+    from bridge.recorder import mavlink_json
+    import msgspec
+
+    rng = np.random.default_rng(12)
+    enc = Encoder()
+    for k in range(1500):
+        t, values, limits = _random_commands(rng, k)
+        a, b = split_frames(enc.actuator_command(t, values, limits))
+        ma, mb = Decoder().feed(a + b)
+        assert fin_frame_of_pymavlink(ma) == _nan_safe(mc.fin_frame_of(a)), k
+        assert mc.fin_frame_of(b) is None
+        for frame, msg in ((a, ma), (b, mb)):
+            name, fields = mc.command_fields_of(frame)
+            assert name == msg.get_type()
+            assert msgspec.json.encode(fields) == mavlink_json(msg), (k, name)
+
+
+def fin_frame_of_pymavlink(msg):
+    cmd = fin_command_of(msg)
+    return cmd[0], tuple(_nan_safe_values(cmd[1]))
+
+
+def _nan_safe_values(values):
+    return ["nan" if v != v else v for v in values]
+
+
+def _nan_safe(cmd):
+    return cmd[0], tuple(_nan_safe_values(cmd[1]))
+
+
+def test_fast_reads_refuse_what_is_not_a_whole_good_unsigned_command_frame():
+    """Anything else goes to the full decoder, which counts it: a flipped bit anywhere, a
+    frame cut short or with a byte too many, a signed frame, another message."""
+    enc = Encoder()
+    a, b = split_frames(enc.actuator_command(1234, [0.1, -0.2], [0.3, 0.3]))
+    assert mc.fin_frame_of(a) is not None and mc.command_fields_of(b) is not None
+    for frame in (a, b):
+        for i in range(len(frame)):
+            bad = bytearray(frame)
+            bad[i] ^= 0x10
+            assert mc.command_fields_of(bytes(bad)) is None, i
+            assert mc.fin_frame_of(bytes(bad)) is None, i
+        assert mc.command_fields_of(frame[:-1]) is None
+        assert mc.command_fields_of(frame + b"\0") is None
+    assert mc.fin_frame_of(a[:5]) is None and mc.command_fields_of(b"") is None
+    assert mc.command_fields_of(enc.heartbeat()) is None
+    signed = Encoder(signing_key=bytes(range(32)))
+    s, _ = [f for f in _split_signed(signed.actuator_command(1, [0.1], [0.3]))]
+    assert mc.fin_frame_of(s) is None and mc.command_fields_of(s) is None
+
+
+def _split_signed(data: bytes) -> list[bytes]:
+    return [f for _, f in mc.split_frames(data)]

@@ -51,6 +51,87 @@ _TYPE_NAMES: dict[int, str] = {mid: name for name, mid in _TYPE_IDS.items()}
 _crc16 = fastcrc.crc16.mcrf4xx
 
 
+# --- the two command frames, packed here ------------------------------------------------------
+# Every control step of every path sends them, and pymavlink's generic pack() costs about as
+# much as the rest of the flight software's step. They are packed here with struct and the
+# native CRC instead, byte for byte what pymavlink makes (tests/test_mavlink_codec.py holds
+# them to it on random values); a signing link goes through pymavlink.
+_AOS_ID = mavlink2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS
+_SOR_ID = mavlink2.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW
+_AOS = struct.Struct("<QI32f")
+_SOR = struct.Struct("<IHHHHHHHHBHHHHHHHH")
+_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_AOS_EXTRA = bytes([mavlink2.mavlink_map[_AOS_ID].crc_extra])
+_SOR_EXTRA = bytes([mavlink2.mavlink_map[_SOR_ID].crc_extra])
+
+
+def _frame(seq: int, sysid: int, compid: int, msgid: int, payload: bytes, extra: bytes) -> bytes:
+    """An unsigned MAVLink 2 frame: the payload's trailing zeros cut (at least one byte kept,
+    as the protocol says), header, payload, CRC-16/MCRF4XX over all but the STX and the
+    message's CRC extra byte."""
+    n = len(payload.rstrip(b"\0")) or 1
+    body = _HEADER.pack(STX_V2, n, 0, 0, seq, sysid, compid, msgid & 0xFFFF, msgid >> 16)
+    body += payload[:n]
+    return body + _CRC.pack(_crc16(memoryview(body)[1:].tobytes() + extra))
+
+
+def _payload_of(frame: bytes, msgid: int, extra: bytes) -> bytes | None:
+    """The payload (trailing zeros cut, as sent) of one whole, unsigned frame of ``msgid``
+    whose CRC checks; None for anything else."""
+    if len(frame) < HEADER_V2 + 2 or frame[0] != STX_V2 or frame[2] & IFLAG_SIGNED:
+        return None
+    n = frame[1]
+    if len(frame) != HEADER_V2 + n + 2 or (frame[7] | frame[8] << 8 | frame[9] << 16) != msgid:
+        return None
+    if _crc16(frame[1:HEADER_V2 + n] + extra) != _CRC.unpack_from(frame, HEADER_V2 + n)[0]:
+        return None
+    return frame[HEADER_V2:HEADER_V2 + n]
+
+
+def fin_frame_of(frame: bytes) -> tuple[int, tuple[float, ...]] | None:
+    """(time_usec, commands) of one whole, unsigned ACTUATOR_OUTPUT_STATUS frame whose CRC
+    checks; None for anything else (which the caller hands to the full decoder, to be counted
+    or dropped there). The plant's hot path: the first frame of every answer is this one."""
+    payload = _payload_of(frame, _AOS_ID, _AOS_EXTRA)
+    if payload is None:
+        return None
+    values = _AOS.unpack(payload.ljust(_AOS.size, b"\0"))
+    return values[0], values[2:2 + bin(values[1]).count("1")]
+
+
+_SOR_FIELDS = ("time_usec", *(f"servo{i}_raw" for i in range(1, 9)), "port",
+               *(f"servo{i}_raw" for i in range(9, 17)))
+_SOR_ORDER = ("time_usec", "port", *(f"servo{i}_raw" for i in range(1, 17)))
+
+
+def command_fields_of(frame: bytes) -> tuple[str, dict] | None:
+    """(message name, fields as pymavlink's ``to_dict`` gives them) of one whole, unsigned
+    ACTUATOR_OUTPUT_STATUS or SERVO_OUTPUT_RAW frame whose CRC checks; None for anything
+    else. The decoded copies of a long flight's commands, without pymavlink's generic unpack
+    (tests/test_mavlink_codec.py holds the two equal)."""
+    if len(frame) < HEADER_V2:
+        return None
+    msgid = frame[7] | frame[8] << 8 | frame[9] << 16
+    if msgid == _AOS_ID:
+        payload = _payload_of(frame, _AOS_ID, _AOS_EXTRA)
+        if payload is None:
+            return None
+        v = _AOS.unpack(payload.ljust(_AOS.size, b"\0"))
+        return "ACTUATOR_OUTPUT_STATUS", {"mavpackettype": "ACTUATOR_OUTPUT_STATUS",
+                                          "time_usec": v[0], "active": v[1],
+                                          "actuator": list(v[2:])}
+    if msgid == _SOR_ID:
+        payload = _payload_of(frame, _SOR_ID, _SOR_EXTRA)
+        if payload is None:
+            return None
+        by_name = dict(zip(_SOR_FIELDS, _SOR.unpack(payload.ljust(_SOR.size, b"\0")),
+                           strict=True))
+        return "SERVO_OUTPUT_RAW", {"mavpackettype": "SERVO_OUTPUT_RAW",
+                                    **{k: by_name[k] for k in _SOR_ORDER}}
+    return None
+
+
 def pwm_us(value: float, limit: float) -> int:
     """A command as a servo pulse width: 1500 us at 0, 1500 +- 500 us at +-limit."""
     x = max(-1.0, min(1.0, value / limit)) if value == value else 0.0
@@ -85,10 +166,20 @@ class Encoder:
         n = len(values)
         actuators = list(values) + self._pad[n:]
         mav = self.mav
-        a = self._pack(mav.actuator_output_status_encode(time_usec, (1 << n) - 1, actuators))
         servos = [pwm_us(v, lim) for v, lim in zip(values, limits, strict=True)][:8]
         servos += [0] * (8 - len(servos))
-        b = self._pack(mav.servo_output_raw_encode(time_usec & 0xFFFFFFFF, 0, *servos))
+        if mav.signing.sign_outgoing:
+            a = self._pack(mav.actuator_output_status_encode(time_usec, (1 << n) - 1,
+                                                             actuators))
+            b = self._pack(mav.servo_output_raw_encode(time_usec & 0xFFFFFFFF, 0, *servos))
+            return a + b
+        seq = mav.seq
+        sysid, compid = mav.srcSystem, mav.srcComponent
+        a = _frame(seq, sysid, compid, _AOS_ID,
+                   _AOS.pack(time_usec, (1 << n) - 1, *actuators), _AOS_EXTRA)
+        b = _frame((seq + 1) % 256, sysid, compid, _SOR_ID,
+                   _SOR.pack(time_usec & 0xFFFFFFFF, *servos, 0, *(0,) * 8), _SOR_EXTRA)
+        mav.seq = (seq + 2) % 256
         return a + b
 
     def fin_command(self, time_usec: int, fins_rad: list[float], max_rad: float) -> bytes:
