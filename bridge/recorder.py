@@ -24,6 +24,7 @@ import msgspec
 
 from bridge.logs import SCENARIO_ATTACHMENT  # defined with the reader, which needs it too
 from bridge.wire import contract as c
+from bridge.wire.mavlink import command_fields_of, split_frames
 
 CHUNK_SIZE = 256 * 1024  # the recorder node's; what a crash can lose is the open chunk
 BULK_CHUNK_SIZE = 1024 * 1024  # in-process runs: fewer, larger chunks are cheaper
@@ -129,6 +130,19 @@ class Recorder:
             topic = f"{c.MAVLINK_DECODED_PREFIX}/{msg.get_type()}"
             schema = mavlink_schema(msg) if topic not in self._channels else None
             self.write(topic, t_ns, mavlink_json(msg), "json", schema)
+
+    def write_frames_decoded(self, t_ns: int, data: bytes, decoder) -> None:
+        """The decoded copies of a payload of the stack's own frames: the two command frames
+        by ``command_fields_of`` once their channel exists, everything else (and the first of
+        each, whose schema comes from pymavlink's message) through ``decoder``."""
+        for _msgid, frame in split_frames(data):
+            fast = command_fields_of(frame)
+            if fast is not None:
+                topic = f"{c.MAVLINK_DECODED_PREFIX}/{fast[0]}"
+                if topic in self._channels:
+                    self.write(topic, t_ns, msgspec.json.encode(fast[1]), "json")
+                    continue
+            self.write_mavlink_decoded(t_ns, decoder.feed(frame))
 
     def attach_scenario(self, sc) -> None:
         """Store the scenario file and the data files it names (a loaded ``Scenario``), so

@@ -31,7 +31,7 @@ from bridge.wire import contract as c
 from bridge.wire import scenario as scn
 from bridge.wire.hil_protocol import END_TEXT, PEER_DONE, open_serial, parse_device
 from bridge.wire.ingress import HIL_TO_FLIGHT_COMPUTER, Inbound
-from bridge.wire.mavlink import Encoder, mavlink2
+from bridge.wire.mavlink import Encoder
 from flightsw.core import (
     control_step,
     initial_state,
@@ -41,8 +41,8 @@ from flightsw.core import (
     sample_order,
 )
 from flightsw.gcs_services import SERVICE_TYPES, Services
+from flightsw.outbound import Outbound
 from flightsw.params import ParamServer
-from flightsw.telemetry import Attitude
 
 STALE_FACTOR = 1.5  # a sample later than this many periods after the last one is missing
 
@@ -65,19 +65,18 @@ class SerialFlightComputer:
         self.cfg = make_config(sc, controller, **law_options(anti_windup, fin_deg))
         self.state = initial_state(self.cfg)
         self.spec = sc.vehicle_spec
-        self.limits = [a.limit for a in self.spec.actuators(sc)]
         self.imu_period_ns = sc.timing.imu_period_ns
         self.encoder = Encoder(signing_key=signing_key)
         self.inbound = Inbound(HIL_TO_FLIGHT_COMPUTER, signing_key=signing_key)
         self.params = ParamServer(self.cfg, self.encoder)
         self.services = Services(self.encoder)
-        self.attitude = Attitude(self.encoder, self.cfg.control_period_ns)
+        self.out = Outbound(sc, self.cfg, self.encoder)
         self.data_timeout_s, self.startup_timeout_s = data_timeout_s, startup_timeout_s
         self.port = open_serial(device, baud, write_timeout_s=0.05)
         self.device = device
         self.last_seq = -1
         self.counters = {"samples": 0, "lost": 0, "dup": 0, "ooo": 0, "steps": 0,
-                         "timer_steps": 0, "failsafes": 0, "heartbeats": 0,
+                         "timer_steps": 0,
                          "write_fails": 0, "param_sets": 0}
         self.changes: list[c.ParamChange] = []
         self.last_cycle_t_ns: int | None = None
@@ -96,14 +95,13 @@ class SerialFlightComputer:
 
     def cycle(self, sample, t_ns: int) -> None:
         self.state, outputs, info, status = control_step(self.cfg, self.state, sample, t_ns)
-        frames = self.encoder.actuator_command(t_ns // 1000, outputs, self.limits)
-        frames += self.params.stream(self.cfg, self.state) + self.attitude.step(self.cfg, info)
-        if status:
-            severity = (mavlink2.MAV_SEVERITY_CRITICAL if self.state.failsafe
-                        else mavlink2.MAV_SEVERITY_INFO)  # entered, or cleared
-            frames += self.encoder.statustext(status, severity)
-            self.counters["failsafes"] += severity == mavlink2.MAV_SEVERITY_CRITICAL
-            print(f"flightsw: {status} at {t_ns * 1e-9:.2f} s", file=sys.stderr)
+        out = self.out
+        frames = out.command(t_ns, outputs)
+        frames += out.rest(self.cfg, self.state, info, status, heartbeat_due=False,
+                           extra=self.params.stream(self.cfg, self.state))
+        for text in out.events:
+            print(f"flightsw: {text} at {t_ns * 1e-9:.2f} s", file=sys.stderr)
+        out.events.clear()
         self.write(frames)
         self.counters["steps"] += 1
         self.last_cycle_t_ns = t_ns
@@ -156,8 +154,7 @@ class SerialFlightComputer:
         while self.stop_reason is None:
             now = time.monotonic()
             if now >= next_hb:
-                self.write(self.encoder.heartbeat(mav_type=self.spec.mav_type))
-                self.counters["heartbeats"] += 1
+                self.write(self.out.heartbeat())
                 next_hb = max(next_hb + 1.0, now)
             waits = [next_hb - now, 0.1]
             if self.deadline is not None:
@@ -189,7 +186,9 @@ class SerialFlightComputer:
 
     def report(self, reason: str) -> dict:
         k = self.inbound.counters
-        counters = dict(self.counters, seq_gaps=k["dropped_seq_gaps"],
+        counters = dict(self.counters, failsafes=self.out.counters["failsafes"],
+                        heartbeats=self.out.counters["heartbeats"],
+                        seq_gaps=k["dropped_seq_gaps"],
                         bad_frames=self.inbound.bad_frames,
                         not_accepted=k["dropped_not_accepted_type"],
                         unsigned=k["dropped_unsigned"],

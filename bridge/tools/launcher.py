@@ -386,17 +386,19 @@ def run(opts: RunOptions) -> tuple[dict, Path]:
     meta = run_metadata(sc, opts, controller)
     mcap = out / "flight.mcap"
     if opts.in_process:
-        inprocess.fly(sc, mcap, opts.controller, meta, anti_windup=opts.anti_windup,
-                      fin_deg=opts.fin_deg, step_at_s=opts.step_at)
+        # the flight's messages as it wrote them: the summary and the plot need no read-back
+        flight = inprocess.fly(sc, mcap, opts.controller, meta, anti_windup=opts.anti_windup,
+                               fin_deg=opts.fin_deg, step_at_s=opts.step_at)
         processes = {"arc-sitl": {"pid": os.getpid(), "exit_code": 0}}
     else:
         processes = run_processes(sc, opts, out, meta)
-    result = summary.summarize(mcap, processes)
+        flight = summary.FlightLog(mcap)
+    result = summary.summarize(flight, processes)
     import json
 
     (out / "summary.json").write_text(json.dumps(result, indent=2) + "\n")
     if opts.plot:
         from bridge.tools.plot import plot_flight
 
-        plot_flight(mcap, out / "flight.png")
+        plot_flight(flight, out / "flight.png")
     return result, out

@@ -43,13 +43,14 @@ def _labels(marks) -> list[tuple[float, str, str]]:
     return out
 
 
-def plot_flight(mcap_path: Path, png_path: Path) -> None:
+def plot_flight(log: Path | FlightLog, png_path: Path) -> None:
+    """``flight.png`` of a log (its path, or a ``FlightLog`` already read)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    flight = FlightLog(mcap_path)
+    flight = log if isinstance(log, FlightLog) else FlightLog(log)
     sc, meta = flight.scenario, flight.meta
     panels = sc.vehicle_spec.panels(sc)
     fig, axes = plt.subplots(len(panels), 1, figsize=(10, 2.4 * len(panels) + 0.5),
