@@ -35,7 +35,8 @@ import time
 from bridge.wire import contract as c
 from bridge.wire import scenario as scn
 from bridge.wire.ingress import GCS_COMMANDS, Inbound
-from bridge.wire.mavlink import Encoder, mavlink2
+from bridge.wire.mavlink import Encoder
+from bridge.wire.timing import Durations
 from bridge.wire.zenoh_link import LinkError, Node, Signals, add_link_args, pid
 from flightsw.core import (
     control_step,
@@ -47,10 +48,8 @@ from flightsw.core import (
 )
 from flightsw.gcs_services import Services
 from flightsw.laws.pid import ANTI_WINDUP_MODES
+from flightsw.outbound import HeartbeatClock, Outbound
 from flightsw.params import CommandQueue, ParamServer
-from flightsw.telemetry import Attitude
-
-HEARTBEAT_PERIOD_NS = 1_000_000_000
 
 
 class FlightSoftware:
@@ -61,8 +60,6 @@ class FlightSoftware:
         self.cfg = make_config(sc, controller, **law_options(anti_windup, fin_deg, step_at_s))
         self.state = initial_state(self.cfg)
         self.topics = c.topics(sc)
-        self.limits = [a.limit for a in sc.vehicle_spec.actuators(sc)]
-        self.mav_type = sc.vehicle_spec.mav_type
         self.inbox = node.inbox(c.KEY_SENSORS)  # samples, and lockstep ticks for lost ones
         node.session.declare_subscriber(c.KEY_PLANT_REPORT, self._on_plant_report)
         self.mode = mode
@@ -78,14 +75,14 @@ class FlightSoftware:
         self.params = ParamServer(self.cfg, self.encoder)
         self.services = Services(self.encoder)
         self.gcs = CommandQueue(self.params, self.gcs_in, services=self.services)
-        self.attitude = Attitude(self.encoder, self.cfg.control_period_ns)
+        self.out = Outbound(sc, self.cfg, self.encoder)
         self.last_seq = -1
-        self.next_heartbeat_ns = 0
+        self.heartbeat_clock = HeartbeatClock()
         self.counters = {"samples": 0, "dropped_lost_samples": 0, "dropped_duplicate_samples": 0,
                          "dropped_out_of_order_samples": 0, "dropped_bad_samples": 0,
-                         "invalid_samples": 0, "heartbeats": 0, "ticks": 0,
-                         "failsafes": 0, "failsafes_cleared": 0, "failsafe_periods": 0}
+                         "invalid_samples": 0, "ticks": 0}
         self.stats: dict[str, float] = {}
+        self.work = Durations()  # lockstep: from a sample in to its answer out
         self.stop_reason: str | None = None
         node.on_peer_lost(lambda peer: self.interrupt(f"error: {peer} went away")
                           if peer == c.NODE_PLANT else None)
@@ -136,22 +133,16 @@ class FlightSoftware:
     def cycle(self, sample, t_ns: int, heartbeat_due: bool) -> None:
         """One control period: ``sample`` is the newest sample, None when none came."""
         self.state, outputs, info, status = control_step(self.cfg, self.state, sample, t_ns)
-        frames = self.encoder.actuator_command(t_ns // 1000, outputs, self.limits)
+        out = self.out
+        frames = out.command(t_ns, outputs)
         # between this step and the next: what the ground station asked for takes effect at
         # the next step; the answers go out behind this step's command
-        frames += self.ground_station(t_ns) + self.attitude.step(self.cfg, info)
-        if status:
-            severity = (mavlink2.MAV_SEVERITY_CRITICAL if self.state.failsafe
-                        else mavlink2.MAV_SEVERITY_INFO)  # entered, or cleared
-            frames += self.encoder.statustext(status, severity)
-            self.counters["failsafes" if severity == mavlink2.MAV_SEVERITY_CRITICAL
-                          else "failsafes_cleared"] += 1
-            print(f"flightsw: {status} at {t_ns * 1e-9:.2f} s", file=sys.stderr)
-        if info.failsafe:
-            self.counters["failsafe_periods"] += 1
-        if heartbeat_due:
-            frames += self.encoder.heartbeat(mav_type=self.mav_type)
-            self.counters["heartbeats"] += 1
+        frames += out.rest(self.cfg, self.state, info, status, heartbeat_due,
+                           extra=self.ground_station(t_ns))
+        if out.events:
+            for text in out.events:
+                print(f"flightsw: {text} at {t_ns * 1e-9:.2f} s", file=sys.stderr)
+            out.events.clear()
         stamp = c.stamp(t_ns, info.seq)
         self.pub_mav.put(frames, attachment=stamp)
         self.pub_control.put(info.encode(), attachment=stamp)
@@ -161,8 +152,10 @@ class FlightSoftware:
     def run_lockstep(self) -> str:
         recv = self.inbox.recv
         cfg = self.cfg
+        clock, work = time.perf_counter, self.work
         while True:
             msg = recv()
+            t_got = clock()
             payload = msg.payload.to_bytes()
             if payload == b"":
                 if self.stop_reason:
@@ -185,10 +178,8 @@ class FlightSoftware:
                 if sample is None or not is_control_sample(cfg, sample):
                     continue
                 t_ns = sample.t_ns
-            due = t_ns >= self.next_heartbeat_ns
-            if due:
-                self.next_heartbeat_ns += HEARTBEAT_PERIOD_NS
-            self.cycle(sample, t_ns, due)
+            self.cycle(sample, t_ns, self.heartbeat_clock.due(t_ns))
+            work.add(clock() - t_got)
 
     def run_realtime(self) -> str:
         period = self.cfg.control_period_ns * 1e-9
@@ -260,14 +251,16 @@ class FlightSoftware:
         wall = time.perf_counter() - t_wall
         self.counters["invalid_samples"] = self.state.invalid_samples
         self.counters.update(self.params.counters, **self.gcs.counters,
-                             **self.services.counters, attitude_frames=self.attitude.sent)
+                             **self.services.counters, **self.out.counters,
+                             attitude_frames=self.out.attitude.sent)
         # the bridge already filtered these; its sequence gaps are the bridge's filtering
         self.counters.update(gcs_frames=self.gcs_in.counters["accepted"],
                              dropped_gcs_bad_frames=self.gcs_in.bad_frames)
         report = c.NodeReport(
             node=c.NODE_FSW, pid=pid(), reason=reason,
             sim_time_s=max(self.state.last_t_ns, 0) * 1e-9, wall_time_s=wall,
-            steps=self.state.steps, counters=self.counters, stats=self.stats,
+            steps=self.state.steps, counters=self.counters,
+            stats=dict(self.stats, **self.work.summary("lockstep_work")),
         )
         self.pub_report.put(report.encode(), attachment=c.stamp(max(self.state.last_t_ns, 0), 0))
         return 1 if reason.startswith("error") else 0

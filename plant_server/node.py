@@ -22,7 +22,8 @@ import time
 from bridge.wire import contract as c
 from bridge.wire import scenario as scn
 from bridge.wire.ingress import Decoder
-from bridge.wire.mavlink import fin_command_of
+from bridge.wire.mavlink import fin_command_of, fin_frame_of, frame_size
+from bridge.wire.timing import Durations
 from bridge.wire.zenoh_link import LinkError, Node, Signals, Watchdog, add_link_args, pid
 
 
@@ -43,6 +44,10 @@ class Flight:
         self.pub_fault = node.publisher(c.KEY_FAULT)
         self.pub_tick = node.publisher(c.KEY_TICK)
         self.decoder = Decoder(track_seq=False)  # the bridge watches the link's sequence
+        self.fast_frames = 0  # commands read without the decoder
+        # lockstep, per control period: from the sample out to its answer in (the flight
+        # software's step and two hops), and from the answer to the next sample out (ours)
+        self.wait, self.work = Durations(), Durations()
         self.counters = {"answers": 0, "dropped_stale_answers": 0, "dropped_future_answers": 0,
                          "dropped_missing_answers": 0, "dropped_bad_commands": 0,
                          "imu_dropped_by_fault": 0}
@@ -84,23 +89,32 @@ class Flight:
 
     def _commands(self, payload: bytes, expected_us: int | None) -> tuple | None:
         """The actuator commands in a MAVLink payload; with expected_us, only the answer to
-        that sample. A command for another number of actuators is counted and dropped."""
+        that sample. A command for another number of actuators is counted and dropped. The
+        first frame is the command: read directly when it is a whole, good one (the hot
+        path), else by the full decoder, which counts what is wrong with it."""
+        cmd = fin_frame_of(payload[:frame_size(payload)])
+        if cmd is not None:
+            self.fast_frames += 1
+            return self._answer(cmd, expected_us)
         out = None
         for msg in self.decoder.feed_first(payload):
             cmd = fin_command_of(msg)
-            if cmd is None:
-                continue
-            t_us, values = cmd
-            if len(values) != self.n_actuators:
-                self.counters["dropped_bad_commands"] += 1
-            elif expected_us is None or t_us == expected_us:
-                out = tuple(values)
-                self.counters["answers"] += 1
-            elif t_us < expected_us:
-                self.counters["dropped_stale_answers"] += 1
-            else:
-                self.counters["dropped_future_answers"] += 1
+            if cmd is not None:
+                out = self._answer(cmd, expected_us)
         return out
+
+    def _answer(self, cmd: tuple, expected_us: int | None) -> tuple | None:
+        t_us, values = cmd
+        if len(values) != self.n_actuators:
+            self.counters["dropped_bad_commands"] += 1
+        elif expected_us is None or t_us == expected_us:
+            self.counters["answers"] += 1
+            return tuple(values)
+        elif t_us < expected_us:
+            self.counters["dropped_stale_answers"] += 1
+        else:
+            self.counters["dropped_future_answers"] += 1
+        return None
 
     def run_lockstep(self) -> str:
         plant, t = self.plant, self.sc.timing
@@ -109,10 +123,15 @@ class Flight:
         watchdog = Watchdog(t.answer_timeout_s, lambda: self.interrupt(
             f"error: no fin command within {t.answer_timeout_s:g} s (answer_timeout_s)"))
         cmds = (0.0,) * self.n_actuators
+        clock = time.perf_counter
+        wait, work = self.wait, self.work
+        t_answered = clock()
         try:
             while True:
                 sample = self._publish()
                 if plant.t_ns % ctl == 0:
+                    t_asked = clock()
+                    work.add(t_asked - t_answered)
                     if sample is None:  # lost to a fault: the flight software's timer still fires
                         tick = c.ClockTick(seq=plant.sample_seq - 1, t_ns=plant.t_ns)
                         self.pub_tick.put(tick.encode(), attachment=c.stamp(tick.t_ns, tick.seq))
@@ -126,6 +145,8 @@ class Flight:
                                 return self.stop_reason
                             continue
                         got = self._commands(payload, expected_us)
+                    t_answered = clock()
+                    wait.add(t_answered - t_asked)
                     cmds = got
                     watchdog.kick()
                 plant.advance(cmds, steps)
@@ -179,12 +200,13 @@ class Flight:
         reason = self.run_lockstep() if self.mode == "lockstep" else self.run_realtime()
         wall = time.perf_counter() - t_wall
         st = self.decoder.stats
-        counters = dict(self.counters, mavlink_frames=st.frames,
+        counters = dict(self.counters, mavlink_frames=st.frames + self.fast_frames,
                         dropped_bad_frames=st.bad_frames)
         report = c.NodeReport(
             node=c.NODE_PLANT, pid=pid(), reason=reason, sim_time_s=self.plant.t_ns * 1e-9,
             wall_time_s=wall, steps=self.plant.sample_seq, counters=counters,
-            stats=dict(self.pacing, **self.plant.stats()),
+            stats=dict(self.pacing, **self.wait.summary("lockstep_wait"),
+                       **self.work.summary("lockstep_work"), **self.plant.stats()),
         )
         self.pub_report.put(report.encode(), attachment=c.stamp(self.plant.t_ns, 0))
         print(f"plant-server: {reason} at {report.sim_time_s:.2f} s simulated, "

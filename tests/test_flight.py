@@ -114,6 +114,44 @@ def test_in_process_equals_three_process_value_for_value(flights):
         assert s1[key] == s3[key]
 
 
+def test_in_process_log_has_the_three_process_mavlink_frames_byte_for_byte(flights):
+    """The in-process flight makes its MAVLink frames with the flight software's own sender:
+    every step's payload, sequence numbers and heartbeats included, is the three-process
+    run's, and so are the decoded copies a viewer plots."""
+    three, one = read_messages(flights["a"][0]), read_messages(flights["inproc"][0])
+    assert len(one[c.KEY_FSW_MAVLINK]) == flights["a"][1]["control_steps"]
+    assert one[c.KEY_FSW_MAVLINK] == three[c.KEY_FSW_MAVLINK]
+    decoded = sorted(t for t in three if t.startswith(c.MAVLINK_DECODED_PREFIX + "/"))
+    from_fsw = [t for t in decoded if t != f"{c.MAVLINK_DECODED_PREFIX}/SYS_STATUS"]
+    assert f"{c.MAVLINK_DECODED_PREFIX}/ACTUATOR_OUTPUT_STATUS" in from_fsw
+    for topic in from_fsw:  # SYS_STATUS is the bridge's own, and there is no bridge
+        assert one[topic] == three[topic], topic
+
+
+def test_in_process_summary_from_memory_equals_the_logs(flights):
+    """The in-process run summarizes the messages it wrote, without reading the log back:
+    the summary of the log itself is the same, field for field."""
+    from bridge.tools.summary import FlightLog, summarize
+
+    path, s = flights["inproc"]
+    again = summarize(FlightLog(path), s["processes"])
+    assert again == s
+
+
+def test_lockstep_step_is_split_into_the_processes_work_and_the_hops(flights):
+    """Each process times its own share of a lockstep step: the plant's work plus its wait
+    for the answer is the step (the means add up, whatever the load), and the wait is the
+    flight software's work plus the hops."""
+    _, s = flights["a"]
+    step = s["wall_time_s"] / s["control_steps"]
+    plant, wait = s["lockstep_plant_work_mean_s"], s["lockstep_answer_wait_mean_s"]
+    fsw, hops = s["lockstep_fsw_work_mean_s"], s["lockstep_hops_mean_s"]
+    assert plant > 0 and fsw > 0 and hops >= 0
+    assert plant + wait == pytest.approx(step, rel=0.1)
+    assert fsw + hops == pytest.approx(wait, rel=1e-9) or (hops == 0 and fsw >= wait)
+    assert "lockstep_plant_work_mean_s" not in flights["inproc"][1]
+
+
 def test_log_timestamps_are_simulated_time(flights):
     path, s = flights["a"]
     imu = read_messages(path)[c.KEY_IMU]

@@ -36,9 +36,12 @@ class FlightLog:
         self._cache: dict[str, list] = {}
 
     @classmethod
-    def in_memory(cls, scenario, meta: dict[str, str], messages: dict[str, list]) -> FlightLog:
+    def in_memory(cls, scenario, meta: dict[str, str], messages: dict[str, list],
+                  counts: dict[str, int] | None = None) -> FlightLog:
         """The messages a flight wrote, as the objects it wrote (key -> list, in order), read
-        as its log would read: summarising them gives what summarising the log gives."""
+        as its log would read: summarising them gives what summarising the log gives.
+        ``counts``: messages per topic, when the flight wrote more than it keeps here (its
+        log's decoded MAVLink copies)."""
         self = cls.__new__(cls)
         self.path = Path(f"<{scenario.name} in memory>")
         self.log = None
@@ -46,7 +49,8 @@ class FlightLog:
         self.topics = c.topics(scenario, self.meta.get("controller"))
         self._cache = {k: sorted(v, key=lambda m: m.seq) if v and hasattr(v[0], "seq")
                        else list(v) for k, v in messages.items() if k in self.topics.json}
-        self._counts = {k: len(v) for k, v in sorted(messages.items()) if v}
+        self._counts = dict(sorted(counts.items())) if counts is not None else {
+            k: len(v) for k, v in sorted(messages.items()) if v}
         return self
 
     def of(self, key: str) -> list:
@@ -125,10 +129,26 @@ def summarize(path: Path | FlightLog, processes: dict[str, dict] | None = None
         out["missed_deadlines"] = fsw.counters.get("missed_deadlines", 0)
         out["loop_overruns"] = fsw.counters.get("overruns", 0)
         out["loop_cycle_time_max_s"] = st.get("cycle_time_max_s")
+    if plant and "lockstep_wait_mean_s" in plant.stats:
+        out.update(_lockstep_split(plant.stats, fsw.stats if fsw else {}))
     out.update(_links(flight, bridge))
     if processes is not None:
         out["processes"] = processes
     out["verdict"] = verdict(flight.scenario, truth, control, meta.get("controller") or None)
+    return out
+
+
+def _lockstep_split(plant: dict, fsw: dict) -> dict[str, float]:
+    """Where a lockstep control step's wall time goes, means of the processes' own clocks (the
+    parts add up to the step): the plant's work (physics, sensors, publishing), the flight
+    software's (decode, law, encode, publish), and the rest of the plant's wait for the
+    answer: the two hops, the scheduler, and whatever else the cores were doing."""
+    out = {"lockstep_plant_work_mean_s": plant["lockstep_work_mean_s"],
+           "lockstep_answer_wait_mean_s": plant["lockstep_wait_mean_s"]}
+    if "lockstep_work_mean_s" in fsw:
+        out["lockstep_fsw_work_mean_s"] = fsw["lockstep_work_mean_s"]
+        out["lockstep_hops_mean_s"] = max(
+            plant["lockstep_wait_mean_s"] - fsw["lockstep_work_mean_s"], 0.0)
     return out
 
 
