@@ -13,21 +13,32 @@ from sitl_helpers import arc_sitl
 pytestmark = pytest.mark.integration
 
 
-def test_bench_flies_both_configurations_and_reports_their_speed():
+def test_bench_reports_every_figure_of_the_speed_table_and_its_ratios():
+    """One run of each configuration, the 1 kHz loop included: every figure the README's table
+    quotes is there, each ratio is its two figures' (one run: the ratio of the run's own),
+    nothing was dropped, and the text form says the same."""
+    from bridge.tools.bench import format_bench
+
     r = arc_sitl("bench", "--runs", "1", "--json")
     assert r.returncode == 0, r.stderr
     b = json.loads(r.stdout)
     assert b["runs"] == 1 and b["scenario"] == "vanguard" and "cores" in b["machine"]
-    for label in ("three_process_lockstep", "in_process"):
-        x = b[label]
-        assert 0 < x["realtime_factor_min"] <= x["realtime_factor_median"] \
-            <= x["realtime_factor_max"]
-        # one run: the step time is the flight's wall time over its 2,025 steps
-        assert x["wall_per_control_step_us_median"] == pytest.approx(
-            20.25 / x["realtime_factor_median"] / 2025 * 1e6, rel=0.01)
-        assert x["dropped_messages_total"] == 0  # lockstep and in-process lose nothing
-    text = arc_sitl("bench", "--runs", "1")
-    assert text.returncode == 0 and "realtime factor median" in text.stdout
+    assert b["zenoh_rtt_us"] > 0 and 0 < b["startup_s"] < b["inprocess_command_s"]
+    for key in ("", "_1khz"):
+        lock, inproc = b["lockstep_step_us" + key], b["inprocess_step_us" + key]
+        physics = b["physics_step_us" + key]
+        assert 0 < physics < inproc
+        assert b["lockstep_step_per_rtt" + key] == pytest.approx(lock / b["zenoh_rtt_us"])
+        assert b["inprocess_step_per_physics" + key] == pytest.approx(inproc / physics)
+        # the realtime factor is the same flight's: control period over the step
+        period_us = 10_000 if key == "" else 1_000
+        assert b["lockstep_realtime_factor" + key] == pytest.approx(period_us / lock, rel=0.01)
+        assert b["dropped_messages" + key] == 0  # lockstep and in-process lose nothing
+    split = b["lockstep_split_us"]
+    assert split["plant_work"] + split["answer_wait"] == pytest.approx(
+        b["lockstep_step_us"], rel=0.1)
+    text = format_bench(b)
+    assert "round trips" in text and "1 kHz loop" in text and "physics kernel" in text
 
 
 def test_bench_crash_reports_what_a_killed_recorder_lost():

@@ -66,7 +66,7 @@ def command(name: str, inputs: Path, out: Path) -> tuple[list[str], int, str]:
         "design": (["design", "pi", "--gain", "2.4", "--tau", "2.25", "--overshoot", "10",
                     "--settling", "4", "--fly", "--scenario", "ksp", "--in-process",
                     "--no-plot", "--out", str(out / "design")], 1, "design"),
-        "bench": (["bench", "--runs", "1"], 2, "bench"),  # each run: two configurations
+        "bench": (["bench", "--runs", "1", "--quick"], 2, "bench"),  # a run: two configurations
         "campaign": (["campaign", str(inputs / "quick.toml"), "--workers", "1",
                       "--out", str(out / "campaign")], 3, "campaign"),
     }[name]

@@ -1,8 +1,10 @@
 """``arc-sitl bench``: the speed figures the README quotes, measured on this machine.
 
-Flies the default scenario N times three-process lockstep and N times in-process, and reports
-the realtime factor (simulated time over the wall time of the flight loop, startup excluded),
-the wall time per control step, and what was dropped.
+Flies the default scenario N times each in three-process lockstep and in-process, at its own
+100 Hz and with a 1 kHz IMU and loop, and measures, in the same minutes, what each figure is
+held against: a Zenoh round trip between two processes (``bridge.tools.pingpong``) for the
+lockstep step, the plant's physics kernel for one control period for the in-process step.
+A shared machine's speed drifts by a quarter from minute to minute; the ratios do not.
 """
 
 from __future__ import annotations
@@ -27,56 +29,141 @@ def machine() -> str:
             f"Python {platform.python_version()}")
 
 
-def _fly(scenario: str, in_process: bool, out: Path) -> dict:
+RATES = {"100 Hz": [], "1 kHz": ["--set", "timing.imu_rate_hz=1000",
+                                  "--set", "timing.control_rate_hz=1000"]}
+
+
+def _fly(scenario: str, in_process: bool, out: Path, extra: list[str] = ()) -> dict:
     """One ``arc-sitl run`` as a user starts it, in a fresh process: a figure measured inside
-    a long-lived process that has already flown (and read back) other flights is lower."""
+    a long-lived process that has already flown (and read back) other flights is lower. The
+    summary gets the whole command's wall time as ``command_s``."""
     import json
     import subprocess
     import sys
+    import time
 
     from bridge.tools.launcher import LaunchError
 
     cmd = [sys.executable, "-m", "bridge.tools.cli", "run", "--scenario", scenario, "--no-plot",
-           "--out", str(out)] + (["--in-process"] if in_process else [])
+           "--out", str(out), *extra] + (["--in-process"] if in_process else [])
+    t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise LaunchError(proc.stderr.strip() or f"arc-sitl run exited {proc.returncode}")
-    return json.loads((out / "summary.json").read_text())
+    return dict(json.loads((out / "summary.json").read_text()), command_s=wall)
 
 
-def bench(runs: int = 5, scenario: str = "vanguard", progress: bool = False) -> dict:
+def physics_step_s(scenario: str = "vanguard", extra: list[str] = (), periods: int = 2000,
+                   ) -> float:
+    """The plant kernel alone for one control period [s, median]: ``advance`` of the period's
+    physics steps with the fins held, compiled and warm, no sensors, no I/O."""
+    import time
+
+    from bridge.wire import scenario as scn
+
+    sets = [extra[k + 1] for k in range(0, len(extra), 2)]
+    sc = scn.load(scenario, sets)
+    t = sc.timing
+    steps = t.imu_period_ns // t.physics_step_ns
+    per_period = t.control_period_ns // t.imu_period_ns
+    cmds = (0.0,) * len(sc.vehicle_spec.actuators(sc))
+    plant = sc.vehicle_spec.plant(sc)
+    for _ in range(50):  # compile and warm
+        plant.advance(cmds, steps)
+    times = []
+    clock = time.perf_counter
+    for _ in range(periods):
+        t0 = clock()
+        for _ in range(per_period):
+            plant.advance(cmds, steps)
+        times.append(clock() - t0)
+    return statistics.median(times)
+
+
+def bench(runs: int = 5, scenario: str = "vanguard", progress: bool = False,
+          rates: tuple[str, ...] = tuple(RATES)) -> dict:
+    """Every figure of the speed table, the runs interleaved (a Zenoh ping-pong, then each
+    configuration's flight, ``runs`` times) so that a ratio compares figures of the same
+    minutes of a shared machine. Each ratio is taken run by run, then its median reported."""
+    from bridge.tools.pingpong import round_trips
     from bridge.tools.progress import bar
 
-    results: dict = {"machine": machine(), "scenario": scenario, "runs": runs}
+    configs = [(rate, mode) for rate in rates for mode in ("lockstep", "in_process")]
+    raw: dict = {cfg: [] for cfg in configs}
+    rtt, physics = [], {rate: [] for rate in rates}
     with (tempfile.TemporaryDirectory() as tmp,
-          bar(2 * runs, "bench", "flight", progress) as done):
-        for label, in_process in (("three_process_lockstep", False), ("in_process", True)):
-            factors, per_step, dropped = [], [], 0
-            for i in range(runs):
-                s = _fly(scenario, in_process, Path(tmp) / f"{label}-{i}")
+          bar(len(configs) * runs, "bench", "flight", progress) as done):
+        for i in range(runs):
+            rtt.append(statistics.median(round_trips(1000)))
+            for rate in rates:
+                physics[rate].append(physics_step_s(scenario, RATES[rate], periods=500))
+            for rate, mode in configs:
+                s = _fly(scenario, mode == "in_process",
+                         Path(tmp) / f"{rate}-{mode}-{i}".replace(" ", ""), RATES[rate])
                 done.update()
-                factors.append(s["realtime_factor"])
-                per_step.append(s["wall_time_s"] / s["control_steps"])
-                dropped += s["dropped_messages"]
-            results[label] = {
-                "realtime_factor_median": statistics.median(factors),
-                "realtime_factor_min": min(factors),
-                "realtime_factor_max": max(factors),
-                "wall_per_control_step_us_median": statistics.median(per_step) * 1e6,
-                "dropped_messages_total": dropped,
-            }
-    return results
+                raw[(rate, mode)].append(s)
+    return _figures(raw, rtt, physics, scenario, runs, rates)
+
+
+def _med(xs) -> float:
+    return statistics.median(xs)
+
+
+def _figures(raw: dict, rtt: list, physics: dict, scenario: str, runs: int,
+             rates: tuple[str, ...]) -> dict:
+    def step(s):
+        return s["wall_time_s"] / s["control_steps"]
+
+    r: dict = {"machine": machine(), "scenario": scenario, "runs": runs,
+               "zenoh_rtt_us": _med(rtt) * 1e6}
+    for rate in rates:
+        key = "" if rate == "100 Hz" else "_1khz"
+        lock, inproc = raw[(rate, "lockstep")], raw[(rate, "in_process")]
+        r[f"lockstep_step_us{key}"] = _med([step(s) for s in lock]) * 1e6
+        r[f"inprocess_step_us{key}"] = _med([step(s) for s in inproc]) * 1e6
+        r[f"physics_step_us{key}"] = _med(physics[rate]) * 1e6
+        r[f"lockstep_step_per_rtt{key}"] = _med(
+            [step(s) / t for s, t in zip(lock, rtt, strict=True)])
+        r[f"inprocess_step_per_physics{key}"] = _med(
+            [step(s) / p for s, p in zip(inproc, physics[rate], strict=True)])
+        r[f"lockstep_realtime_factor{key}"] = _med([s["realtime_factor"] for s in lock])
+        r[f"inprocess_realtime_factor{key}"] = _med([s["realtime_factor"] for s in inproc])
+        r[f"dropped_messages{key}"] = sum(s["dropped_messages"] for s in lock + inproc)
+        if key == "":
+            # the whole in-process command less its flight loop: imports, compiling, the
+            # scenario, the summary, writing the log
+            r["startup_s"] = _med([s["command_s"] - s["wall_time_s"] for s in inproc])
+            r["inprocess_command_s"] = _med([s["command_s"] for s in inproc])
+            split = [k for k in lock[0] if k.startswith("lockstep_") and k.endswith("_mean_s")]
+            r["lockstep_split_us"] = {k[len("lockstep_"):-len("_mean_s")]:
+                                      _med([s[k] for s in lock]) * 1e6 for k in split}
+    return r
 
 
 def format_bench(r: dict) -> str:
-    lines = [f"machine: {r['machine']}", f"scenario: {r['scenario']}, {r['runs']} runs each"]
-    for label in ("three_process_lockstep", "in_process"):
-        x = r[label]
-        lines.append(
-            f"{label:24s} realtime factor median {x['realtime_factor_median']:6.1f}x "
-            f"(min {x['realtime_factor_min']:.1f}, max {x['realtime_factor_max']:.1f}), "
-            f"{x['wall_per_control_step_us_median']:.0f} us per control step, "
-            f"dropped {x['dropped_messages_total']}")
+    lines = [f"machine: {r['machine']}", f"scenario: {r['scenario']}, {r['runs']} runs each, "
+             f"interleaved; medians",
+             f"Zenoh round trip (2 processes, 64 B)   {r['zenoh_rtt_us']:7.0f} us"]
+    for key, rate in (("", "100 Hz"), ("_1khz", "1 kHz")):
+        if "lockstep_step_us" + key not in r:
+            continue
+        lines += [
+            f"{rate} loop:",
+            f"  lockstep, three processes          {r['lockstep_step_us' + key]:7.0f} us a step"
+            f" = {r['lockstep_step_per_rtt' + key]:.1f} round trips,"
+            f" {r['lockstep_realtime_factor' + key]:.1f}x real time",
+            f"  in-process                         {r['inprocess_step_us' + key]:7.1f} us a step"
+            f" = {r['inprocess_step_per_physics' + key]:.1f} x the physics kernel,"
+            f" {r['inprocess_realtime_factor' + key]:.0f}x real time",
+            f"  physics kernel, one control period {r['physics_step_us' + key]:7.1f} us",
+            f"  dropped messages                   {r['dropped_messages' + key]}"]
+    split = r.get("lockstep_split_us", {})
+    if split:
+        lines.append("100 Hz lockstep step, means: " + ", ".join(
+            f"{k.replace('_', ' ')} {v:.0f} us" for k, v in split.items()))
+    lines.append(f"arc-sitl run --in-process --no-plot: {r['inprocess_command_s']:.2f} s whole, "
+                 f"{r['startup_s']:.2f} s of it outside the flight loop")
     return "\n".join(lines)
 
 

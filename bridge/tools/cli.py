@@ -357,6 +357,8 @@ def _main(argv: list[str] | None = None) -> int:
     b.add_argument("--runs", type=int, default=None,
                    help="flights per configuration (default 5; with --campaign 100)")
     b.add_argument("--json", action="store_true")
+    b.add_argument("--quick", action="store_true",
+                   help="the scenario's own loop rate only, not also the 1 kHz loop")
     b.add_argument("--crash", action="store_true",
                    help="instead: kill the recorder mid-flight and report what the log lost")
     b.add_argument("--campaign", action="store_true",
@@ -559,7 +561,8 @@ def _main(argv: list[str] | None = None) -> int:
             return 0
         from bridge.tools.progress import shown
 
-        result = bench(args.runs, progress=shown(args.json))
+        result = bench(args.runs, progress=shown(args.json),
+                       rates=("100 Hz",) if args.quick else ("100 Hz", "1 kHz"))
         print(json.dumps(result, indent=2) if args.json else format_bench(result))
         return 0
     if args.command == "run" and args.print_gains:
