@@ -13,18 +13,23 @@ from sitl_helpers import arc_sitl
 pytestmark = pytest.mark.integration
 
 
-def test_bench_reports_every_figure_of_the_speed_table_and_its_ratios():
-    """One run of each configuration, the 1 kHz loop included: every figure the README's table
-    quotes is there, each ratio is its two figures' (one run: the ratio of the run's own),
-    nothing was dropped, and the text form says the same."""
+@pytest.mark.parametrize("quick", [
+    pytest.param(True, id="100Hz"),
+    pytest.param(False, id="with-1kHz", marks=pytest.mark.slow),  # 20,000 lockstep steps more
+])
+def test_bench_reports_every_figure_of_the_speed_table_and_its_ratios(quick):
+    """One run of each configuration: every figure the README's table quotes is there, each
+    ratio is its two figures' (one run: the ratio of the run's own), nothing was dropped, and
+    the text form says the same."""
     from bridge.tools.bench import format_bench
 
-    r = arc_sitl("bench", "--runs", "1", "--json")
+    r = arc_sitl("bench", "--runs", "1", "--json", *(["--quick"] if quick else []))
     assert r.returncode == 0, r.stderr
     b = json.loads(r.stdout)
     assert b["runs"] == 1 and b["scenario"] == "vanguard" and "cores" in b["machine"]
     assert b["zenoh_rtt_us"] > 0 and 0 < b["startup_s"] < b["inprocess_command_s"]
-    for key in ("", "_1khz"):
+    assert ("lockstep_step_us_1khz" in b) == (not quick)
+    for key in ("",) if quick else ("", "_1khz"):
         lock, inproc = b["lockstep_step_us" + key], b["inprocess_step_us" + key]
         physics = b["physics_step_us" + key]
         assert 0 < physics < inproc
@@ -38,7 +43,8 @@ def test_bench_reports_every_figure_of_the_speed_table_and_its_ratios():
     assert split["plant_work"] + split["answer_wait"] == pytest.approx(
         b["lockstep_step_us"], rel=0.1)
     text = format_bench(b)
-    assert "round trips" in text and "1 kHz loop" in text and "physics kernel" in text
+    assert "round trips" in text and "physics kernel" in text
+    assert ("1 kHz loop" in text) == (not quick)
 
 
 def test_bench_crash_reports_what_a_killed_recorder_lost():

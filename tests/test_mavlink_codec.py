@@ -342,8 +342,9 @@ def test_fast_command_frames_are_the_bytes_pymavlink_makes():
 def test_fast_reads_of_the_command_frames_equal_pymavlink_s():
     """The plant's ``fin_frame_of`` and the recorder's ``command_fields_of`` read what
     pymavlink decodes, on the same random frames."""
-    from bridge.recorder import mavlink_json
     import msgspec
+
+    from bridge.recorder import mavlink_json
 
     rng = np.random.default_rng(12)
     enc = Encoder()

@@ -132,8 +132,11 @@ def assert_bar(shown: str, total: int, label: str) -> None:
 NAMES = ["compare", "identify", "schedule", "design", "bench", "campaign"]
 
 
+# Every command decides by the same rule (``progress.shown``, tested on its own below); two
+# commands of different kinds (flights in this process, flights on Dask workers) stand for
+# the rest on pipes and under --json, which keeps the suite's time in bounds.
 @pytest.mark.integration
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", ["identify", "campaign"])
 def test_pipes_get_no_bar(inputs, name, tmp_path):
     args, _, _ = command(name, inputs, tmp_path)
     proc = arc_sitl(*args)
@@ -154,7 +157,7 @@ def test_a_terminal_gets_the_bar_and_stdout_the_result_alone(inputs, name, tmp_p
 
 
 @pytest.mark.integration
-@pytest.mark.parametrize("name", ["compare", "identify", "design", "campaign"])
+@pytest.mark.parametrize("name", ["compare", "design"])
 def test_json_turns_the_bar_off_on_a_terminal(inputs, name, tmp_path):
     import json
 

@@ -24,7 +24,7 @@ from bridge.tools.summary import FlightLog
 from bridge.wire import contract as c
 from bridge.wire import scenario
 from bridge.wire.ingress import Decoder
-from bridge.wire.mavlink import Encoder
+from bridge.wire.mavlink import Encoder, split_frames, type_name
 from bridge.wire.scenario import Scenario
 from flightsw.core import control_step, initial_state, law_options, make_config
 from flightsw.outbound import HeartbeatClock, Outbound
@@ -71,9 +71,17 @@ def fly_in_memory(sc: Scenario, controller: str | None = None,
     which cost about half as much again as the flight. ``summarize`` takes the result."""
     plant, cfg = _prepare(sc, controller, anti_windup, fin_deg, step_at_s)
     messages: dict[str, list] = defaultdict(list)
-    _loop(sc, plant, cfg, lambda key, t_ns, msg: messages[key].append(msg),
-          lambda t_ns, data: messages[c.KEY_FSW_MAVLINK].append(data), lambda: None)
-    return FlightLog.in_memory(sc, metadata or {}, messages)
+    decoded: dict[str, int] = defaultdict(int)  # the log's decoded copies, counted by type
+
+    def emit_frames(t_ns, data):
+        messages[c.KEY_FSW_MAVLINK].append(data)
+        for msgid, _frame in split_frames(data):
+            decoded[f"{c.MAVLINK_DECODED_PREFIX}/{type_name(msgid)}"] += 1
+
+    _loop(sc, plant, cfg, lambda key, t_ns, msg: messages[key].append(msg), emit_frames,
+          lambda: None)
+    counts = {k: len(v) for k, v in messages.items() if v}
+    return FlightLog.in_memory(sc, metadata or {}, messages, counts=dict(counts, **decoded))
 
 
 def _prepare(sc: Scenario, controller, anti_windup, fin_deg, step_at_s):
