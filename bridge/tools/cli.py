@@ -190,10 +190,19 @@ def main(argv: list[str] | None = None) -> int:
         return 1
 
 
-def _main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """``arc-sitl`` and its subcommands (``COMMANDS`` runs each)."""
     ap = argparse.ArgumentParser(prog="arc-sitl", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
     _run_parser(sub)
+    _study_parsers(sub)
+    _log_parsers(sub)
+    _more_parsers(sub)
+    return ap
+
+
+def _study_parsers(sub) -> None:
+    """``compare``, ``identify`` and ``design``: the controller studies."""
     cp = sub.add_parser("compare", help="a scenario's controller study ([[study]]): one "
                                         "flight per controller, their figures side by side")
     cp.add_argument("--scenario", default="ksp",
@@ -206,36 +215,6 @@ def _main(argv: list[str] | None = None) -> int:
     cp.add_argument("--out", type=Path, default=Path("runs") / "compare",
                     help="where compare.json and compare.png go")
     cp.add_argument("--json", action="store_true", help="print the results as JSON")
-    rp = sub.add_parser("replay", help="re-fly the flight software against a recorded flight")
-    rp.add_argument("log", type=Path, help="an MCAP log of arc-sitl run")
-    rp.add_argument("--verify", action="store_true",
-                    help="compare every re-flown fin command with the recorded one; exit 1 "
-                         "on the first difference")
-    rp.add_argument("--controller", default=None,
-                    help="fly this preset instead; c: the log's controller in the flight "
-                         "computer's C law (flightsw/c, float32), to measure the difference")
-    rp.add_argument("--gain", action="append", default=[], metavar="K=V",
-                    help="override a gain, e.g. kp=3.5 (repeatable)")
-    rp.add_argument("--out", type=Path, default=None, metavar="FILE.mcap",
-                    help="write the recorded sensors and the re-flown commands to a new log")
-    rp.add_argument("--publish", action="store_true",
-                    help="republish the log on its Zenoh keys instead of re-flying it here")
-    rp.add_argument("--speed", type=float, default=1.0,
-                    help="with --publish: 1 the recorded pace, 10 ten times faster, 0 as fast "
-                         "as subscribers accept")
-    rp.add_argument("--only", action="append", default=None, metavar="KEY",
-                    help="with --publish: only keys under this prefix, e.g. arc/plant "
-                         "(repeatable)")
-    from bridge.wire.zenoh_link import add_link_args
-
-    add_link_args(rp)
-    ip = sub.add_parser("info", help="channels, counts, time span and gaps of a log")
-    ip.add_argument("log", type=Path)
-    ip.add_argument("--json", action="store_true")
-    ep = sub.add_parser("export", help="a log as MATLAB .mat or CSV")
-    ep.add_argument("log", type=Path)
-    ep.add_argument("--mat", type=Path, default=None, metavar="OUT.mat")
-    ep.add_argument("--csv", type=Path, default=None, metavar="DIR")
     idp = sub.add_parser("identify", help="fit the roll response to fin deflection in a log")
     idp.add_argument("log", type=Path, nargs="?", default=None,
                      help="the log (or --fixed-points)")
@@ -261,6 +240,7 @@ def _main(argv: list[str] | None = None) -> int:
                           description="The thesis's PI design on A / (tau s + 1), given or "
                                       "identified from a log; --fly flies it as a reference "
                                       "step in SITL and measures it.")
+    dpi.set_defaults(print_usage=dpi.print_usage)  # its own errors show its usage
     plant = dpi.add_mutually_exclusive_group(required=True)
     plant.add_argument("--gain", type=float, help="A: roll rate [rad/s] per --unit-deg of fin")
     plant.add_argument("--from-log", type=Path, metavar="LOG.mcap",
@@ -328,6 +308,44 @@ def _main(argv: list[str] | None = None) -> int:
                      help="the thesis's formulas as they are (default: gains that meet the "
                           "overshoot with the closed-loop zero included)")
     dsc.add_argument("--json", action="store_true")
+
+
+def _log_parsers(sub) -> None:
+    """``replay``, ``info`` and ``export``: what is done with a log."""
+    rp = sub.add_parser("replay", help="re-fly the flight software against a recorded flight")
+    rp.add_argument("log", type=Path, help="an MCAP log of arc-sitl run")
+    rp.add_argument("--verify", action="store_true",
+                    help="compare every re-flown fin command with the recorded one; exit 1 "
+                         "on the first difference")
+    rp.add_argument("--controller", default=None,
+                    help="fly this preset instead; c: the log's controller in the flight "
+                         "computer's C law (flightsw/c, float32), to measure the difference")
+    rp.add_argument("--gain", action="append", default=[], metavar="K=V",
+                    help="override a gain, e.g. kp=3.5 (repeatable)")
+    rp.add_argument("--out", type=Path, default=None, metavar="FILE.mcap",
+                    help="write the recorded sensors and the re-flown commands to a new log")
+    rp.add_argument("--publish", action="store_true",
+                    help="republish the log on its Zenoh keys instead of re-flying it here")
+    rp.add_argument("--speed", type=float, default=1.0,
+                    help="with --publish: 1 the recorded pace, 10 ten times faster, 0 as fast "
+                         "as subscribers accept")
+    rp.add_argument("--only", action="append", default=None, metavar="KEY",
+                    help="with --publish: only keys under this prefix, e.g. arc/plant "
+                         "(repeatable)")
+    from bridge.wire.zenoh_link import add_link_args
+
+    add_link_args(rp)
+    ip = sub.add_parser("info", help="channels, counts, time span and gaps of a log")
+    ip.add_argument("log", type=Path)
+    ip.add_argument("--json", action="store_true")
+    ep = sub.add_parser("export", help="a log as MATLAB .mat or CSV")
+    ep.add_argument("log", type=Path)
+    ep.add_argument("--mat", type=Path, default=None, metavar="OUT.mat")
+    ep.add_argument("--csv", type=Path, default=None, metavar="DIR")
+
+
+def _more_parsers(sub) -> None:
+    """``motor``, ``pty-link``, ``campaign``, ``secrets`` and ``bench``."""
     from bridge.tools import motor
 
     motor.add_args(sub.add_parser("motor", help="the figures of a RASP .eng thrust curve"))
@@ -364,255 +382,317 @@ def _main(argv: list[str] | None = None) -> int:
     b.add_argument("--campaign", action="store_true",
                    help="instead: a campaign's flights a minute on 1 and on 2 local workers, "
                         "and its overhead over the flight loop")
-    args = ap.parse_args(argv)
-    if args.command == "compare":
+
+
+def _compare(args) -> int:
+    """A scenario's controller study."""
+    import json
+
+    from bridge.tools.compare import compare
+    from bridge.tools.compare import table as compare_table
+    from bridge.tools.progress import shown
+
+    try:
+        names = tuple(args.controllers.split(",")) if args.controllers else None
+        results = compare(args.scenario, args.out, names, args.sets, shown(args.json))
+    except (LaunchError, ValueError, OSError) as exc:
+        print(f"arc-sitl: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps(results, indent=2) if args.json else compare_table(results))
+    return 0
+
+
+def _identify(args) -> int:
+    """A fit of the roll response in a log (or at the fixed points)."""
+    import json
+
+    from bridge.tools.identify import fit, plot_fit, series
+
+    if args.fixed_points:
+        return _identify_fixed(args)
+    if args.log is None:
+        print("arc-sitl: identify needs a log (or --fixed-points)", file=sys.stderr)
+        return 2
+    kind = "lag" if args.lag else "delay" if args.delay else "first"
+    try:
+        t, u, y = series(args.log)
+        model = fit(t, u, y, kind, args.unit_deg, args.offset)
+    except (LogError, ValueError) as exc:
+        print(f"arc-sitl: {exc}", file=sys.stderr)
+        return 2
+    if args.offset and model.offset_note():
+        print(f"arc-sitl: {model.offset_note()}", file=sys.stderr)
+    png = args.png or args.log.with_name(args.log.stem + "-identified.png")
+    plot_fit(t, u, y, model, kind, png)
+    print(json.dumps(model.to_json(), indent=2) if args.json else
+          f"{model.describe()}\nwrote {png}")
+    return 0
+
+
+def _design_pi(args) -> int:
+    """The thesis's PI design, and --fly it."""
+    import json
+
+    from bridge.tools.design_fly import design_pi, format_run
+    from bridge.tools.progress import shown
+
+    def usage(msg: str) -> int:
+        args.print_usage(sys.stderr)
+        print(f"arc-sitl design pi: error: {msg}", file=sys.stderr)
+        return 2
+
+    if args.gain is not None and args.tau is None:
+        return usage("--gain needs --tau")
+    if args.from_log is not None and args.tau is not None:
+        return usage("--tau goes with --gain; with --from-log the log gives tau")
+    if args.from_log is None and (args.lag or args.delay or not args.offset):
+        return usage("--lag, --delay and --no-offset go with --from-log")
+    if not args.fly:
+        given = [f for f, v in (("--scenario", args.scenario), ("--meeting", args.meeting),
+                                ("--step", args.step), ("--in-process", args.in_process),
+                                ("--out", args.out)) if v]
+        if given:
+            return usage(f"{', '.join(given)} go with --fly")
+    elif args.from_log is None and args.scenario is None:
+        return usage("--fly with --gain/--tau needs --scenario (the plant to fly on)")
+    if args.step is not None and not args.step > 0:
+        return usage(f"--step must be positive, got {args.step}")
+    try:
+        r = design_pi(args.gain, args.tau, args.overshoot, args.settling, args.unit_deg,
+                      args.from_log, "lag" if args.lag else "delay" if args.delay else
+                      "first", args.offset, args.scenario, args.fly, args.meeting,
+                      args.step, args.out, args.in_process, args.plot,
+                      shown(args.json))
+    except (LaunchError, LogError, ValueError, OSError) as exc:
+        print(f"arc-sitl: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(r.to_json(), indent=2) if args.json else format_run(r))
+    return 0
+
+
+def _info(args) -> int:
+    """What is in a log."""
+    import json
+
+    from bridge.tools.info import format_info, info
+
+    try:
+        r = info(args.log)
+    except LogError as exc:
+        print(f"arc-sitl: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(r, indent=2) if args.json else format_info(r))
+    return 0
+
+
+def _export(args) -> int:
+    """A log as .mat or CSV."""
+    from bridge.tools.export import export_csv, export_mat
+
+    if not args.mat and not args.csv:
+        print("arc-sitl: export needs --mat OUT.mat and/or --csv DIR", file=sys.stderr)
+        return 2
+    try:
+        if args.mat:
+            names = export_mat(args.log, args.mat)
+            print(f"wrote {args.mat}: {', '.join(names)}")
+        if args.csv:
+            files = export_csv(args.log, args.csv)
+            print(f"wrote {len(files)} CSV files to {args.csv}")
+    except (LogError, OSError) as exc:
+        print(f"arc-sitl: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def _replay_publish(args) -> int:
+    """A log put back on Zenoh."""
+    from bridge.republish import publish
+    from bridge.wire.zenoh_link import LinkError
+
+    if not args.listen and not args.connect:
+        print("arc-sitl: --publish needs --connect or --listen ENDPOINT (with scouting off "
+              "there is no one to publish to otherwise)", file=sys.stderr)
+        return 2
+    try:
+        n = publish(args.log, args.listen, args.connect, args.speed, args.only,
+                    args.wait_for, args.startup_timeout, args.zenoh_config)
+    except (LogError, LinkError, OSError) as exc:
+        print(f"arc-sitl: {exc}", file=sys.stderr)
+        return 2
+    print(f"published {n} messages")
+    return 0
+
+
+def _replay(args) -> int:
+    """A log re-flown, and --verify'd."""
+    from bridge import replay
+    from flightsw.c_law import CLawError
+
+    controller, step_with = args.controller, None
+    if controller == replay.C_LAW:  # the same controller, flown by the C law
+        from flightsw.c_law import replay_step as step_with
+
+        controller = None
+    try:
+        gains = replay.parse_gains(args.gain)
+        flight = replay.read_flight(args.log)
+        reflown = replay.refly(flight, controller, gains or None, step_with)
+        if args.out:
+            replay.write_reflown(flight, reflown, args.out, controller, gains,
+                                 with_law=args.controller if step_with else "")
+            print(f"wrote {args.out}")
+    except (LogError, ValueError, OSError, CLawError) as exc:
+        print(f"arc-sitl: {exc}", file=sys.stderr)
+        return 2
+    if args.verify or not args.out:
+        result = replay.verify(flight, reflown)
+        print(replay.report(result, flight.truncated))
+        return 0 if result.identical else 1
+    return 0
+
+
+def _secrets(args) -> int:
+    """A secured flight's certificates and configurations."""
+    from bridge.wire import security
+
+    try:
+        configs = security.make_secrets(args.out, security.flight_nodes(args.hil),
+                                        args.host, hil=args.hil)
+    except security.SecretsError as exc:
+        print(f"arc-sitl: {exc}", file=sys.stderr)
+        return 2
+    for node, path in configs.items():
+        print(f"{node}: --zenoh-config {path}")
+    return 0
+
+
+def _bench(args) -> int:
+    """The speed figures, or what a killed recorder loses."""
+    import json
+
+    from bridge.tools.bench import bench, bench_crash, format_bench
+
+    if args.campaign:
+        from bridge.tools.campaign import bench as campaign_bench
+
+        r = campaign_bench.bench_campaign(args.runs or 100)
+        print(json.dumps(r, indent=2) if args.json else campaign_bench.format_bench(r))
+        return 0
+    args.runs = 5 if args.runs is None else args.runs
+    if args.runs < 1:
+        print("arc-sitl: --runs must be at least 1", file=sys.stderr)
+        return 2
+    if args.crash:
+        r = bench_crash(args.runs)
+        print(json.dumps(r, indent=2) if args.json else
+              f"machine: {r['machine']}\n" + "\n".join(
+                  f"{mode:9s} data lost when the recorder is killed: "
+                  + ", ".join(f"{x:.3f}" for x in v) + " s (simulated)"
+                  for mode, v in r["crash_loss_s"].items()))
+        return 0
+    from bridge.tools.progress import shown
+
+    result = bench(args.runs, progress=shown(args.json),
+                   rates=("100 Hz",) if args.quick else ("100 Hz", "1 kHz"))
+    print(json.dumps(result, indent=2) if args.json else format_bench(result))
+    return 0
+
+
+def _print_gains(args) -> int:
+    """The controller's gains, flying nothing."""
+    import json
+
+    from bridge.tools.gains import controller_gains, format_gains
+
+    try:
+        g = controller_gains(args.scenario, args.sets, args.controller, args.anti_windup)
+    except (scn.ScenarioError, ValueError) as exc:
+        print(f"arc-sitl: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(g, indent=2) if args.json else format_gains(g))
+    return 0
+
+
+def _run(args) -> int:
+    """One flight and its summary."""
+    from bridge.tools.launcher import default_mode
+
+    mode = args.mode or default_mode(args.hil)
+    opts = RunOptions(scenario=args.scenario, controller=args.controller,
+                      anti_windup=args.anti_windup, mode=mode, hil=args.hil,
+                      fsw_exec=args.fsw_exec,
+                      hil_heartbeat_timeout=args.hil_heartbeat_timeout,
+                      signing_key=args.signing_key, secure=args.secure,
+                      secrets=args.secrets,
+                      in_process=args.in_process, until=args.until, imu_rate=args.imu_rate,
+                      max_time=args.max_time, fin_deg=args.fin_deg,
+                      step_at=args.step_at, faults=args.fault,
+                      out=args.out, port=args.port, mavlink_out=args.mavlink_out,
+                      plot=args.plot, sets=args.sets)
+    from bridge.wire.signing import SigningKeyError
+
+    try:
+        result, out = run(opts)
+    except SigningKeyError as exc:
+        print(f"arc-sitl: {exc}", file=sys.stderr)
+        return 2
+    except (LaunchError, LogError, ValueError, OSError) as exc:
+        print(f"arc-sitl: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
         import json
 
-        from bridge.tools.compare import compare
-        from bridge.tools.compare import table as compare_table
-        from bridge.tools.progress import shown
+        print(json.dumps(result, indent=2))
+    else:
+        print(table(result))
+        print(f"\nwrote {out}/summary.json, flight.mcap" + (", flight.png" if args.plot
+                                                             else ""))
+        print(verdict_line(result))
+    return 0
 
-        try:
-            names = tuple(args.controllers.split(",")) if args.controllers else None
-            results = compare(args.scenario, args.out, names, args.sets, shown(args.json))
-        except (LaunchError, ValueError, OSError) as exc:
-            print(f"arc-sitl: {exc}", file=sys.stderr)
-            return 1
-        print(json.dumps(results, indent=2) if args.json else compare_table(results))
-        return 0
-    if args.command == "identify":
-        import json
 
-        from bridge.tools.identify import fit, plot_fit, series
+def _design(args) -> int:
+    """``design schedule``, ``design lqr`` or ``design pi``."""
+    return {"schedule": _design_schedule, "lqr": _design_lqr}.get(args.design_kind,
+                                                                  _design_pi)(args)
 
-        if args.fixed_points:
-            return _identify_fixed(args)
-        if args.log is None:
-            print("arc-sitl: identify needs a log (or --fixed-points)", file=sys.stderr)
-            return 2
-        kind = "lag" if args.lag else "delay" if args.delay else "first"
-        try:
-            t, u, y = series(args.log)
-            model = fit(t, u, y, kind, args.unit_deg, args.offset)
-        except (LogError, ValueError) as exc:
-            print(f"arc-sitl: {exc}", file=sys.stderr)
-            return 2
-        if args.offset and model.offset_note():
-            print(f"arc-sitl: {model.offset_note()}", file=sys.stderr)
-        png = args.png or args.log.with_name(args.log.stem + "-identified.png")
-        plot_fit(t, u, y, model, kind, png)
-        print(json.dumps(model.to_json(), indent=2) if args.json else
-              f"{model.describe()}\nwrote {png}")
-        return 0
-    if args.command == "design" and args.design_kind == "schedule":
-        return _design_schedule(args)
-    if args.command == "design" and args.design_kind == "lqr":
-        return _design_lqr(args)
-    if args.command == "design":
-        import json
 
-        from bridge.tools.design_fly import design_pi, format_run
-        from bridge.tools.progress import shown
+def _replay_any(args) -> int:
+    return (_replay_publish if args.publish else _replay)(args)
 
-        def usage(msg: str) -> int:
-            dpi.print_usage(sys.stderr)
-            print(f"arc-sitl design pi: error: {msg}", file=sys.stderr)
-            return 2
 
-        if args.gain is not None and args.tau is None:
-            return usage("--gain needs --tau")
-        if args.from_log is not None and args.tau is not None:
-            return usage("--tau goes with --gain; with --from-log the log gives tau")
-        if args.from_log is None and (args.lag or args.delay or not args.offset):
-            return usage("--lag, --delay and --no-offset go with --from-log")
-        if not args.fly:
-            given = [f for f, v in (("--scenario", args.scenario), ("--meeting", args.meeting),
-                                    ("--step", args.step), ("--in-process", args.in_process),
-                                    ("--out", args.out)) if v]
-            if given:
-                return usage(f"{', '.join(given)} go with --fly")
-        elif args.from_log is None and args.scenario is None:
-            return usage("--fly with --gain/--tau needs --scenario (the plant to fly on)")
-        if args.step is not None and not args.step > 0:
-            return usage(f"--step must be positive, got {args.step}")
-        try:
-            r = design_pi(args.gain, args.tau, args.overshoot, args.settling, args.unit_deg,
-                          args.from_log, "lag" if args.lag else "delay" if args.delay else
-                          "first", args.offset, args.scenario, args.fly, args.meeting,
-                          args.step, args.out, args.in_process, args.plot,
-                          shown(args.json))
-        except (LaunchError, LogError, ValueError, OSError) as exc:
-            print(f"arc-sitl: {exc}", file=sys.stderr)
-            return 2
-        print(json.dumps(r.to_json(), indent=2) if args.json else format_run(r))
-        return 0
-    if args.command == "info":
-        import json
+def _run_any(args) -> int:
+    return (_print_gains if args.print_gains else _run)(args)
 
-        from bridge.tools.info import format_info, info
 
-        try:
-            r = info(args.log)
-        except LogError as exc:
-            print(f"arc-sitl: {exc}", file=sys.stderr)
-            return 2
-        print(json.dumps(r, indent=2) if args.json else format_info(r))
-        return 0
-    if args.command == "export":
-        from bridge.tools.export import export_csv, export_mat
+def _campaign(args) -> int:
+    from bridge.tools.campaign import command as campaign_command
 
-        if not args.mat and not args.csv:
-            print("arc-sitl: export needs --mat OUT.mat and/or --csv DIR", file=sys.stderr)
-            return 2
-        try:
-            if args.mat:
-                names = export_mat(args.log, args.mat)
-                print(f"wrote {args.mat}: {', '.join(names)}")
-            if args.csv:
-                files = export_csv(args.log, args.csv)
-                print(f"wrote {len(files)} CSV files to {args.csv}")
-        except (LogError, OSError) as exc:
-            print(f"arc-sitl: {exc}", file=sys.stderr)
-            return 2
-        return 0
-    if args.command == "replay" and args.publish:
-        from bridge.republish import publish
-        from bridge.wire.zenoh_link import LinkError
+    return campaign_command.run_from_args(args)
 
-        if not args.listen and not args.connect:
-            print("arc-sitl: --publish needs --connect or --listen ENDPOINT (with scouting off "
-                  "there is no one to publish to otherwise)", file=sys.stderr)
-            return 2
-        try:
-            n = publish(args.log, args.listen, args.connect, args.speed, args.only,
-                        args.wait_for, args.startup_timeout, args.zenoh_config)
-        except (LogError, LinkError, OSError) as exc:
-            print(f"arc-sitl: {exc}", file=sys.stderr)
-            return 2
-        print(f"published {n} messages")
-        return 0
-    if args.command == "replay":
-        from bridge import replay
-        from flightsw.c_law import CLawError
 
-        controller, step_with = args.controller, None
-        if controller == replay.C_LAW:  # the same controller, flown by the C law
-            from flightsw.c_law import replay_step as step_with
+def _motor(args) -> int:
+    from bridge.tools import motor
 
-            controller = None
-        try:
-            gains = replay.parse_gains(args.gain)
-            flight = replay.read_flight(args.log)
-            reflown = replay.refly(flight, controller, gains or None, step_with)
-            if args.out:
-                replay.write_reflown(flight, reflown, args.out, controller, gains,
-                                     with_law=args.controller if step_with else "")
-                print(f"wrote {args.out}")
-        except (LogError, ValueError, OSError, CLawError) as exc:
-            print(f"arc-sitl: {exc}", file=sys.stderr)
-            return 2
-        if args.verify or not args.out:
-            result = replay.verify(flight, reflown)
-            print(replay.report(result, flight.truncated))
-            return 0 if result.identical else 1
-        return 0
-    if args.command == "campaign":
-        return campaign_command.run_from_args(args)
-    if args.command == "motor":
-        return motor.run_from_args(args)
-    if args.command == "secrets":
-        from bridge.wire import security
+    return motor.run_from_args(args)
 
-        try:
-            configs = security.make_secrets(args.out, security.flight_nodes(args.hil),
-                                            args.host, hil=args.hil)
-        except security.SecretsError as exc:
-            print(f"arc-sitl: {exc}", file=sys.stderr)
-            return 2
-        for node, path in configs.items():
-            print(f"{node}: --zenoh-config {path}")
-        return 0
-    if args.command == "pty-link":
-        from bridge.tools.ptylink import run_from_args
 
-        return run_from_args(args)
-    if args.command == "bench":
-        import json
+def _pty_link(args) -> int:
+    from bridge.tools.ptylink import run_from_args
 
-        from bridge.tools.bench import bench, bench_crash, format_bench
+    return run_from_args(args)
 
-        if args.campaign:
-            from bridge.tools.campaign import bench as campaign_bench
 
-            r = campaign_bench.bench_campaign(args.runs or 100)
-            print(json.dumps(r, indent=2) if args.json else campaign_bench.format_bench(r))
-            return 0
-        args.runs = 5 if args.runs is None else args.runs
-        if args.runs < 1:
-            print("arc-sitl: --runs must be at least 1", file=sys.stderr)
-            return 2
-        if args.crash:
-            r = bench_crash(args.runs)
-            print(json.dumps(r, indent=2) if args.json else
-                  f"machine: {r['machine']}\n" + "\n".join(
-                      f"{mode:9s} data lost when the recorder is killed: "
-                      + ", ".join(f"{x:.3f}" for x in v) + " s (simulated)"
-                      for mode, v in r["crash_loss_s"].items()))
-            return 0
-        from bridge.tools.progress import shown
+COMMANDS = {"run": _run_any, "compare": _compare, "identify": _identify, "design": _design,
+            "info": _info, "export": _export, "replay": _replay_any, "campaign": _campaign,
+            "motor": _motor, "secrets": _secrets, "pty-link": _pty_link, "bench": _bench}
 
-        result = bench(args.runs, progress=shown(args.json),
-                       rates=("100 Hz",) if args.quick else ("100 Hz", "1 kHz"))
-        print(json.dumps(result, indent=2) if args.json else format_bench(result))
-        return 0
-    if args.command == "run" and args.print_gains:
-        import json
 
-        from bridge.tools.gains import controller_gains, format_gains
-
-        try:
-            g = controller_gains(args.scenario, args.sets, args.controller, args.anti_windup)
-        except (scn.ScenarioError, ValueError) as exc:
-            print(f"arc-sitl: {exc}", file=sys.stderr)
-            return 2
-        print(json.dumps(g, indent=2) if args.json else format_gains(g))
-        return 0
-    if args.command == "run":
-        from bridge.tools.launcher import default_mode
-
-        mode = args.mode or default_mode(args.hil)
-        opts = RunOptions(scenario=args.scenario, controller=args.controller,
-                          anti_windup=args.anti_windup, mode=mode, hil=args.hil,
-                          fsw_exec=args.fsw_exec,
-                          hil_heartbeat_timeout=args.hil_heartbeat_timeout,
-                          signing_key=args.signing_key, secure=args.secure,
-                          secrets=args.secrets,
-                          in_process=args.in_process, until=args.until, imu_rate=args.imu_rate,
-                          max_time=args.max_time, fin_deg=args.fin_deg,
-                          step_at=args.step_at, faults=args.fault,
-                          out=args.out, port=args.port, mavlink_out=args.mavlink_out,
-                          plot=args.plot, sets=args.sets)
-        from bridge.wire.signing import SigningKeyError
-
-        try:
-            result, out = run(opts)
-        except SigningKeyError as exc:
-            print(f"arc-sitl: {exc}", file=sys.stderr)
-            return 2
-        except (LaunchError, LogError, ValueError, OSError) as exc:
-            print(f"arc-sitl: {exc}", file=sys.stderr)
-            return 1
-        if args.json:
-            import json
-
-            print(json.dumps(result, indent=2))
-        else:
-            print(table(result))
-            print(f"\nwrote {out}/summary.json, flight.mcap" + (", flight.png" if args.plot
-                                                                 else ""))
-            print(verdict_line(result))
-        return 0
-    return 2
+def _main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    # one handler per subcommand; each returns the exit code
+    return COMMANDS[args.command](args)
 
 
 if __name__ == "__main__":
