@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from bridge.live import DEFAULT_HOST
-from bridge.tools.bench import machine
+from bridge.tools.bench import _fly, machine
 from bridge.tools.launcher import LaunchError, free_ports
 
 SUBPROTOCOL = "foxglove.sdk.v1"
@@ -71,18 +71,6 @@ class Subscriber(threading.Thread):
             ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
 
 
-def _fly(out: Path, port: int | None, scenario: str) -> dict:
-    import subprocess
-    import sys
-
-    cmd = [sys.executable, "-m", "bridge.tools.cli", "run", "--scenario", scenario, "--no-plot",
-           "--out", str(out)] + (["--foxglove", str(port)] if port is not None else [])
-    proc = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
-    if proc.returncode != 0:
-        raise LaunchError(proc.stderr.strip() or f"arc-sitl run exited {proc.returncode}")
-    return json.loads((out / "summary.json").read_text())
-
-
 def bench_live(runs: int = 5, scenario: str = "vanguard", progress: bool = False) -> dict:
     try:
         import websockets  # noqa: F401
@@ -101,7 +89,8 @@ def bench_live(runs: int = 5, scenario: str = "vanguard", progress: bool = False
                 client = Subscriber(port) if label == "serving_to_a_client" else None
                 if client is not None:
                     client.start()
-                s = _fly(Path(tmp) / f"{label}-{i}", port, scenario)
+                s = _fly(scenario, False, Path(tmp) / f"{label}-{i}",
+                         ["--foxglove", str(port)] if port is not None else [])
                 if client is not None:
                     client.join(timeout=30)
                     if client.error or client.messages == 0:
