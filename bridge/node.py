@@ -30,7 +30,13 @@ import time
 
 from bridge.gcs import Decimator, PeerLink
 from bridge.hil import HilLink
-from bridge.recorder import MAVLINK_ENCODING, Recorder, mavlink_json, mavlink_schema
+from bridge.recorder import (
+    MAVLINK_ENCODING,
+    Recorder,
+    RecordError,
+    mavlink_json,
+    mavlink_schema,
+)
 from bridge.wire import contract as c
 from bridge.wire.hil_protocol import (
     BRIDGE_COMPONENT,
@@ -41,12 +47,17 @@ from bridge.wire.hil_protocol import (
 )
 from bridge.wire.ingress import GCS_COMMANDS, Decoder, Inbound, sys_status_comm
 from bridge.wire.mavlink import Encoder, mavlink2
+from bridge.wire.screen import Rejections, whole_frames
 from bridge.wire.zenoh_link import LinkError, Node, Signals, add_link_args, pid
 
 REPORT_OF = {c.KEY_PLANT_REPORT: c.NODE_PLANT, c.KEY_FSW_REPORT: c.NODE_FSW}
 WAKE_KEY = "arc/bridge/wake"
+# written to the log by the bridge itself, never published: the same key from Zenoh is foreign
+OWN_KEYS = frozenset({c.KEY_BRIDGE_REPORT, c.KEY_BRIDGE_MAVLINK, c.KEY_HIL_MAVLINK,
+                      c.KEY_LINK_EVENT, WAKE_KEY})
 SEQ_CHECKED = (c.KEY_TRUTH, c.KEY_FSW_CONTROL, c.KEY_FSW_MAVLINK)  # and the flight's samples
 STATUS_PERIOD_NS = 1_000_000_000  # the bridge's HEARTBEAT and SYS_STATUS
+RAW_MAVLINK = frozenset({c.KEY_FSW_MAVLINK, c.KEY_GCS_MAVLINK})  # the raw keys published
 HIL_WATCH_S = 0.1  # HIL: how often the heartbeats are looked at while no sample comes
 DECODED_PREFIX = {c.KEY_FSW_MAVLINK: c.MAVLINK_DECODED_PREFIX,
                   c.KEY_GCS_MAVLINK: f"{c.MAVLINK_DECODED_PREFIX}/gcs",
@@ -73,6 +84,8 @@ class Bridge:
         self.frames: list[tuple[str, int, bytes]] = []
         self.counters = {"messages": 0, "forwarded_payloads": 0, "dropped_seq_gaps": 0,
                          "dropped_bad_frames": 0, "dropped_bad_messages": 0}
+        self.rejected = Rejections()  # by key; each also in dropped_bad_messages
+        self.lost: list[str] = []  # the nodes that went away without their report
         self.stats: dict[str, float] = {}
         self.stop_reason: str | None = None
         self.own = Encoder(component_id=BRIDGE_COMPONENT)  # the bridge's frames to the GCS
@@ -192,15 +205,42 @@ class Bridge:
         if peer in self.waiting:  # gone without its report
             self.waiting.discard(peer)
             self.counters[f"lost_{peer}"] = 1
+            self.lost.append(peer)
             if not self.waiting:
                 self.interrupt(f"error: {peer} went away")
 
+    def _reject(self, topic: str) -> None:
+        self.rejected(topic)
+        self.counters["dropped_bad_messages"] += 1
+
+    def _valid(self, topic: str, payload: bytes, t_ns: int, seq: int) -> bool:
+        """Whether a message has the contract's form for its key (``bridge.wire.screen``):
+        whole MAVLink frames, or a JSON message of the key's type that agrees with its stamp;
+        a report must be its node's. Without a scenario, keys of no known type pass as
+        they are."""
+        if topic in RAW_MAVLINK:
+            return whole_frames(payload)
+        if topic in OWN_KEYS:
+            return False
+        cls = self.rec.topics.get(topic)
+        if cls is None:
+            return self.sample_key is None
+        try:
+            msg = cls.decode(payload)
+        except c.ContractError:
+            return False
+        if getattr(msg, "t_ns", t_ns) != t_ns or getattr(msg, "seq", seq) != seq:
+            return False
+        node = REPORT_OF.get(topic)
+        return node is None or msg.node == node
+
     def handle(self, topic: str, payload: bytes, attachment) -> None:
-        """Record one message. Hot path: no decoding, the attachment says time and seq."""
+        """Record one message. Hot path: the payload is validated (``_valid``), not used;
+        the attachment says time and seq."""
         self.counters["messages"] += 1
         st = c.unstamp(attachment.to_bytes() if attachment is not None else None)
-        if st is None:
-            self.counters["dropped_bad_messages"] += 1  # not from a node of ours
+        if st is None or not self._valid(topic, payload, *st):
+            self._reject(topic)  # not from a node of ours
             return
         t_ns, seq = st
         if t_ns > self.last_t_ns:
@@ -226,8 +266,6 @@ class Bridge:
             if self.hil is not None:  # the flight computer answers them over its line
                 self.hil.write(payload)
             return
-        if topic not in self.rec.topics and self.sample_key is not None:
-            return
         self.rec.write_contract(topic, t_ns, payload)
         if topic == self.sample_key and self.hil is not None:
             self._hil_sample(t_ns, payload)
@@ -238,6 +276,19 @@ class Bridge:
             self.waiting.discard(node)
 
     def run(self) -> str:
+        try:
+            self._record()
+        except RecordError as exc:  # the disk is full: the flight cannot be recorded on
+            self.interrupt(f"error: {exc}")
+            self._watch_stop.set()
+            return self.stop_reason
+        if self.stop_reason:
+            return self.stop_reason
+        if self.lost:  # the log has the others' reports, not this one's: the flight was cut
+            return f"error: {' and '.join(self.lost)} went away without its report"
+        return "reports_complete"
+
+    def _record(self) -> None:
         recv = self.inbox.recv
         while self.waiting:
             msg = recv()
@@ -260,10 +311,16 @@ class Bridge:
             payload = msg.payload.to_bytes()
             if payload:
                 self.handle(str(msg.key_expr), payload, msg.attachment)
-        return self.stop_reason or "reports_complete"
 
     def finish(self, reason: str, wall_s: float) -> None:
         self._watch_stop.set()
+        if self.rec.error is not None:  # nothing more can be written: let go of the file
+            self.rec.close()
+            if self.forward is not None:
+                self.forward.close()
+            if self.hil is not None:
+                self.hil.close()
+            return
         # Decoding every frame live would cost the recorder more than the rest of its work
         # together and slow a lockstep flight down; the raw frames went to the log as they
         # came, the decoded copies for viewers are added here.
@@ -300,6 +357,7 @@ class Bridge:
             self.counters.update(counters)
             self.stats.update(stats)
             self.hil.close()
+        self.counters.update(self.rejected.counters())
         report = c.NodeReport(node=c.NODE_BRIDGE, pid=pid(), reason=reason,
                               sim_time_s=self.last_t_ns * 1e-9, wall_time_s=wall_s,
                               steps=self.counters["messages"], counters=self.counters,
@@ -433,6 +491,8 @@ def main(argv: list[str] | None = None) -> int:
             reason = bridge.run()
         finally:
             bridge.finish(reason, time.perf_counter() - t0)
+        if recorder.error is not None:
+            print(f"arc-bridge: {recorder.error}", file=sys.stderr)
     return 1 if reason.startswith("error") else 0
 
 

@@ -16,6 +16,8 @@ Log and publish times are simulated time in nanoseconds. The writer never reads 
 from __future__ import annotations
 
 import json
+import resource
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +30,11 @@ from bridge.wire import contract as c
 CHUNK_SIZE = 256 * 1024  # the recorder node's; what a crash can lose is the open chunk
 BULK_CHUNK_SIZE = 1024 * 1024  # in-process runs: fewer, larger chunks are cheaper
 MAVLINK_ENCODING = "mavlink2"
+
+
+class RecordError(OSError):
+    """The log cannot be written any more (its disk is full, or the file may not grow). What
+    was written before stays readable up to its last complete chunk (``bridge.logs``)."""
 
 
 def _json_type(value: Any) -> dict[str, Any]:
@@ -72,6 +79,7 @@ class Recorder:
     def __init__(self, path: Path | str, metadata: dict[str, str] | None = None,
                  chunk_size: int = CHUNK_SIZE, topics: dict[str, type] | None = None):
         self.path = Path(path)
+        self.chunk_size = chunk_size
         # the message type of each JSON key, for its channel's schema (a key not in it is
         # recorded without one)
         self.topics = dict(c.COMMON_TOPICS if topics is None else topics)
@@ -88,6 +96,7 @@ class Recorder:
         self._log: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
         self.closed = False
+        self.error: str | None = None  # why the log cannot be written any more
         if metadata:
             self._writer.write_metadata("run", {k: str(v) for k, v in metadata.items()})
 
@@ -106,22 +115,54 @@ class Recorder:
             self._log[topic] = ch.base.log
         return ch
 
+    def _failed(self, exc: Exception) -> RecordError:
+        """The writer's failure as a RecordError; every later write is refused at once (the
+        writer takes none after a failed one)."""
+        if self.error is None:
+            self.error = (f"cannot write the log {self.path} any more: {self._cause()} ({exc}); "
+                          f"it holds the flight up to its last complete chunk")
+        return RecordError(self.error)
+
+    def _cause(self) -> str:
+        """What most likely stopped the writes: foxglove's error does not carry the errno."""
+        try:
+            free = shutil.disk_usage(self.path.parent).free
+            size = self.path.stat().st_size
+        except OSError as exc:
+            return exc.strerror or str(exc)
+        limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+        if limit != resource.RLIM_INFINITY and size + self.chunk_size >= limit:
+            return f"the file is at this process's size limit ({limit} bytes, RLIMIT_FSIZE)"
+        if free < 2 * self.chunk_size:
+            return f"its disk is full ({free} bytes free)"
+        return f"{free} bytes free on its disk"
+
     def write(self, topic: str, t_ns: int, data: bytes, encoding: str = "json",
               schema: dict | None = None) -> None:
         log = self._log.get(topic)
         if log is None:
+            if self.error is not None:
+                raise RecordError(self.error)
             self._channel(topic, encoding, schema)
             log = self._log[topic]
-        log(data, t_ns, None)
+        try:
+            log(data, t_ns, None)
+        except RuntimeError as exc:  # foxglove's I/O error
+            raise self._failed(exc) from None
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
     def write_contract(self, topic: str, t_ns: int, data: bytes) -> None:
         log = self._log.get(topic)
         if log is None:
+            if self.error is not None:
+                raise RecordError(self.error)
             cls = self.topics.get(topic)
             self._channel(topic, "json", cls.json_schema() if cls is not None else None)
             log = self._log[topic]
-        log(data, t_ns, None)
+        try:
+            log(data, t_ns, None)
+        except RuntimeError as exc:
+            raise self._failed(exc) from None
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
     def write_mavlink_decoded(self, t_ns: int, decoded: list) -> None:
@@ -143,11 +184,23 @@ class Recorder:
 
     def flush(self) -> None:
         """Write out the open chunk (and everything before it) now."""
-        self._writer.flush()
+        if self.error is not None:
+            raise RecordError(self.error)
+        try:
+            self._writer.flush()
+        except RuntimeError as exc:
+            raise self._failed(exc) from None
 
     def close(self) -> None:
+        """Finish the file. After a failed write this only lets go of it: what is on disk is
+        what there is."""
         if not self.closed:
-            self._writer.close()
-            for ch in self._channels.values():
-                ch.close()
             self.closed = True
+            try:
+                self._writer.close()
+            except RuntimeError as exc:
+                if self.error is None:
+                    raise self._failed(exc) from None
+            finally:
+                for ch in self._channels.values():
+                    ch.close()

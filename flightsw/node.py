@@ -36,6 +36,7 @@ from bridge.wire import contract as c
 from bridge.wire import scenario as scn
 from bridge.wire.ingress import GCS_COMMANDS, Inbound
 from bridge.wire.mavlink import Encoder, mavlink2
+from bridge.wire.screen import Rejections, stamp_of, whole_frames
 from bridge.wire.zenoh_link import LinkError, Node, Signals, add_link_args, pid
 from flightsw.core import (
     control_step,
@@ -86,6 +87,9 @@ class FlightSoftware:
                          "invalid_samples": 0, "heartbeats": 0, "ticks": 0,
                          "failsafes": 0, "failsafes_cleared": 0, "failsafe_periods": 0}
         self.stats: dict[str, float] = {}
+        # messages not of the contract's form, by key (bridge.wire.screen); those on the
+        # sensor keys are dropped_bad_samples too, the others dropped_bad_messages
+        self.rejected = Rejections()
         self.stop_reason: str | None = None
         node.on_peer_lost(lambda peer: self.interrupt(f"error: {peer} went away")
                           if peer == c.NODE_PLANT else None)
@@ -95,8 +99,20 @@ class FlightSoftware:
             self.stop_reason = reason
         self.node.wake(self.topics.sample_key)  # the inbox's key expression covers it
 
-    def _on_plant_report(self, _sample) -> None:
-        self.interrupt("plant_report")
+    def _on_plant_report(self, sample) -> None:
+        try:
+            ok = (stamp_of(sample.attachment) is not None
+                  and c.NodeReport.decode(sample.payload.to_bytes()).node == c.NODE_PLANT)
+        except c.ContractError:
+            ok = False
+        if ok:
+            self.interrupt("plant_report")
+        else:  # from a Zenoh thread: the only one to count on this key
+            self.rejected(c.KEY_PLANT_REPORT)
+
+    def reject_sample(self, key: str) -> None:
+        self.rejected(key)
+        self.counters["dropped_bad_samples"] += 1
 
     # --- one sample, one cycle ------------------------------------------------------------
 
@@ -105,7 +121,7 @@ class FlightSoftware:
         try:
             sample = self.topics.sample.decode(payload)
         except c.ContractError:
-            self.counters["dropped_bad_samples"] += 1
+            self.reject_sample(self.topics.sample_key)
             return None
         self.counters["samples"] += 1
         order, lost = sample_order(self.last_seq, sample.seq)
@@ -125,7 +141,10 @@ class FlightSoftware:
         while (msg := self.gcs_inbox.try_recv()) is not None:
             payload = msg.payload.to_bytes()
             if payload:
-                self.gcs.put(payload)
+                if stamp_of(msg.attachment) is None or not whole_frames(payload):
+                    self.rejected(c.KEY_GCS_MAVLINK)  # the bridge sends only whole frames
+                else:
+                    self.gcs.put(payload)
         self.cfg, self.state, out, changes = self.gcs.step(self.cfg, self.state, t_ns)
         for ch in changes:
             self.pub_param.put(ch.encode(), attachment=c.stamp(ch.t_ns, ch.seq))
@@ -161,6 +180,7 @@ class FlightSoftware:
     def run_lockstep(self) -> str:
         recv = self.inbox.recv
         cfg = self.cfg
+        sample_key = self.topics.sample_key
         while True:
             msg = recv()
             payload = msg.payload.to_bytes()
@@ -168,11 +188,15 @@ class FlightSoftware:
                 if self.stop_reason:
                     return self.stop_reason
                 continue
-            if str(msg.key_expr) == c.KEY_TICK:  # the period's sample was lost
+            key = str(msg.key_expr)
+            if stamp_of(msg.attachment) is None or key not in (c.KEY_TICK, sample_key):
+                self.reject_sample(key)
+                continue
+            if key == c.KEY_TICK:  # the period's sample was lost
                 try:
                     tick = c.ClockTick.decode(payload)
                 except c.ContractError:
-                    self.counters["dropped_bad_samples"] += 1
+                    self.reject_sample(key)
                     continue
                 self.counters["ticks"] += 1
                 # the tick stands for a lost sample, and so does every seq since the last one
@@ -218,10 +242,15 @@ class FlightSoftware:
                 k += skipped
             while (msg := self.inbox.try_recv()) is not None:
                 payload = msg.payload.to_bytes()
-                if payload and str(msg.key_expr) == self.topics.sample_key:
-                    sample = self.accept(payload)
-                    if sample is not None:
-                        newest = sample
+                if not payload:
+                    continue
+                key = str(msg.key_expr)
+                if key != self.topics.sample_key or stamp_of(msg.attachment) is None:
+                    self.reject_sample(key)  # in real time no tick is sent
+                    continue
+                sample = self.accept(payload)
+                if sample is not None:
+                    newest = sample
             if newest is None:
                 continue  # the flight has not started
             fresh = newest.seq != used_seq
@@ -264,6 +293,10 @@ class FlightSoftware:
         # the bridge already filtered these; its sequence gaps are the bridge's filtering
         self.counters.update(gcs_frames=self.gcs_in.counters["accepted"],
                              dropped_gcs_bad_frames=self.gcs_in.bad_frames)
+        rejected = self.rejected.by_key
+        self.counters["dropped_bad_messages"] = sum(
+            n for k, n in rejected.items() if not k.startswith(c.KEY_SENSOR_PREFIX + "/"))
+        self.counters.update(self.rejected.counters())
         report = c.NodeReport(
             node=c.NODE_FSW, pid=pid(), reason=reason,
             sim_time_s=max(self.state.last_t_ns, 0) * 1e-9, wall_time_s=wall,

@@ -15,6 +15,7 @@ publishes, and applies the newest command that has arrived by then.
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import sys
 import time
@@ -23,6 +24,7 @@ from bridge.wire import contract as c
 from bridge.wire import scenario as scn
 from bridge.wire.ingress import Decoder
 from bridge.wire.mavlink import fin_command_of
+from bridge.wire.screen import Rejections, stamp_of, whole_frames
 from bridge.wire.zenoh_link import LinkError, Node, Signals, Watchdog, add_link_args, pid
 
 
@@ -45,7 +47,8 @@ class Flight:
         self.decoder = Decoder(track_seq=False)  # the bridge watches the link's sequence
         self.counters = {"answers": 0, "dropped_stale_answers": 0, "dropped_future_answers": 0,
                          "dropped_missing_answers": 0, "dropped_bad_commands": 0,
-                         "imu_dropped_by_fault": 0}
+                         "imu_dropped_by_fault": 0, "dropped_bad_messages": 0}
+        self.rejected = Rejections()  # payloads of no use, by key (bridge.wire.screen)
         self.stop_reason: str | None = None
         node.on_peer_lost(self._peer_lost)
 
@@ -91,7 +94,7 @@ class Flight:
             if cmd is None:
                 continue
             t_us, values = cmd
-            if len(values) != self.n_actuators:
+            if len(values) != self.n_actuators or not all(map(math.isfinite, values)):
                 self.counters["dropped_bad_commands"] += 1
             elif expected_us is None or t_us == expected_us:
                 out = tuple(values)
@@ -101,6 +104,22 @@ class Flight:
             else:
                 self.counters["dropped_future_answers"] += 1
         return out
+
+    def _answer(self, msg, payload: bytes, expected_us: int | None) -> tuple | None:
+        """``_commands`` of a message of the flight software's key; one that is not of the
+        contract's form (no stamp, not whole frames, a bad command) is counted as rejected.
+        The frames are checked only when no command came of it: the hot path of a good
+        answer (its first frame, a fin command) costs one attachment check more."""
+        if stamp_of(msg.attachment) is None:
+            self.counters["dropped_bad_messages"] += 1
+            self.rejected(c.KEY_FSW_MAVLINK)
+            return None
+        bad = self.counters["dropped_bad_commands"]
+        got = self._commands(payload, expected_us)
+        if got is None and (bad != self.counters["dropped_bad_commands"]
+                            or not whole_frames(payload)):
+            self.rejected(c.KEY_FSW_MAVLINK)
+        return got
 
     def run_lockstep(self) -> str:
         plant, t = self.plant, self.sc.timing
@@ -119,13 +138,14 @@ class Flight:
                     expected_us = plant.t_ns // 1000
                     got = None
                     while got is None:
-                        payload = self.answers.recv().payload.to_bytes()
+                        msg = self.answers.recv()
+                        payload = msg.payload.to_bytes()
                         if payload == b"":
                             if self.stop_reason:
                                 self.counters["dropped_missing_answers"] += 1
                                 return self.stop_reason
                             continue
-                        got = self._commands(payload, expected_us)
+                        got = self._answer(msg, payload, expected_us)
                     cmds = got
                     watchdog.kick()
                 plant.advance(cmds, steps)
@@ -147,7 +167,7 @@ class Flight:
             while (msg := self.answers.try_recv()) is not None:
                 payload = msg.payload.to_bytes()
                 if payload:
-                    got = self._commands(payload, None)
+                    got = self._answer(msg, payload, None)
                     if got is not None:
                         cmds = got
             if self.stop_reason:
@@ -180,7 +200,7 @@ class Flight:
         wall = time.perf_counter() - t_wall
         st = self.decoder.stats
         counters = dict(self.counters, mavlink_frames=st.frames,
-                        dropped_bad_frames=st.bad_frames)
+                        dropped_bad_frames=st.bad_frames, **self.rejected.counters())
         report = c.NodeReport(
             node=c.NODE_PLANT, pid=pid(), reason=reason, sim_time_s=self.plant.t_ns * 1e-9,
             wall_time_s=wall, steps=self.plant.sample_seq, counters=counters,

@@ -50,7 +50,9 @@ def test_flight_software_counts_lost_duplicated_and_reordered_samples(port):
                 for m in decoder.feed(recv_within(answers, what="answer").payload.to_bytes()):
                     if cmd := fin_command_of(m):
                         answered.append(cmd[0])
-            node.session.put(c.KEY_PLANT_REPORT, b"{}")
+            end = c.NodeReport(node=c.NODE_PLANT, pid=0, reason="max_time", sim_time_s=0.04,
+                               wall_time_s=0.0, steps=5)
+            node.session.put(c.KEY_PLANT_REPORT, end.encode(), attachment=c.stamp(0, 0))
             report = c.NodeReport.decode(recv_within(reports, what="report").payload.to_bytes())
     finally:
         fsw.wait(timeout=30)

@@ -35,6 +35,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -200,6 +201,24 @@ def _last_line(path: Path) -> str:
 
 
 GRACE_S = 5.0
+CONSEQUENCE = "went away"  # how a node says it stopped because a peer of its flight left
+
+
+def _failure(codes: dict[str, int], logs: dict[str, Path]) -> str:
+    """The one line that says why a run failed, from the processes that had failed when it
+    was seen (name -> exit code). The cause comes first: a process killed by a signal, then
+    one that failed on its own, before those that stopped because a peer went away (one
+    polling round can see the dead process and the first of its peers to follow it)."""
+    whys = {name: _last_line(logs[name]) or "no output" for name in codes}
+    name = min(codes, key=lambda n: (codes[n] >= 0, CONSEQUENCE in whys[n]))
+    code = codes[name]
+    if code < 0:
+        try:
+            sig = signal.Signals(-code).name
+        except ValueError:
+            sig = f"signal {-code}"
+        return f"{name} exited with code {code} (killed by {sig}): the flight was cut short"
+    return f"{name} exited with code {code}: {whys[name]}"
 
 
 def _wait_all(procs: dict[str, subprocess.Popen], timeout_s: float) -> None:
@@ -261,6 +280,7 @@ def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
     limit = 60.0 + (sc.timing.max_time_s * (1.5 if opts.mode == "realtime" else 5.0))
     deadline = time.monotonic() + limit
     failure = None
+    killed_at = None
     fsw: subprocess.Popen | None = None
     fsw_stopped = False
     try:
@@ -276,12 +296,11 @@ def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
                                  logs[FSW_EXEC], env)
         watched = dict(procs, **({FSW_EXEC: fsw} if fsw is not None else {}))
         while any(p.poll() is None for p in procs.values()):
-            for name, p in watched.items():
-                code = p.poll()
-                if code not in (None, 0) and failure is None:
-                    why = _last_line(logs[name]) or "no output"
-                    failure = f"{name} exited with code {code}: {why}"
-            if failure:
+            failed = {name: p.returncode for name, p in watched.items()
+                      if p.poll() not in (None, 0)}
+            if failed:
+                failure = _failure(failed, logs)
+                killed_at = time.monotonic()
                 break
             if time.monotonic() > deadline:
                 failure = f"the flight did not finish within {limit:.0f} s"
@@ -295,19 +314,21 @@ def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
             _wait_all(procs, GRACE_S)
     finally:
         _stop(procs)
+        stopped_at = time.monotonic()
         if fsw is not None:
             fsw_stopped = fsw_exec.stop(fsw)
         if secrets_dir is not None:
             shutil.rmtree(secrets_dir, ignore_errors=True)
     result = {name: {"pid": p.pid, "exit_code": p.returncode} for name, p in procs.items()}
+    if killed_at is not None:  # how long the others took to stop, once one had failed
+        failure += f" (the others stopped {stopped_at - killed_at:.1f} s later)"
     if fsw is not None:  # its code after the flight is not the flight's failure
         result[FSW_EXEC] = {"pid": fsw.pid, "exit_code": fsw.returncode,
                             "stopped": fsw_stopped}
     if failure is None:
-        bad = [n for n, r in result.items() if r["exit_code"] != 0 and n != FSW_EXEC]
+        bad = {n: p.returncode for n, p in procs.items() if p.returncode != 0}
         if bad:
-            failure = f"{bad[0]} exited with code {result[bad[0]]['exit_code']}: " \
-                      f"{_last_line(logs[bad[0]])}"
+            failure = _failure(bad, logs)
     if failure:
         raise LaunchError(failure)
     return result

@@ -19,6 +19,7 @@ from typing import Any
 from bridge import logs
 from bridge.logs import LogError
 from bridge.wire import contract as c
+from bridge.wire.screen import rejected_of
 
 
 class FlightLog:
@@ -93,6 +94,7 @@ def summarize(path: Path | FlightLog, processes: dict[str, dict] | None = None
         for k, v in r.counters.items():
             if k.startswith("dropped_") and v:
                 drops[f"{r.node}.{k}"] = v
+    rejected = {r.node: rejected_of(r.counters) for r in reports if rejected_of(r.counters)}
     sim = plant.sim_time_s if plant else truth[-1].t_ns * 1e-9
     wall = plant.wall_time_s if plant else None
     out: dict[str, Any] = {
@@ -101,7 +103,7 @@ def summarize(path: Path | FlightLog, processes: dict[str, dict] | None = None
         "log_truncated": flight.truncated,
         "controller": meta.get("controller", ""),
         "mode": meta.get("mode", ""),
-        "end_reason": plant.reason if plant else "no plant report (log truncated?)",
+        "end_reason": _end_reason(flight, plant, bridge),
         "sim_time_s": sim,
         "wall_time_s": wall,
         "realtime_factor": sim / wall if wall else None,
@@ -116,6 +118,8 @@ def summarize(path: Path | FlightLog, processes: dict[str, dict] | None = None
                          for e in events]
     out.update(messages=flight.topic_counts(), dropped_messages=sum(drops.values()),
                drops=drops, faults=faults)
+    if rejected:  # messages not of the contract's form, by process and key
+        out["rejected"] = rejected
     if fsw and "period_error_median_s" in fsw.stats:
         st = fsw.stats
         out["loop_period_s"] = st["period_s"]
@@ -125,11 +129,26 @@ def summarize(path: Path | FlightLog, processes: dict[str, dict] | None = None
         out["missed_deadlines"] = fsw.counters.get("missed_deadlines", 0)
         out["loop_overruns"] = fsw.counters.get("overruns", 0)
         out["loop_cycle_time_max_s"] = st.get("cycle_time_max_s")
+        if fsw.counters.get("stalls"):
+            out["loop_stalls"] = fsw.counters["stalls"]
+            out["loop_longest_stall_s"] = st.get("longest_stall_s")
     out.update(_links(flight, bridge))
     if processes is not None:
         out["processes"] = processes
     out["verdict"] = verdict(flight.scenario, truth, control, meta.get("controller") or None)
     return out
+
+
+def _end_reason(flight: FlightLog, plant, bridge) -> str:
+    """Why the flight ended: the plant's word, or, without its report, what the log says of
+    how it was cut short."""
+    if plant:
+        return plant.reason
+    if bridge and bridge.reason.startswith("error"):
+        return bridge.reason  # e.g. the plant went away without its report
+    if flight.truncated:
+        return "error: the log was cut short (its recorder stopped mid-flight)"
+    return "no plant report (log truncated?)"
 
 
 def verdict(sc, truth: list, control: list, controller: str | None = None) -> dict[str, Any]:

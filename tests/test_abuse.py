@@ -1,0 +1,190 @@
+"""The stack under abuse, with real processes, real Zenoh sessions and real logs: a peer that
+publishes garbage on every key of the contract, a process stopped dead for two seconds, each
+process killed in turn, and a recorder whose disk fills mid-flight. Each ends the way the docs
+(docs/hostile-input-and-signing.md) say, whatever the machine's speed: counts that add up,
+nothing invalid used or recorded, a named error and a log that reads."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+from pathlib import Path
+
+import msgspec
+import pytest
+import zenoh
+
+from bridge.tools.launcher import RunOptions, free_ports, run
+from bridge.tools.summary import FlightLog
+from bridge.wire import contract as c
+from bridge.wire import scenario as scn
+from bridge.wire.mavlink import Encoder, frame_size, mavlink2
+from bridge.wire.screen import rejected_of, whole_frames
+from bridge.wire.zenoh_link import Node, tcp
+
+from sitl_helpers import fin_commands, free_port_pair, read_messages, recv_within
+
+pytestmark = pytest.mark.integration
+
+INTRUDER = "intruder"  # the garbage peer's node name
+BOGUS_SENSOR_KEY = f"{c.KEY_SENSOR_PREFIX}/bogus"  # under the flight software's subscription
+
+
+def _example(cls) -> msgspec.Struct:
+    """A valid message of ``cls``: every field zero, empty or false."""
+    def zero(t):
+        info = msgspec.inspect.type_info(t) if not isinstance(t, msgspec.inspect.Type) else t
+        if isinstance(info, msgspec.inspect.Metadata):
+            info = info.type
+        if isinstance(info, msgspec.inspect.TupleType):
+            return [zero(x) for x in info.item_types]
+        return {msgspec.inspect.IntType: 0, msgspec.inspect.FloatType: 0.0,
+                msgspec.inspect.StrType: "", msgspec.inspect.BoolType: False,
+                msgspec.inspect.DictType: {}}[type(info)]
+    return msgspec.convert({f.name: zero(f.type) for f in msgspec.structs.fields(cls)}, cls)
+
+
+def _json_garbage(cls) -> list[tuple[str, bytes, bytes | None]]:
+    """(what, payload, attachment) of messages of ``cls``'s key that are not of its form."""
+    valid = _example(cls)
+    names = [f.name for f in msgspec.structs.fields(cls)]
+    good = c.stamp(0, 0)
+    return [
+        ("truncated JSON", valid.encode()[:-3], good),
+        ("not JSON", b"\xff\xfe garbage \x00", good),
+        ("wrong field types", json.dumps({n: "x" for n in names}).encode(), good),
+        ("NaN literals", json.dumps({n: math.nan for n in names}).encode(), good),
+        ("a field missing", json.dumps(dict(list(msgspec.to_builtins(valid).items())[1:]))
+         .encode(), good),
+        ("huge arrays", json.dumps({n: [0.0] * 50_000 for n in names}).encode(), good),
+        ("an array, not an object", json.dumps([0] * 100_000).encode(), good),
+        ("no attachment", valid.encode(), None),
+        ("a 3-byte attachment", valid.encode(), b"abc"),
+        ("a 17-byte attachment", valid.encode(), good + b"\x00"),
+    ]
+
+
+def _mavlink_garbage() -> list[tuple[str, bytes, bytes | None]]:
+    enc = Encoder(system_id=1)
+    command = enc.actuator_command(0, [0.1, -0.1], [0.3, 0.3])
+    first = command[:frame_size(command)]  # the fin command alone
+    nan = enc.encode(mavlink2.MAVLink_actuator_output_status_message(
+        0, 0b11, [math.nan, math.nan] + [0.0] * 30))
+    unknown = bytearray(first)
+    unknown[7:10] = (0xFF, 0xFF, 0x00)  # a message id the dialect does not have
+    heartbeat = enc.heartbeat(mav_type=mavlink2.MAV_TYPE_ROCKET)
+    good = c.stamp(0, 0)
+    return [
+        ("not MAVLink", b"\x00not a frame at all" * 4, good),
+        ("a frame cut short", first[:-4], good),
+        ("a bad CRC", first[:-1] + bytes([first[-1] ^ 0xFF]), good),
+        ("an unknown message id", bytes(unknown), good),
+        ("NaN fin commands", nan, good),
+        ("a frame and garbage", heartbeat + b"\x00trailing", good),
+        ("a megabyte of garbage", b"\x01" * (1 << 20), good),
+        ("no attachment", heartbeat, None),
+        ("a 3-byte attachment", heartbeat, b"abc"),
+    ]
+
+
+def _garbage(sc) -> dict[str, list[tuple[str, bytes, bytes | None]]]:
+    """key -> the garbage published on it: every JSON key of the flight's contract, every raw
+    MAVLink key, and a key of no contract under the flight software's subscription."""
+    topics = c.topics(sc)
+    out = {key: _json_garbage(cls) for key, cls in topics.json.items()}
+    for key in c.RAW_MAVLINK_TOPICS:
+        out[key] = _mavlink_garbage()
+    out[BOGUS_SENSOR_KEY] = [("a valid sample on a key of no contract",
+                              _example(topics.sample).encode(), c.stamp(0, 0))]
+    return out
+
+
+def _read_by(sc) -> dict[str, set[str]]:
+    """node -> the keys it subscribes to, of those the garbage goes to."""
+    topics = c.topics(sc)
+    return {c.NODE_PLANT: {c.KEY_FSW_MAVLINK},
+            c.NODE_FSW: {topics.sample_key, c.KEY_TICK, BOGUS_SENSOR_KEY, c.KEY_PLANT_REPORT,
+                         c.KEY_GCS_MAVLINK}}
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> Path:
+    """The same one-second flight with nobody in the way (in one process: the same values)."""
+    _, out = run(RunOptions(in_process=True, max_time=1.0, plot=False,
+                            out=tmp_path_factory.mktemp("reference")))
+    return out / "flight.mcap"
+
+
+def test_garbage_on_every_key_is_counted_by_key_and_never_used(tmp_path, reference):
+    """A peer on an unsecured flight publishes, on every key, messages that are not of the
+    contract's form, before the flight starts (the plant waits for it, so every one of them
+    is delivered while the flight runs and the counts are exact). Every process that reads a
+    key counts each of them under that key and drops it; the flight is the undisturbed one,
+    value for value; the log holds only the flight's own messages."""
+    sc = scn.with_overrides(scn.load("vanguard"), max_time_s=1.0)
+    garbage = _garbage(sc)
+    port = free_port_pair()
+    (own,) = free_ports(1)
+    out = tmp_path / "flight"
+    opts = RunOptions(max_time=1.0, plot=False, out=out, port=port,
+                      extra={c.NODE_PLANT: ["--wait-for", INTRUDER],
+                             c.NODE_BRIDGE: ["--connect", tcp(own)]})
+    result: dict = {}
+
+    def fly() -> None:
+        try:
+            result["summary"] = run(opts)[0]
+        except Exception as exc:  # the assertion below shows it
+            result["error"] = exc
+
+    flight = threading.Thread(target=fly)
+    flight.start()
+    try:
+        with Node(INTRUDER, listen=[tcp(own)], connect=[tcp(port), tcp(port + 1)]) as peer:
+            reports = peer.inbox(c.KEY_PLANT_REPORT)
+            peer.wait_for([c.NODE_PLANT, c.NODE_FSW, c.NODE_BRIDGE], timeout_s=60)
+            for key, items in garbage.items():
+                for _, payload, attachment in items:
+                    peer.session.put(key, payload, attachment=attachment,
+                                     allowed_destination=zenoh.Locality.REMOTE)
+            peer.announce()  # now the flight starts
+            recv_within(reports, timeout_s=120, what="plant report")
+    finally:
+        flight.join(timeout=120)
+    assert "error" not in result, result.get("error")
+    s = result["summary"]
+    assert s["end_reason"] == "max_time"
+    assert all(p["exit_code"] == 0 for p in s["processes"].values())
+
+    mcap = out / "flight.mcap"
+    log = FlightLog(mcap)
+    sent = {key: len(items) for key, items in garbage.items()}
+    expected = {c.NODE_BRIDGE: sent,
+                **{node: {k: sent[k] for k in keys} for node, keys in _read_by(sc).items()}}
+    key_of = {c.NODE_PLANT: c.KEY_PLANT_REPORT, c.NODE_FSW: c.KEY_FSW_REPORT,
+              c.NODE_BRIDGE: c.KEY_BRIDGE_REPORT}
+    for node, want in expected.items():
+        counters = log.report(key_of[node]).counters
+        assert rejected_of(counters) == want, node
+    assert s["rejected"] == expected
+    fsw = log.report(c.KEY_FSW_REPORT).counters
+    on_sensors = sum(n for k, n in sent.items() if k.startswith(c.KEY_SENSOR_PREFIX + "/"))
+    assert fsw["dropped_bad_samples"] == on_sensors
+    assert fsw["samples"] == 100 and fsw["dropped_lost_samples"] == 0
+    assert s["drops"]["arc-bridge.dropped_bad_messages"] == sum(sent.values())
+
+    # The flight is the one nobody disturbed, and its log holds nothing else.
+    assert fin_commands(mcap) == fin_commands(reference)
+    msgs = read_messages(mcap)
+    ref = read_messages(reference)
+    assert [d for _, d in msgs[c.KEY_TRUTH]] == [d for _, d in ref[c.KEY_TRUTH]]
+    sample_key = c.topics(sc).sample_key
+    assert [d for _, d in msgs[sample_key]] == [d for _, d in ref[sample_key]]
+    logged = {k for k in msgs if k.startswith("arc/")}
+    assert logged == {sample_key, c.KEY_TRUTH, c.KEY_FSW_CONTROL,
+                      c.KEY_FSW_MAVLINK, c.KEY_PLANT_REPORT, c.KEY_FSW_REPORT,
+                      c.KEY_BRIDGE_REPORT}
+    assert len(msgs[c.KEY_FSW_MAVLINK]) == 100
+    assert all(whole_frames(d) for _, d in msgs[c.KEY_FSW_MAVLINK])
+    assert len(msgs[c.KEY_PLANT_REPORT]) == len(msgs[c.KEY_FSW_REPORT]) == 1
