@@ -7,6 +7,7 @@ still yields everything up to its last complete chunk, and says that it was trun
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -67,7 +68,8 @@ def read(path: Path | str) -> Log:
                     log.attachments.append(rec)
                 elif isinstance(rec, DataEnd | Footer):
                     log.complete = True
-        except (McapError, EOFError, ValueError) as exc:  # cut short, or garbage at the end
+        # cut short, or garbage at the end (a record header cut inside is a struct.error)
+        except (McapError, EOFError, ValueError, struct.error) as exc:
             log.problem = f"{type(exc).__name__}: {exc}".rstrip(": ")
     if not log.messages and not log.channels:
         raise LogError(f"{path}: not an MCAP log, or nothing in it could be read"

@@ -207,7 +207,8 @@ class Bridge:
             self.counters[f"lost_{peer}"] = 1
             self.lost.append(peer)
             if not self.waiting:
-                self.interrupt(f"error: {peer} went away")
+                self.interrupt(f"error: {' and '.join(self.lost)} went away without its "
+                               "report")
 
     def _reject(self, topic: str) -> None:
         self.rejected(topic)

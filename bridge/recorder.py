@@ -126,7 +126,7 @@ class Recorder:
     def _cause(self) -> str:
         """What most likely stopped the writes: foxglove's error does not carry the errno."""
         try:
-            free = shutil.disk_usage(self.path.parent).free
+            free = shutil.disk_usage(self.path.resolve().parent).free
             size = self.path.stat().st_size
         except OSError as exc:
             return exc.strerror or str(exc)

@@ -8,22 +8,37 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import re
+import resource
+import signal
+import subprocess
+import sys
 import threading
+import time
 from pathlib import Path
 
 import msgspec
 import pytest
 import zenoh
 
-from bridge.tools.launcher import RunOptions, free_ports, run
-from bridge.tools.summary import FlightLog
+from bridge.tools.bench import pids_with, wait_for_flight_time
+from bridge.tools.launcher import GRACE_S, RunOptions, free_ports, run
+from bridge.tools.summary import FlightLog, summarize
 from bridge.wire import contract as c
 from bridge.wire import scenario as scn
 from bridge.wire.mavlink import Encoder, frame_size, mavlink2
 from bridge.wire.screen import rejected_of, whole_frames
 from bridge.wire.zenoh_link import Node, tcp
 
-from sitl_helpers import fin_commands, free_port_pair, read_messages, recv_within
+from sitl_helpers import (
+    ROOT,
+    fin_commands,
+    free_port_pair,
+    read_messages,
+    recv_within,
+    start_flight,
+)
 
 pytestmark = pytest.mark.integration
 
@@ -188,3 +203,131 @@ def test_garbage_on_every_key_is_counted_by_key_and_never_used(tmp_path, referen
     assert len(msgs[c.KEY_FSW_MAVLINK]) == 100
     assert all(whole_frames(d) for _, d in msgs[c.KEY_FSW_MAVLINK])
     assert len(msgs[c.KEY_PLANT_REPORT]) == len(msgs[c.KEY_FSW_REPORT]) == 1
+
+
+# --- a process killed, a disk that fills ---------------------------------------------------------
+
+VICTIM_NEEDLES = {c.NODE_PLANT: "plant_server.node", c.NODE_FSW: "flightsw.node",
+                  c.NODE_BRIDGE: "bridge.node"}
+STOP_BOUND_S = 10.0  # the others must have stopped this soon after the death was seen
+
+
+def _pid_of(node: str, port: int, flight: subprocess.Popen) -> int:
+    """The pid of a node of the flight on ``port``, once it is up (every node's command line
+    names the plant's endpoint)."""
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and flight.poll() is None:
+        pids = pids_with(VICTIM_NEEDLES[node], f"127.0.0.1:{port}")
+        if pids:
+            return pids[0]
+        time.sleep(0.05)
+    pytest.fail(f"{node} never started: {flight.communicate()[1][-2000:]}")
+
+
+@pytest.mark.parametrize("victim", [c.NODE_PLANT, c.NODE_FSW, c.NODE_BRIDGE])
+def test_a_killed_process_is_named_the_others_stop_and_the_log_says_so(tmp_path, victim):
+    port = free_port_pair()
+    out = tmp_path / "run"
+    flight = start_flight(port, out)  # real time, 30 s: the kill comes long before its end
+    try:
+        pid = _pid_of(victim, port, flight)
+        wait_for_flight_time(port, seconds=1.0)
+        os.kill(pid, signal.SIGKILL)
+        killed = time.monotonic()
+        _, err = flight.communicate(timeout=120)
+        took = time.monotonic() - killed
+    finally:
+        if flight.poll() is None:
+            flight.kill()
+    assert flight.returncode == 1
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    m = re.fullmatch(rf"arc-sitl: {victim} exited with code -9 \(killed by SIGKILL\): the flight "
+                     r"was cut short \(the others stopped (\d+\.\d) s later\)", lines[0])
+    assert m, lines[0]
+    # on their own: the launcher stops what is left only after its grace of GRACE_S
+    assert float(m.group(1)) < GRACE_S, lines[0]
+    assert took < STOP_BOUND_S + GRACE_S
+    for node, needle in VICTIM_NEEDLES.items():
+        assert not pids_with(needle, f"127.0.0.1:{port}"), f"{node} still running"
+    # What was recorded reads back, and says the flight was cut short and by whom.
+    s = summarize(out / "flight.mcap")
+    assert 0.5 < s["sim_time_s"] < 30.0  # at least its last flush, every 0.25 s, before 1 s
+    assert s["messages"][c.KEY_IMU] > 50
+    if victim == c.NODE_BRIDGE:
+        assert s["log_truncated"]
+        assert s["end_reason"] == "error: the log was cut short (its recorder stopped " \
+                                  "mid-flight)"
+    else:
+        assert not s["log_truncated"]
+        assert s["end_reason"] == (f"error: {victim} went away" if victim == c.NODE_FSW else
+                                   f"error: {victim} went away without its report")
+
+
+def _mount_tmpfs(path: Path, size: int) -> bool:
+    path.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                       capture_output=True)
+    return r.returncode == 0
+
+
+DISK_BYTES = 256 * 1024  # about three seconds of the default flight's log
+
+
+@pytest.mark.parametrize("limit", ["tmpfs", "RLIMIT_FSIZE"])
+def test_a_full_disk_ends_the_flight_with_a_clear_error_and_the_log_reads(tmp_path, limit):
+    """The recorder's file cannot grow beyond ``DISK_BYTES`` mid-flight: on a tmpfs of that
+    size (the log's path a link to it: the other files of the run stay on a disk with room),
+    or, where no tmpfs can be mounted, with the file size limit of every process of the
+    run."""
+    out = tmp_path / "run"
+    out.mkdir()
+    preexec = None
+    disk = tmp_path / "disk"
+    if limit == "tmpfs":
+        if not _mount_tmpfs(disk, DISK_BYTES):
+            pytest.skip("cannot mount a tmpfs here (not root, or no CAP_SYS_ADMIN)")
+        (out / "flight.mcap").symlink_to(disk / "flight.mcap")
+    else:
+        def preexec():
+            resource.setrlimit(resource.RLIMIT_FSIZE, (DISK_BYTES, DISK_BYTES))
+    try:
+        r = subprocess.run([sys.executable, "-m", "bridge.tools.cli", "run", "--out", str(out),
+                            "--no-plot", "--port", str(free_port_pair())], cwd=ROOT,
+                           capture_output=True, text=True, timeout=300, preexec_fn=preexec,
+                           stdin=subprocess.DEVNULL)
+        assert r.returncode == 1
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert len(lines) == 1, r.stderr
+        cause = ("its disk is full" if limit == "tmpfs" else
+                 f"the file is at this process's size limit ({DISK_BYTES} bytes, RLIMIT_FSIZE)")
+        assert lines[0].startswith("arc-sitl: arc-bridge exited with code 1: arc-bridge: cannot "
+                                   f"write the log {out / 'flight.mcap'} any more: {cause}"), \
+            lines[0]
+        assert "it holds the flight up to its last complete chunk" in lines[0]
+        s = summarize(out / "flight.mcap")
+        assert s["log_truncated"]
+        assert 0.5 < s["sim_time_s"] < 20.0  # mid-flight: the default flight lasts 24 s
+        assert s["messages"][c.KEY_TRUTH] > 50
+    finally:
+        if limit == "tmpfs":
+            subprocess.run(["umount", str(disk)], capture_output=True)
+
+
+def test_a_log_cut_at_any_byte_reads_or_is_refused_by_name(tmp_path, reference):
+    """Wherever a dead recorder or a full disk cut the file (inside a record's header, too),
+    the reader gives what is complete or a LogError, never another exception."""
+    from bridge import logs
+
+    data = reference.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    read = 0
+    for n in range(0, len(data), max(1, len(data) // 500)):
+        cut.write_bytes(data[:n])
+        try:
+            log = logs.read(cut)
+        except logs.LogError:
+            continue
+        read += 1
+        assert log.complete or log.problem
+    assert read > 0

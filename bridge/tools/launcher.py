@@ -204,6 +204,11 @@ GRACE_S = 5.0
 CONSEQUENCE = "went away"  # how a node says it stopped because a peer of its flight left
 
 
+def _failed(procs: dict[str, subprocess.Popen]) -> dict[str, int]:
+    """name -> exit code of the processes that have exited with an error."""
+    return {name: p.returncode for name, p in procs.items() if p.poll() not in (None, 0)}
+
+
 def _failure(codes: dict[str, int], logs: dict[str, Path]) -> str:
     """The one line that says why a run failed, from the processes that had failed when it
     was seen (name -> exit code). The cause comes first: a process killed by a signal, then
@@ -296,8 +301,7 @@ def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
                                  logs[FSW_EXEC], env)
         watched = dict(procs, **({FSW_EXEC: fsw} if fsw is not None else {}))
         while any(p.poll() is None for p in procs.values()):
-            failed = {name: p.returncode for name, p in watched.items()
-                      if p.poll() not in (None, 0)}
+            failed = _failed(watched)
             if failed:
                 failure = _failure(failed, logs)
                 killed_at = time.monotonic()
@@ -306,12 +310,15 @@ def run_processes(sc: scn.Scenario, opts: RunOptions, out: Path,
                 failure = f"the flight did not finish within {limit:.0f} s"
                 break
             time.sleep(0.02)
-        if failure and not failure.startswith(FSW_EXEC):
+        if killed_at is not None and not failure.startswith(FSW_EXEC):
             # The others see the failed peer's liveliness token vanish and wind down in order
             # (the plant reports, the bridge records it and closes the log); give them the
             # chance before stopping them. The flight computer has no token to see: they are
-            # stopped at once (the bridge still closes the log).
+            # stopped at once (the bridge still closes the log). The first to fail may be
+            # only the first to notice another's failure (the bridge closes its session,
+            # then says why and exits): the cause is named from all that failed.
             _wait_all(procs, GRACE_S)
+            failure = _failure(_failed(watched), logs)
     finally:
         _stop(procs)
         stopped_at = time.monotonic()
