@@ -217,7 +217,8 @@ class FlightSoftware:
     def run_realtime(self) -> str:
         period = self.cfg.control_period_ns * 1e-9
         periods: list[float] = []
-        missed = stale = missing = overruns = 0
+        missed = stale = missing = overruns = stalls = 0
+        longest_stall = 0.0
         cycle_times: list[float] = []
         newest = None
         used_seq = -1
@@ -236,10 +237,14 @@ class FlightSoftware:
                 periods.append(wake - prev_wake)
             prev_wake = wake
             late = wake - deadline
+            stalled = False
             if late > period:  # one or more whole periods lost: count them and skip ahead
                 skipped = int(late // period)
                 missed += skipped
                 k += skipped
+                # longer than the failsafe lets a loop go without data (the process was
+                # stopped, or starved of the CPU): it has not been in control
+                stalled = skipped >= self.cfg.stale_periods
             while (msg := self.inbox.try_recv()) is not None:
                 payload = msg.payload.to_bytes()
                 if not payload:
@@ -253,6 +258,21 @@ class FlightSoftware:
                     newest = sample
             if newest is None:
                 continue  # the flight has not started
+            if stalled:
+                # what a loop that ran without data would have done: the failsafe, its
+                # outputs neutral this period; the next one resumes from a fresh sample
+                stalls += 1
+                longest_stall = max(longest_stall, late)
+                print(f"flightsw: loop stalled {late:.3f} s ({int(late // period)} periods "
+                      f"missed) at {newest.t_ns * 1e-9:.2f} s", file=sys.stderr)
+                self.state = self.state._replace(
+                    stale_periods=max(self.state.stale_periods, self.cfg.stale_periods - 1))
+                due = wake >= next_hb
+                if due:
+                    next_hb += 1.0
+                self.cycle(None, newest.t_ns, due)
+                stale += 1
+                continue
             fresh = newest.seq != used_seq
             missing = 0 if fresh else missing + 1
             stale += not fresh
@@ -269,13 +289,14 @@ class FlightSoftware:
                 overruns += 1
         errors = sorted(abs(p - period) for p in periods)
         self.counters.update(missed_deadlines=missed, cycles_without_new_sample=stale,
-                             overruns=overruns)
+                             overruns=overruns, stalls=stalls)
         if errors:
             self.stats = {
                 "period_error_median_s": statistics.median(errors),
                 "period_error_p99_s": errors[int(0.99 * (len(errors) - 1))],
                 "period_error_max_s": errors[-1],
                 "period_s": period,
+                "longest_stall_s": longest_stall,
             }
         if cycle_times:
             cycle_times.sort()

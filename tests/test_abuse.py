@@ -27,6 +27,7 @@ from bridge.tools.launcher import GRACE_S, RunOptions, free_ports, run
 from bridge.tools.summary import FlightLog, summarize
 from bridge.wire import contract as c
 from bridge.wire import scenario as scn
+from bridge.wire.ingress import Decoder
 from bridge.wire.mavlink import Encoder, frame_size, mavlink2
 from bridge.wire.screen import rejected_of, whole_frames
 from bridge.wire.zenoh_link import Node, tcp
@@ -331,3 +332,58 @@ def test_a_log_cut_at_any_byte_reads_or_is_refused_by_name(tmp_path, reference):
         read += 1
         assert log.complete or log.problem
     assert read > 0
+
+
+# --- a process stopped dead ----------------------------------------------------------------------
+
+STALL_S = 2.0
+
+
+def test_a_stalled_flight_software_fails_safe_resumes_and_the_summary_shows_it(tmp_path):
+    """SIGSTOP the flight software for two seconds of a real-time flight, then SIGCONT: the
+    plant keeps the wall clock's time all along; the loop, back, finds it missed more periods
+    than its failsafe allows, puts the fins to neutral for a period and resumes from a fresh
+    sample, both said in STATUSTEXT; the run ends as planned, the stall in its summary."""
+    port = free_port_pair()
+    out = tmp_path / "run"
+    flight = start_flight(port, out, "--max-time", "8")
+    try:
+        pid = _pid_of(c.NODE_FSW, port, flight)
+        wait_for_flight_time(port, seconds=2.0)
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            time.sleep(STALL_S)  # the length of the stall, not a wait for anything
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        _, err = flight.communicate(timeout=120)
+    finally:
+        if flight.poll() is None:
+            flight.kill()
+    assert flight.returncode == 0, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["end_reason"] == "max_time" and s["sim_time_s"] == pytest.approx(8.0)
+    assert s["loop_stalls"] >= 1 and s["loop_longest_stall_s"] >= STALL_S - 0.1
+    assert s["missed_deadlines"] >= (STALL_S - 0.1) / 0.01
+
+    msgs = read_messages(out / "flight.mcap")
+    # The plant kept time: every truth record of the flight is there, at its 100 Hz.
+    truth = sorted(json.loads(d)["seq"] for _, d in msgs[c.KEY_TRUTH])
+    assert truth == list(range(truth[0], truth[0] + len(truth))) and len(truth) >= 800
+    assert s["wall_time_s"] >= 0.95 * s["sim_time_s"]  # paced by the wall clock throughout
+    # The loop: a gap of the stall in its records, then the failsafe, then control again.
+    control = sorted((json.loads(d) for _, d in msgs[c.KEY_FSW_CONTROL]), key=lambda r: r["seq"])
+    gaps = [(b["t_ns"] - a["t_ns"], b) for a, b in zip(control, control[1:], strict=False)]
+    gap_ns, back = max(gaps, key=lambda g: g[0])
+    assert gap_ns >= (STALL_S - 0.1) * 1e9
+    assert back["failsafe"] and back["output_rad"] == 0.0
+    after = [r for r in control if r["seq"] > back["seq"]]
+    assert any(not r["failsafe"] for r in after[:10])  # resumed within a few periods
+    texts = [(t, m.severity, m.text) for t, d in msgs[c.KEY_FSW_MAVLINK]
+             for m in Decoder().feed(d) if m.get_type() == "STATUSTEXT"]
+    entered = [(t, txt) for t, sev, txt in texts
+               if sev == mavlink2.MAV_SEVERITY_CRITICAL and t == back["t_ns"]]
+    assert entered and entered[0][1].startswith("FAILSAFE")
+    cleared = [t for t, sev, txt in texts if txt == "FAILSAFE cleared: control resumed"
+               and t > back["t_ns"]]
+    assert cleared and cleared[0] - back["t_ns"] <= 0.1e9
+    assert "flightsw: loop stalled" in (out / "flightsw.log").read_text()
