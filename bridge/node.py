@@ -59,6 +59,7 @@ SEQ_CHECKED = (c.KEY_TRUTH, c.KEY_FSW_CONTROL, c.KEY_FSW_MAVLINK)  # and the fli
 STATUS_PERIOD_NS = 1_000_000_000  # the bridge's HEARTBEAT and SYS_STATUS
 RAW_MAVLINK = frozenset({c.KEY_FSW_MAVLINK, c.KEY_GCS_MAVLINK})  # the raw keys published
 HIL_WATCH_S = 0.1  # HIL: how often the heartbeats are looked at while no sample comes
+DECODE_BATCH = 20_000  # payloads kept for decoding: 200 s of the default flight, a few MB
 DECODED_PREFIX = {c.KEY_FSW_MAVLINK: c.MAVLINK_DECODED_PREFIX,
                   c.KEY_GCS_MAVLINK: f"{c.MAVLINK_DECODED_PREFIX}/gcs",
                   c.KEY_BRIDGE_MAVLINK: f"{c.MAVLINK_DECODED_PREFIX}/bridge",
@@ -82,6 +83,7 @@ class Bridge:
         self.last_t_ns = 0
         # frames by topic, decoded for viewers when the log closes
         self.frames: list[tuple[str, int, bytes]] = []
+        self.decoders = {c.KEY_FSW_MAVLINK: self.decoder}  # by topic, across batches
         self.counters = {"messages": 0, "forwarded_payloads": 0, "dropped_seq_gaps": 0,
                          "dropped_bad_frames": 0, "dropped_bad_messages": 0}
         self.rejected = Rejections()  # by key; each also in dropped_bad_messages
@@ -258,6 +260,8 @@ class Bridge:
         if topic == c.KEY_FSW_MAVLINK:
             self.rec.write(topic, t_ns, payload, MAVLINK_ENCODING)
             self.frames.append((topic, t_ns, payload))
+            if len(self.frames) >= DECODE_BATCH:
+                self._decode_frames()
             self._send_gcs(payload, t_ns)
             self._status(t_ns)
             return
@@ -313,19 +317,13 @@ class Bridge:
             if payload:
                 self.handle(str(msg.key_expr), payload, msg.attachment)
 
-    def finish(self, reason: str, wall_s: float) -> None:
-        self._watch_stop.set()
-        if self.rec.error is not None:  # nothing more can be written: let go of the file
-            self.rec.close()
-            if self.forward is not None:
-                self.forward.close()
-            if self.hil is not None:
-                self.hil.close()
-            return
-        # Decoding every frame live would cost the recorder more than the rest of its work
-        # together and slow a lockstep flight down; the raw frames went to the log as they
-        # came, the decoded copies for viewers are added here.
-        decoders = {c.KEY_FSW_MAVLINK: self.decoder}
+    def _decode_frames(self) -> None:
+        """The decoded copies, for viewers, of the frames kept so far. Decoding every frame
+        live would cost the recorder more than the rest of its work together and slow a
+        lockstep flight down: the raw frames go to the log as they come, their decoded
+        copies when the log closes, or every ``DECODE_BATCH`` payloads, so a flight of any
+        length keeps a bounded number."""
+        decoders = self.decoders
         for topic, t_ns, payload in self.frames:
             dec = decoders.get(topic)
             if dec is None:
@@ -338,6 +336,18 @@ class Bridge:
                 name = f"{DECODED_PREFIX[topic]}/{m.get_type()}"
                 schema = mavlink_schema(m) if name not in self.rec.counts else None
                 self.rec.write(name, t_ns, mavlink_json(m), "json", schema)
+        self.frames.clear()
+
+    def finish(self, reason: str, wall_s: float) -> None:
+        self._watch_stop.set()
+        if self.rec.error is not None:  # nothing more can be written: let go of the file
+            self.rec.close()
+            if self.forward is not None:
+                self.forward.close()
+            if self.hil is not None:
+                self.hil.close()
+            return
+        self._decode_frames()
         st = self.decoder.stats
         self.counters["dropped_bad_frames"] = st.bad_frames
         # In HIL the flight computer's losses on the line are counted by the link itself

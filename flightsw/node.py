@@ -28,7 +28,6 @@ same budget.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import time
 
@@ -36,6 +35,7 @@ from bridge.wire import contract as c
 from bridge.wire import scenario as scn
 from bridge.wire.ingress import GCS_COMMANDS, Inbound
 from bridge.wire.mavlink import Encoder, mavlink2
+from bridge.wire.pacing import Spread
 from bridge.wire.screen import Rejections, stamp_of, whole_frames
 from bridge.wire.zenoh_link import LinkError, Node, Signals, add_link_args, pid
 from flightsw.core import (
@@ -216,10 +216,10 @@ class FlightSoftware:
 
     def run_realtime(self) -> str:
         period = self.cfg.control_period_ns * 1e-9
-        periods: list[float] = []
+        errors = Spread()  # of the period; constant memory, however long the flight
         missed = stale = missing = overruns = stalls = 0
         longest_stall = 0.0
-        cycle_times: list[float] = []
+        cycle_times = Spread()
         newest = None
         used_seq = -1
         t0 = time.perf_counter()
@@ -234,7 +234,7 @@ class FlightSoftware:
                 time.sleep(deadline - now)
             wake = time.perf_counter()
             if prev_wake is not None:
-                periods.append(wake - prev_wake)
+                errors.add(abs(wake - prev_wake - period))
             prev_wake = wake
             late = wake - deadline
             stalled = False
@@ -284,24 +284,22 @@ class FlightSoftware:
             t_ns = newest.t_ns + missing * self.cfg.control_period_ns
             self.cycle(newest if fresh else None, t_ns, due)
             work = time.perf_counter() - wake
-            cycle_times.append(work)
+            cycle_times.add(work)
             if work > period:
                 overruns += 1
-        errors = sorted(abs(p - period) for p in periods)
         self.counters.update(missed_deadlines=missed, cycles_without_new_sample=stale,
                              overruns=overruns, stalls=stalls)
-        if errors:
+        if errors.count:
             self.stats = {
-                "period_error_median_s": statistics.median(errors),
-                "period_error_p99_s": errors[int(0.99 * (len(errors) - 1))],
-                "period_error_max_s": errors[-1],
+                "period_error_median_s": errors.median,
+                "period_error_p99_s": errors.p99,
+                "period_error_max_s": errors.max,
                 "period_s": period,
                 "longest_stall_s": longest_stall,
             }
-        if cycle_times:
-            cycle_times.sort()
-            self.stats["cycle_time_p99_s"] = cycle_times[int(0.99 * (len(cycle_times) - 1))]
-            self.stats["cycle_time_max_s"] = cycle_times[-1]
+        if cycle_times.count:
+            self.stats["cycle_time_p99_s"] = cycle_times.p99
+            self.stats["cycle_time_max_s"] = cycle_times.max
         return self.stop_reason
 
     def run(self) -> int:

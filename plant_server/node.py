@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import statistics
 import sys
 import time
 
@@ -24,6 +23,7 @@ from bridge.wire import contract as c
 from bridge.wire import scenario as scn
 from bridge.wire.ingress import Decoder
 from bridge.wire.mavlink import fin_command_of
+from bridge.wire.pacing import Spread
 from bridge.wire.screen import Rejections, stamp_of, whole_frames
 from bridge.wire.zenoh_link import LinkError, Node, Signals, Watchdog, add_link_args, pid
 
@@ -159,7 +159,7 @@ class Flight:
     def run_realtime(self) -> str:
         plant, t = self.plant, self.sc.timing
         steps = t.imu_period_ns // t.physics_step_ns
-        lateness: list[float] = []
+        lateness = Spread()  # constant memory, however long the flight
         cmds = (0.0,) * self.n_actuators
         self._publish()
         t0 = time.perf_counter()
@@ -181,15 +181,14 @@ class Flight:
             now = time.perf_counter()
             if deadline > now:
                 time.sleep(deadline - now)
-            lateness.append(time.perf_counter() - deadline)
+            lateness.add(time.perf_counter() - deadline)
             self._publish()
         self._publish_truth()
-        if lateness:
-            lateness.sort()
+        if lateness.count:
             self.pacing = {
-                "publish_lateness_median_s": statistics.median(lateness),
-                "publish_lateness_p99_s": lateness[int(0.99 * (len(lateness) - 1))],
-                "publish_lateness_max_s": lateness[-1],
+                "publish_lateness_median_s": lateness.median,
+                "publish_lateness_p99_s": lateness.p99,
+                "publish_lateness_max_s": lateness.max,
             }
         return reason
 

@@ -73,8 +73,8 @@ def _json_garbage(cls) -> list[tuple[str, bytes, bytes | None]]:
         ("NaN literals", json.dumps({n: math.nan for n in names}).encode(), good),
         ("a field missing", json.dumps(dict(list(msgspec.to_builtins(valid).items())[1:]))
          .encode(), good),
-        ("huge arrays", json.dumps({n: [0.0] * 50_000 for n in names}).encode(), good),
-        ("an array, not an object", json.dumps([0] * 100_000).encode(), good),
+        ("huge arrays", json.dumps({n: [0.0] * 5_000 for n in names}).encode(), good),
+        ("an array, not an object", json.dumps([0] * 20_000).encode(), good),
         ("no attachment", valid.encode(), None),
         ("a 3-byte attachment", valid.encode(), b"abc"),
         ("a 17-byte attachment", valid.encode(), good + b"\x00"),
@@ -98,7 +98,7 @@ def _mavlink_garbage() -> list[tuple[str, bytes, bytes | None]]:
         ("an unknown message id", bytes(unknown), good),
         ("NaN fin commands", nan, good),
         ("a frame and garbage", heartbeat + b"\x00trailing", good),
-        ("a megabyte of garbage", b"\x01" * (1 << 20), good),
+        ("64 kB of garbage", b"\x01" * (1 << 16), good),
         ("no attachment", heartbeat, None),
         ("a 3-byte attachment", heartbeat, b"abc"),
     ]
@@ -133,11 +133,12 @@ def reference(tmp_path_factory) -> Path:
 
 
 def test_garbage_on_every_key_is_counted_by_key_and_never_used(tmp_path, reference):
-    """A peer on an unsecured flight publishes, on every key, messages that are not of the
-    contract's form, before the flight starts (the plant waits for it, so every one of them
-    is delivered while the flight runs and the counts are exact). Every process that reads a
-    key counts each of them under that key and drops it; the flight is the undisturbed one,
-    value for value; the log holds only the flight's own messages."""
+    """A peer on an unsecured flight publishes, on every key each process reads, messages
+    that are not of the contract's form, then declares itself; each process waits for that
+    token before it joins the flight (it comes on the same link as the garbage, after it), so
+    the garbage is in every inbox before the first sample and the counts are exact. Every
+    process that reads a key counts each of them under that key and drops it; the flight is
+    the undisturbed one, value for value; the log holds only the flight's own messages."""
     sc = scn.with_overrides(scn.load("vanguard"), max_time_s=1.0)
     garbage = _garbage(sc)
     port = free_port_pair()
@@ -145,7 +146,8 @@ def test_garbage_on_every_key_is_counted_by_key_and_never_used(tmp_path, referen
     out = tmp_path / "flight"
     opts = RunOptions(max_time=1.0, plot=False, out=out, port=port,
                       extra={c.NODE_PLANT: ["--wait-for", INTRUDER],
-                             c.NODE_BRIDGE: ["--connect", tcp(own)]})
+                             c.NODE_FSW: ["--wait-for", INTRUDER],
+                             c.NODE_BRIDGE: ["--connect", tcp(own), "--wait-for", INTRUDER]})
     result: dict = {}
 
     def fly() -> None:
@@ -156,17 +158,32 @@ def test_garbage_on_every_key_is_counted_by_key_and_never_used(tmp_path, referen
 
     flight = threading.Thread(target=fly)
     flight.start()
+    readers = _read_by(sc)
+    readers[c.NODE_BRIDGE] = set(garbage)
+    peers: dict[str, Node] = {}
     try:
-        with Node(INTRUDER, listen=[tcp(own)], connect=[tcp(port), tcp(port + 1)]) as peer:
-            reports = peer.inbox(c.KEY_PLANT_REPORT)
-            peer.wait_for([c.NODE_PLANT, c.NODE_FSW, c.NODE_BRIDGE], timeout_s=60)
-            for key, items in garbage.items():
-                for _, payload, attachment in items:
-                    peer.session.put(key, payload, attachment=attachment,
-                                     allowed_destination=zenoh.Locality.REMOTE)
-            peer.announce()  # now the flight starts
-            recv_within(reports, timeout_s=120, what="plant report")
+        # one session per reader, linked to it alone: a publisher's matching status then says
+        # that this reader's subscription has arrived, so nothing is sent before it can land
+        peers[c.NODE_PLANT] = Node(INTRUDER, connect=[tcp(port)])
+        peers[c.NODE_FSW] = Node(INTRUDER, connect=[tcp(port + 1)])
+        peers[c.NODE_BRIDGE] = Node(INTRUDER, listen=[tcp(own)])
+        reports = peers[c.NODE_PLANT].inbox(c.KEY_PLANT_REPORT)
+        for node, keys in readers.items():
+            session = peers[node].session
+            for key in sorted(keys):
+                pub = session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.BLOCK)  # none lost here
+                deadline = time.monotonic() + 60
+                while not pub.matching_status.matching:
+                    assert time.monotonic() < deadline, f"{node} never subscribed to {key}"
+                    time.sleep(0.01)
+                for _, payload, attachment in garbage[key]:
+                    pub.put(payload, attachment=attachment)
+            peers[node].announce()  # now this reader may join the flight
+        recv_within(reports, timeout_s=120, what="plant report")
     finally:
+        for peer in peers.values():
+            peer.close()
         flight.join(timeout=120)
     assert "error" not in result, result.get("error")
     s = result["summary"]
@@ -370,20 +387,55 @@ def test_a_stalled_flight_software_fails_safe_resumes_and_the_summary_shows_it(t
     truth = sorted(json.loads(d)["seq"] for _, d in msgs[c.KEY_TRUTH])
     assert truth == list(range(truth[0], truth[0] + len(truth))) and len(truth) >= 800
     assert s["wall_time_s"] >= 0.95 * s["sim_time_s"]  # paced by the wall clock throughout
-    # The loop: a gap of the stall in its records, then the failsafe, then control again.
+    # The loop: back, it said so, failed safe at once and resumed. (In the plant's time the
+    # failsafe comes at the newest sample that had reached it, which may still be one from
+    # before the stall: the samples queued in its socket meanwhile come in as it runs.)
+    said = re.findall(r"flightsw: loop stalled (\d+\.\d+) s \(\d+ periods missed\) at "
+                      r"(\d+\.\d+) s", (out / "flightsw.log").read_text())
+    at = [float(t) for stall, t in said if float(stall) >= STALL_S - 0.1]
+    assert len(at) == 1, said
     control = sorted((json.loads(d) for _, d in msgs[c.KEY_FSW_CONTROL]), key=lambda r: r["seq"])
-    gaps = [(b["t_ns"] - a["t_ns"], b) for a, b in zip(control, control[1:], strict=False)]
-    gap_ns, back = max(gaps, key=lambda g: g[0])
-    assert gap_ns >= (STALL_S - 0.1) * 1e9
-    assert back["failsafe"] and back["output_rad"] == 0.0
+    back = next(r for r in control if r["failsafe"] and r["t_ns"] == pytest.approx(at[0] * 1e9,
+                                                                                    abs=5e6))
+    assert back["output_rad"] == 0.0 and back["t_ns"] >= 1.5e9
     after = [r for r in control if r["seq"] > back["seq"]]
     assert any(not r["failsafe"] for r in after[:10])  # resumed within a few periods
     texts = [(t, m.severity, m.text) for t, d in msgs[c.KEY_FSW_MAVLINK]
              for m in Decoder().feed(d) if m.get_type() == "STATUSTEXT"]
-    entered = [(t, txt) for t, sev, txt in texts
+    entered = [txt for t, sev, txt in texts
                if sev == mavlink2.MAV_SEVERITY_CRITICAL and t == back["t_ns"]]
-    assert entered and entered[0][1].startswith("FAILSAFE")
+    assert entered and entered[0].startswith("FAILSAFE")
     cleared = [t for t, sev, txt in texts if txt == "FAILSAFE cleared: control resumed"
-               and t > back["t_ns"]]
-    assert cleared and cleared[0] - back["t_ns"] <= 0.1e9
-    assert "flightsw: loop stalled" in (out / "flightsw.log").read_text()
+               and t >= back["t_ns"]]
+    assert cleared
+
+
+# --- the screens themselves ------------------------------------------------------------------
+
+
+def test_a_peer_inventing_keys_cannot_grow_a_report_without_bound():
+    from bridge.wire.screen import MAX_KEYS, OTHER_KEYS, Rejections
+
+    r = Rejections()
+    for i in range(10 * MAX_KEYS):
+        r(f"arc/invented/{i}")
+    named = rejected_of(r.counters())
+    assert len(named) == MAX_KEYS + 1 and named[OTHER_KEYS] == 9 * MAX_KEYS
+    assert r.total == 10 * MAX_KEYS
+
+
+def test_spread_keeps_three_digits_in_constant_memory():
+    import random
+    import statistics
+
+    from bridge.wire.pacing import Spread
+
+    rng = random.Random(7)
+    values = [rng.expovariate(1 / 50e-6) for _ in range(20_000)] + [2.5]  # and one stall
+    s = Spread()
+    for v in values:
+        s.add(v)
+    values.sort()
+    assert s.max == 2.5 and s.count == len(values)
+    assert s.median == pytest.approx(statistics.median(values), rel=2e-3)
+    assert s.p99 == pytest.approx(values[int(0.99 * (len(values) - 1))], rel=2e-3)

@@ -308,6 +308,7 @@ class _Inbox:
 class _Sample:
     def __init__(self, payload: bytes):
         self.payload = type("P", (), {"to_bytes": lambda _self: payload})()
+        self.attachment = type("A", (), {"to_bytes": lambda _self: c.stamp(0, 0)})()
 
 
 class _Node:
