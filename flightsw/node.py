@@ -28,7 +28,6 @@ same budget.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import time
 
@@ -36,7 +35,8 @@ from bridge.wire import contract as c
 from bridge.wire import scenario as scn
 from bridge.wire.ingress import GCS_COMMANDS, Inbound
 from bridge.wire.mavlink import Encoder
-from bridge.wire.timing import Durations
+from bridge.wire.pacing import Spread
+from bridge.wire.screen import Rejections, stamp_of, whole_frames
 from bridge.wire.zenoh_link import LinkError, Node, Signals, add_link_args, pid
 from flightsw.core import (
     control_step,
@@ -82,7 +82,10 @@ class FlightSoftware:
                          "dropped_out_of_order_samples": 0, "dropped_bad_samples": 0,
                          "invalid_samples": 0, "ticks": 0}
         self.stats: dict[str, float] = {}
-        self.work = Durations()  # lockstep: from a sample in to its answer out
+        self.work = Spread()  # lockstep: from a sample in to its answer out
+        # messages not of the contract's form, by key (bridge.wire.screen); those on the
+        # sensor keys are dropped_bad_samples too, the others dropped_bad_messages
+        self.rejected = Rejections()
         self.stop_reason: str | None = None
         node.on_peer_lost(lambda peer: self.interrupt(f"error: {peer} went away")
                           if peer == c.NODE_PLANT else None)
@@ -92,8 +95,20 @@ class FlightSoftware:
             self.stop_reason = reason
         self.node.wake(self.topics.sample_key)  # the inbox's key expression covers it
 
-    def _on_plant_report(self, _sample) -> None:
-        self.interrupt("plant_report")
+    def _on_plant_report(self, sample) -> None:
+        try:
+            ok = (stamp_of(sample.attachment) is not None
+                  and c.NodeReport.decode(sample.payload.to_bytes()).node == c.NODE_PLANT)
+        except c.ContractError:
+            ok = False
+        if ok:
+            self.interrupt("plant_report")
+        else:  # from a Zenoh thread: the only one to count on this key
+            self.rejected(c.KEY_PLANT_REPORT)
+
+    def reject_sample(self, key: str) -> None:
+        self.rejected(key)
+        self.counters["dropped_bad_samples"] += 1
 
     # --- one sample, one cycle ------------------------------------------------------------
 
@@ -102,7 +117,7 @@ class FlightSoftware:
         try:
             sample = self.topics.sample.decode(payload)
         except c.ContractError:
-            self.counters["dropped_bad_samples"] += 1
+            self.reject_sample(self.topics.sample_key)
             return None
         self.counters["samples"] += 1
         order, lost = sample_order(self.last_seq, sample.seq)
@@ -122,7 +137,10 @@ class FlightSoftware:
         while (msg := self.gcs_inbox.try_recv()) is not None:
             payload = msg.payload.to_bytes()
             if payload:
-                self.gcs.put(payload)
+                if stamp_of(msg.attachment) is None or not whole_frames(payload):
+                    self.rejected(c.KEY_GCS_MAVLINK)  # the bridge sends only whole frames
+                else:
+                    self.gcs.put(payload)
         self.cfg, self.state, out, changes = self.gcs.step(self.cfg, self.state, t_ns)
         for ch in changes:
             self.pub_param.put(ch.encode(), attachment=c.stamp(ch.t_ns, ch.seq))
@@ -153,6 +171,7 @@ class FlightSoftware:
         recv = self.inbox.recv
         cfg = self.cfg
         clock, work = time.perf_counter, self.work
+        sample_key = self.topics.sample_key
         while True:
             msg = recv()
             t_got = clock()
@@ -161,11 +180,15 @@ class FlightSoftware:
                 if self.stop_reason:
                     return self.stop_reason
                 continue
-            if str(msg.key_expr) == c.KEY_TICK:  # the period's sample was lost
+            key = str(msg.key_expr)
+            if stamp_of(msg.attachment) is None or key not in (c.KEY_TICK, sample_key):
+                self.reject_sample(key)
+                continue
+            if key == c.KEY_TICK:  # the period's sample was lost
                 try:
                     tick = c.ClockTick.decode(payload)
                 except c.ContractError:
-                    self.counters["dropped_bad_samples"] += 1
+                    self.reject_sample(key)
                     continue
                 self.counters["ticks"] += 1
                 # the tick stands for a lost sample, and so does every seq since the last one
@@ -183,9 +206,10 @@ class FlightSoftware:
 
     def run_realtime(self) -> str:
         period = self.cfg.control_period_ns * 1e-9
-        periods: list[float] = []
-        missed = stale = missing = overruns = 0
-        cycle_times: list[float] = []
+        errors = Spread()  # of the period; constant memory, however long the flight
+        missed = stale = missing = overruns = stalls = 0
+        longest_stall = 0.0
+        cycle_times = Spread()
         newest = None
         used_seq = -1
         t0 = time.perf_counter()
@@ -200,21 +224,45 @@ class FlightSoftware:
                 time.sleep(deadline - now)
             wake = time.perf_counter()
             if prev_wake is not None:
-                periods.append(wake - prev_wake)
+                errors.add(abs(wake - prev_wake - period))
             prev_wake = wake
             late = wake - deadline
+            stalled = False
             if late > period:  # one or more whole periods lost: count them and skip ahead
                 skipped = int(late // period)
                 missed += skipped
                 k += skipped
+                # longer than the failsafe lets a loop go without data (the process was
+                # stopped, or starved of the CPU): it has not been in control
+                stalled = skipped >= self.cfg.stale_periods
             while (msg := self.inbox.try_recv()) is not None:
                 payload = msg.payload.to_bytes()
-                if payload and str(msg.key_expr) == self.topics.sample_key:
-                    sample = self.accept(payload)
-                    if sample is not None:
-                        newest = sample
+                if not payload:
+                    continue
+                key = str(msg.key_expr)
+                if key != self.topics.sample_key or stamp_of(msg.attachment) is None:
+                    self.reject_sample(key)  # in real time no tick is sent
+                    continue
+                sample = self.accept(payload)
+                if sample is not None:
+                    newest = sample
             if newest is None:
                 continue  # the flight has not started
+            if stalled:
+                # what a loop that ran without data would have done: the failsafe, its
+                # outputs neutral this period; the next one resumes from a fresh sample
+                stalls += 1
+                longest_stall = max(longest_stall, late)
+                print(f"flightsw: loop stalled {late:.3f} s ({int(late // period)} periods "
+                      f"missed) at {newest.t_ns * 1e-9:.2f} s", file=sys.stderr)
+                self.state = self.state._replace(
+                    stale_periods=max(self.state.stale_periods, self.cfg.stale_periods - 1))
+                due = wake >= next_hb
+                if due:
+                    next_hb += 1.0
+                self.cycle(None, newest.t_ns, due)
+                stale += 1
+                continue
             fresh = newest.seq != used_seq
             missing = 0 if fresh else missing + 1
             stale += not fresh
@@ -226,23 +274,22 @@ class FlightSoftware:
             t_ns = newest.t_ns + missing * self.cfg.control_period_ns
             self.cycle(newest if fresh else None, t_ns, due)
             work = time.perf_counter() - wake
-            cycle_times.append(work)
+            cycle_times.add(work)
             if work > period:
                 overruns += 1
-        errors = sorted(abs(p - period) for p in periods)
         self.counters.update(missed_deadlines=missed, cycles_without_new_sample=stale,
-                             overruns=overruns)
-        if errors:
+                             overruns=overruns, stalls=stalls)
+        if errors.count:
             self.stats = {
-                "period_error_median_s": statistics.median(errors),
-                "period_error_p99_s": errors[int(0.99 * (len(errors) - 1))],
-                "period_error_max_s": errors[-1],
+                "period_error_median_s": errors.median,
+                "period_error_p99_s": errors.p99,
+                "period_error_max_s": errors.max,
                 "period_s": period,
+                "longest_stall_s": longest_stall,
             }
-        if cycle_times:
-            cycle_times.sort()
-            self.stats["cycle_time_p99_s"] = cycle_times[int(0.99 * (len(cycle_times) - 1))]
-            self.stats["cycle_time_max_s"] = cycle_times[-1]
+        if cycle_times.count:
+            self.stats["cycle_time_p99_s"] = cycle_times.p99
+            self.stats["cycle_time_max_s"] = cycle_times.max
         return self.stop_reason
 
     def run(self) -> int:
@@ -256,6 +303,10 @@ class FlightSoftware:
         # the bridge already filtered these; its sequence gaps are the bridge's filtering
         self.counters.update(gcs_frames=self.gcs_in.counters["accepted"],
                              dropped_gcs_bad_frames=self.gcs_in.bad_frames)
+        rejected = self.rejected.by_key
+        self.counters["dropped_bad_messages"] = sum(
+            n for k, n in rejected.items() if not k.startswith(c.KEY_SENSOR_PREFIX + "/"))
+        self.counters.update(self.rejected.counters())
         report = c.NodeReport(
             node=c.NODE_FSW, pid=pid(), reason=reason,
             sim_time_s=max(self.state.last_t_ns, 0) * 1e-9, wall_time_s=wall,

@@ -15,7 +15,7 @@ publishes, and applies the newest command that has arrived by then.
 from __future__ import annotations
 
 import argparse
-import statistics
+import math
 import sys
 import time
 
@@ -23,7 +23,8 @@ from bridge.wire import contract as c
 from bridge.wire import scenario as scn
 from bridge.wire.ingress import Decoder
 from bridge.wire.mavlink import fin_command_of, fin_frame_of, frame_size
-from bridge.wire.timing import Durations
+from bridge.wire.pacing import Spread
+from bridge.wire.screen import Rejections, stamp_of, whole_frames
 from bridge.wire.zenoh_link import LinkError, Node, Signals, Watchdog, add_link_args, pid
 
 
@@ -47,10 +48,11 @@ class Flight:
         self.fast_frames = 0  # commands read without the decoder
         # lockstep, per control period: from the sample out to its answer in (the flight
         # software's step and two hops), and from the answer to the next sample out (ours)
-        self.wait, self.work = Durations(), Durations()
+        self.wait, self.work = Spread(), Spread()
         self.counters = {"answers": 0, "dropped_stale_answers": 0, "dropped_future_answers": 0,
                          "dropped_missing_answers": 0, "dropped_bad_commands": 0,
-                         "imu_dropped_by_fault": 0}
+                         "imu_dropped_by_fault": 0, "dropped_bad_messages": 0}
+        self.rejected = Rejections()  # payloads of no use, by key (bridge.wire.screen)
         self.stop_reason: str | None = None
         node.on_peer_lost(self._peer_lost)
 
@@ -95,17 +97,19 @@ class Flight:
         cmd = fin_frame_of(payload[:frame_size(payload)])
         if cmd is not None:
             self.fast_frames += 1
-            return self._answer(cmd, expected_us)
+            return self._accept(cmd, expected_us)
         out = None
         for msg in self.decoder.feed_first(payload):
             cmd = fin_command_of(msg)
             if cmd is not None:
-                out = self._answer(cmd, expected_us)
+                out = self._accept(cmd, expected_us)
         return out
 
-    def _answer(self, cmd: tuple, expected_us: int | None) -> tuple | None:
+    def _accept(self, cmd: tuple, expected_us: int | None) -> tuple | None:
+        """One fin command: applied when it answers the sample (or any, in real time), else
+        counted by why not; a non-finite value never reaches an actuator."""
         t_us, values = cmd
-        if len(values) != self.n_actuators:
+        if len(values) != self.n_actuators or not all(map(math.isfinite, values)):
             self.counters["dropped_bad_commands"] += 1
         elif expected_us is None or t_us == expected_us:
             self.counters["answers"] += 1
@@ -115,6 +119,22 @@ class Flight:
         else:
             self.counters["dropped_future_answers"] += 1
         return None
+
+    def _answer(self, msg, payload: bytes, expected_us: int | None) -> tuple | None:
+        """``_commands`` of a message of the flight software's key; one that is not of the
+        contract's form (no stamp, not whole frames, a bad command) is counted as rejected.
+        The frames are checked only when no command came of it: the hot path of a good
+        answer (its first frame, a fin command) costs one attachment check more."""
+        if stamp_of(msg.attachment) is None:
+            self.counters["dropped_bad_messages"] += 1
+            self.rejected(c.KEY_FSW_MAVLINK)
+            return None
+        bad = self.counters["dropped_bad_commands"]
+        got = self._commands(payload, expected_us)
+        if got is None and (bad != self.counters["dropped_bad_commands"]
+                            or not whole_frames(payload)):
+            self.rejected(c.KEY_FSW_MAVLINK)
+        return got
 
     def run_lockstep(self) -> str:
         plant, t = self.plant, self.sc.timing
@@ -138,13 +158,14 @@ class Flight:
                     expected_us = plant.t_ns // 1000
                     got = None
                     while got is None:
-                        payload = self.answers.recv().payload.to_bytes()
+                        msg = self.answers.recv()
+                        payload = msg.payload.to_bytes()
                         if payload == b"":
                             if self.stop_reason:
                                 self.counters["dropped_missing_answers"] += 1
                                 return self.stop_reason
                             continue
-                        got = self._commands(payload, expected_us)
+                        got = self._answer(msg, payload, expected_us)
                     t_answered = clock()
                     wait.add(t_answered - t_asked)
                     cmds = got
@@ -160,7 +181,7 @@ class Flight:
     def run_realtime(self) -> str:
         plant, t = self.plant, self.sc.timing
         steps = t.imu_period_ns // t.physics_step_ns
-        lateness: list[float] = []
+        lateness = Spread()  # constant memory, however long the flight
         cmds = (0.0,) * self.n_actuators
         self._publish()
         t0 = time.perf_counter()
@@ -168,7 +189,7 @@ class Flight:
             while (msg := self.answers.try_recv()) is not None:
                 payload = msg.payload.to_bytes()
                 if payload:
-                    got = self._commands(payload, None)
+                    got = self._answer(msg, payload, None)
                     if got is not None:
                         cmds = got
             if self.stop_reason:
@@ -182,15 +203,14 @@ class Flight:
             now = time.perf_counter()
             if deadline > now:
                 time.sleep(deadline - now)
-            lateness.append(time.perf_counter() - deadline)
+            lateness.add(time.perf_counter() - deadline)
             self._publish()
         self._publish_truth()
-        if lateness:
-            lateness.sort()
+        if lateness.count:
             self.pacing = {
-                "publish_lateness_median_s": statistics.median(lateness),
-                "publish_lateness_p99_s": lateness[int(0.99 * (len(lateness) - 1))],
-                "publish_lateness_max_s": lateness[-1],
+                "publish_lateness_median_s": lateness.median,
+                "publish_lateness_p99_s": lateness.p99,
+                "publish_lateness_max_s": lateness.max,
             }
         return reason
 
@@ -201,7 +221,7 @@ class Flight:
         wall = time.perf_counter() - t_wall
         st = self.decoder.stats
         counters = dict(self.counters, mavlink_frames=st.frames + self.fast_frames,
-                        dropped_bad_frames=st.bad_frames)
+                        dropped_bad_frames=st.bad_frames, **self.rejected.counters())
         report = c.NodeReport(
             node=c.NODE_PLANT, pid=pid(), reason=reason, sim_time_s=self.plant.t_ns * 1e-9,
             wall_time_s=wall, steps=self.plant.sample_seq, counters=counters,
