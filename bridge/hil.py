@@ -46,7 +46,6 @@ its counters and stops.
 
 from __future__ import annotations
 
-import statistics
 import threading
 import time
 from collections.abc import Callable
@@ -62,18 +61,11 @@ from bridge.wire.hil_protocol import (
 )
 from bridge.wire.ingress import HIL_FROM_FLIGHT_COMPUTER, Inbound, LinkCounts
 from bridge.wire.mavlink import Encoder, fin_command_of, mavlink2
+from bridge.wire.pacing import Spread
 from bridge.wire.vehicle import sample_vector, vector_sample
 
 FIN_COMMANDS = ("ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW")
 EARLY_PERIODS = 8  # how far ahead of the newest period a command is kept for a tick to come
-
-
-def _quantiles(xs: list[float]) -> dict[str, float]:
-    xs = sorted(xs)
-    if not xs:
-        return {}
-    return {"median_s": statistics.median(xs), "p99_s": xs[int(0.99 * (len(xs) - 1))],
-            "max_s": xs[-1]}
 
 
 class HilLink:
@@ -102,7 +94,7 @@ class HilLink:
                                datagrams=link_spec.kind in ("udpin", "udpout"))
         self._lock = threading.Lock()
         self.sent_at: dict[int, float] = {}  # time_usec of unanswered control samples
-        self.latencies: list[float] = []
+        self.latencies = Spread()  # sample written to its answer read [s]
         self.last_heartbeat: float | None = None
         self.failsafe = False
         self.last_t_ns = 0
@@ -170,7 +162,7 @@ class HilLink:
                 self.sent_at[t_us] = time.perf_counter()
             else:  # the timer was quicker than the tick
                 self._answered.add(t_us)
-                self.latencies.append(0.0)
+                self.latencies.add(0.0)
                 self.counters["hil_commands"] += 1
         self.counters["hil_timer_periods"] += 1
         self.last_t_ns = max(self.last_t_ns, t_ns)
@@ -301,7 +293,7 @@ class HilLink:
                     skipping = True
                     continue
                 if sent is not None:
-                    self.latencies.append(now - sent)
+                    self.latencies.add(now - sent)
                     self._answered.add(t_us)
                     if t_us < self.newest_control_us:  # a later period had gone down first
                         self.counters["hil_late_commands"] += 1
@@ -352,7 +344,9 @@ class HilLink:
         for name, v in self.peer.items():
             drop = name in PEER_LOSSES
             counters[f"dropped_hil_peer_{name}" if drop else f"hil_peer_{name}"] = v
-        stats = {f"hil_latency_{k}": v for k, v in _quantiles(self.latencies).items()}
+        lat = self.latencies
+        stats = ({"hil_latency_median_s": lat.median, "hil_latency_p99_s": lat.p99,
+                  "hil_latency_max_s": lat.max} if lat.count else {})
         if isinstance(self.line, SerialLine):
             stats["hil_baud"] = float(self.line.baud)
         return counters, stats
