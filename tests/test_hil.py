@@ -219,7 +219,7 @@ def test_heartbeat_loss_puts_the_fins_to_neutral_until_it_is_back(tmp_path):
     kinds = [(e["kind"], e["t_s"]) for e in s["link_events"]]
     assert [k for k, _ in kinds] == ["heartbeat_lost", "heartbeat_back"]
     (_, t_lost), (_, t_back) = kinds
-    assert 0.75 < t_lost < 3.0 < t_back < 4.5
+    assert 0.75 < t_lost < 3.0 <= t_back < 4.5  # 3.0: its beat came before the next sample
     # one neutral command at the loss and one with every sample sent until the return
     assert h["neutral_commands"] == 1 + round((t_back - t_lost) * 100)
     assert 0 < h["commands_ignored"] <= h["commands"]  # the peer's, while it was not trusted
