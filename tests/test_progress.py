@@ -146,7 +146,8 @@ def test_pipes_get_no_bar(inputs, name, tmp_path):
 
 
 @pytest.mark.integration
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", [  # schedule and identify share the fixed points' bar
+    pytest.param(n, marks=pytest.mark.slow) if n == "schedule" else n for n in NAMES])
 def test_a_terminal_gets_the_bar_and_stdout_the_result_alone(inputs, name, tmp_path):
     args, total, label = command(name, inputs, tmp_path)
     code, out, shown = on_terminal(*args)

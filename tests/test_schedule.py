@@ -91,8 +91,9 @@ def identified(fixed_points):
 
 
 @pytest.mark.parametrize(("preset", "overshoot", "settling"), [
-    ("pi-vanguard-scheduled", 7.0, 1.2), ("pi-vanguard-slow-scheduled", 5.0, 2.0),
-    ("pi-vanguard-strong-scheduled", 15.0, 2.2)])
+    ("pi-vanguard-scheduled", 7.0, 1.2),  # the default's; the other two: -m slow
+    pytest.param("pi-vanguard-slow-scheduled", 5.0, 2.0, marks=pytest.mark.slow),
+    pytest.param("pi-vanguard-strong-scheduled", 15.0, 2.2, marks=pytest.mark.slow)])
 def test_the_design_command_makes_the_presets_schedules(identified, preset, overshoot,
                                                         settling):
     r = arc_sitl("design", "schedule", "--points", str(identified), "--overshoot",

@@ -56,10 +56,16 @@ PEER = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize(("scenario", "param", "value"), [("pendulum", "LQ_Q1", 3000.0),
-                                                          ("cart-pendulum", "LQ_Q3", 20.0),
-                                                          ("booster", "LQ_Q3", 2.0),
-                                                          ("tpvtol", "BS_A5", 1.5)])
+# The ground-station and HIL paths are vehicle-blind: the default suite flies two vehicles
+# through each (a different pair, so every vehicle is in one of them), `-m slow` all four.
+SLOW = pytest.mark.slow
+
+
+@pytest.mark.parametrize(("scenario", "param", "value"), [
+    ("pendulum", "LQ_Q1", 3000.0),
+    pytest.param("cart-pendulum", "LQ_Q3", 20.0, marks=SLOW),
+    pytest.param("booster", "LQ_Q3", 2.0, marks=SLOW),
+    ("tpvtol", "BS_A5", 1.5)])
 def test_a_ground_station_sees_and_tunes_the_vehicle_and_replay_keeps_the_change(
         tmp_path, scenario, param, value):
     sc = scn.load(scenario)
@@ -115,8 +121,9 @@ def _pty_link() -> tuple[subprocess.Popen, str, str]:
 HIL_100_HZ = ("timing.imu_rate_hz=100", "timing.control_rate_hz=100")
 
 
-@pytest.mark.parametrize(("scenario", "sets"), [("pendulum", ()), ("cart-pendulum", ()),
-                                                ("booster", ()), ("tpvtol", HIL_100_HZ)])
+@pytest.mark.parametrize(("scenario", "sets"), [
+    pytest.param("pendulum", (), marks=SLOW), ("cart-pendulum", ()), ("booster", ()),
+    pytest.param("tpvtol", HIL_100_HZ, marks=SLOW)])
 def test_the_vehicle_flies_hil_over_a_pty_with_the_serial_flight_computer(tmp_path, scenario,
                                                                           sets):
     if sets:  # both ends fly the same file
