@@ -249,19 +249,20 @@ class FlightSoftware:
             if newest is None:
                 continue  # the flight has not started
             if stalled:
-                # what a loop that ran without data would have done: the failsafe, its
-                # outputs neutral this period; the next one resumes from a fresh sample
+                # what a loop that ran without data would have done: the periods without a
+                # sample, flown through the core (so its own failsafe trips, and a replay of
+                # the log, which has each of them, does the same); the next period resumes
+                # from a fresh sample
                 stalls += 1
                 longest_stall = max(longest_stall, late)
                 print(f"flightsw: loop stalled {late:.3f} s ({int(late // period)} periods "
                       f"missed) at {newest.t_ns * 1e-9:.2f} s", file=sys.stderr)
-                self.state = self.state._replace(
-                    stale_periods=max(self.state.stale_periods, self.cfg.stale_periods - 1))
                 due = wake >= next_hb
                 if due:
                     next_hb += 1.0
-                self.cycle(None, newest.t_ns, due)
-                stale += 1
+                for i in range(self.cfg.stale_periods):
+                    self.cycle(None, newest.t_ns, due and i == 0)
+                stale += self.cfg.stale_periods
                 continue
             fresh = newest.seq != used_seq
             missing = 0 if fresh else missing + 1
