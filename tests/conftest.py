@@ -2,9 +2,17 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
-from sitl_helpers import free_port_pair
+# Under mutation testing (mutmut sets MUTANT_UNDER_TEST) the rocket's kernel runs as plain
+# Python: numba cannot compile the functions mutmut puts in front of each mutated one. This
+# must be said before numba is first imported.
+if "MUTANT_UNDER_TEST" in os.environ:
+    os.environ["NUMBA_DISABLE_JIT"] = "1"
+
+from sitl_helpers import free_port_pair  # noqa: E402
 
 
 @pytest.fixture

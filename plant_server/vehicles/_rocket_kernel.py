@@ -63,7 +63,6 @@ def _jit(fn):
         return njit(cache=False)(fn)
 
 
-@_jit
 def interp(xs, ys, x):
     """Linear interpolation, held constant beyond the ends (xs increasing)."""
     n = xs.shape[0]
@@ -81,7 +80,6 @@ def interp(xs, ys, x):
     return ys[lo] + (ys[hi] - ys[lo]) * (x - xs[lo]) / (xs[hi] - xs[lo])
 
 
-@_jit
 def air(h_m, layers):
     """ISA pressure [Pa], density [kg/m^3], speed of sound [m/s] at geometric altitude h_m.
     ``layers`` rows: base geopotential altitude, lapse rate, base temperature, base pressure."""
@@ -101,7 +99,6 @@ def air(h_m, layers):
     return p, p / (R_AIR * t), math.sqrt(GAMMA_AIR * R_AIR * t)
 
 
-@_jit
 def atmosphere(h_m, k, layers):
     """Pressure, density, speed of sound of the scenario's atmosphere model."""
     if k[K_ATM_EXP] != 0.0:
@@ -110,7 +107,6 @@ def atmosphere(h_m, k, layers):
     return air(h_m, layers)
 
 
-@_jit
 def tf_output(y, u, tfc, d):
     p = d * u
     for j in range(TF_MAX_ORDER):
@@ -118,7 +114,6 @@ def tf_output(y, u, tfc, d):
     return p
 
 
-@_jit
 def derivs(t, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, tfa, tfb, tfc, dy, out):
     """Fill dy with dy/dt at time t; fill out with the forces behind it."""
     fixed = k[K_FIXED] != 0.0
@@ -181,7 +176,6 @@ def derivs(t, y, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, tfa, tfb, t
     out[O_MACH] = mach
 
 
-@_jit
 def servo_step(pos, target, dt, k):
     """The fin servo's position after one step toward ``target`` [rad]."""
     if k[K_SERVO_JAM] != 0.0:
@@ -197,7 +191,6 @@ def servo_step(pos, target, dt, k):
     return pos + move
 
 
-@_jit
 def advance(y, t0_ns, step_ns, steps, fin, k, curve_t, curve_f, mach_tab, cd_tab, layers, tfa,
             tfb, tfc, out, scratch):
     """Integrate ``steps`` classical RK4 steps of ``step_ns`` from ``t0_ns``, the servo driving
@@ -246,3 +239,10 @@ def advance(y, t0_ns, step_ns, steps, fin, k, curve_t, curve_f, mach_tab, cd_tab
     t_end = (t0_ns + steps * step_ns) * 1e-9
     derivs(t_end, y, y[Y_FIN], k, curve_t, curve_f, mach_tab, cd_tab, layers, tfa, tfb, tfc,
            k1, out)
+
+
+# Compiled here rather than by decorators: the functions above stay plain functions of the
+# module's source, which is what mutation testing mutates (it leaves decorated functions
+# alone); numba resolves the calls between them at the first call, when all are compiled.
+interp, air, atmosphere, tf_output, derivs, servo_step, advance = (
+    _jit(fn) for fn in (interp, air, atmosphere, tf_output, derivs, servo_step, advance))
