@@ -236,6 +236,7 @@ def test_sample_order():
     assert core.sample_order(4, 4) == ("duplicate", 0)
     assert core.sample_order(4, 2) == ("old", 0)
     assert core.sample_order(0, 1) == ("new", 0)
+    assert core.sample_order(0, 3) == ("new", 2)  # from seq 0, not only from "none yet"
     assert core.sample_order(0, 0) == ("duplicate", 0)
 
 

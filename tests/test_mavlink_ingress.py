@@ -411,3 +411,123 @@ def test_a_signed_frame_cut_in_its_signature_block_does_not_take_the_next_frame(
         assert raw(msgs) == nxt
         assert nonzero_drops(ing.stats) == {"truncated": 1}
         check_books(ing)
+
+
+# --- edges found by mutation testing (docs/testing.md, "Mutation testing") ---------------------
+
+
+def test_a_bad_flag_byte_in_the_last_three_bytes_is_garbage_not_a_cut_frame():
+    ing = Ingress(datagrams=True)
+    assert ing.feed(b"\xfd\x05\x80") == []
+    assert nonzero_drops(ing.stats) == {"garbage_runs": 1}
+    assert ing.stats.garbage_bytes == 3 and ing.pending == 0
+    check_books(ing)
+
+
+def test_runs_duplicates_and_losses_keep_adding_up():
+    enc = gcs()
+    frames = [param_set(enc, float(k)) for k in range(6)]
+    # garbage, a frame, garbage: two runs; frames 1 and 3 sent twice; 4 lost, then 2 more
+    data = (b"\x00\x01" + frames[0] + b"\x02" + frames[1] + frames[1] + frames[2] + frames[3]
+            + frames[3] + frames[5])
+    for _ in range(3):
+        enc.encode(enc.mav.heartbeat_encode(6, 8, 0, 0, 0))  # seq 6, 7, 8 never sent
+    data += enc.encode(enc.mav.heartbeat_encode(6, 8, 0, 0, 0))
+    ing = Ingress()
+    feed_whole(ing, data)
+    st = ing.stats
+    assert st.garbage_runs == 2 and st.duplicates == 2
+    assert st.seq_gaps == 1 + 3 and st.lost_by_source == {(255, 190): 4}
+    assert st.as_dict()["lost_255_190"] == 4 and "lost_by_source" not in st.as_dict()
+
+
+def test_bad_frames_count_the_undecodable_too():
+    st = IngressStats(garbage_runs=1, truncated=2, bad_crc=3, unknown_msgid=4, undecodable=5)
+    assert st.bad_frames() == 15
+
+
+def test_sys_status_adds_the_drops_of_every_link():
+    links = [LinkCounts(received=10, dropped=2, lost=0), LinkCounts(received=10, dropped=3,
+                                                                    lost=0)]
+    assert sys_status_comm(links) == (5, 2500)
+
+
+def test_feed_first_counts_every_payloads_bytes():
+    enc = gcs()
+    dec = Decoder()
+    a, b = param_set(enc), param_set(enc)
+    dec.feed_first(a)
+    dec.feed_first(b)
+    assert dec.ingress.stats.bytes_in == len(a) + len(b)
+
+
+def test_inbound_is_a_stream_unless_told_datagrams():
+    from bridge.wire.ingress import Inbound
+
+    frame = param_set(gcs())
+    stream = Inbound(GCS_TYPES)
+    assert stream.feed(frame[:7]) == [] and len(stream.feed(frame[7:])) == 1
+    datagrams = Inbound(GCS_TYPES, datagrams=True)
+    assert datagrams.feed(frame[:7]) == [] and datagrams.feed(frame[7:]) == []
+    assert datagrams.counters["dropped_truncated"] == 1
+
+
+def test_inbound_sources_pin_the_component_unless_it_is_zero():
+    from bridge.wire.ingress import Inbound
+
+    other = Encoder(system_id=255, component_id=191)
+    pinned = Inbound(GCS_TYPES, sources=[(255, 190)])
+    assert len(pinned.feed(param_set(gcs()))) == 1
+    assert pinned.feed(param_set(other)) == [] and pinned.counters["dropped_wrong_source"] == 1
+    anyone = Inbound(GCS_TYPES, sources=[(255, 0)])
+    assert len(anyone.feed(param_set(other))) == 1
+
+
+def test_a_cut_signed_frame_does_not_hold_back_the_frame_after_it():
+    signer = Encoder(system_id=255, component_id=190, signing_key=bytes(range(32)))
+    nxt = gcs().heartbeat()
+    ing = Ingress()  # a stream: the good frame must come out of this very read
+    assert raw(ing.feed(signer.heartbeat()[:-5] + nxt)) == [nxt]
+    assert ing.pending == 0
+
+
+def _tiny() -> bytes:
+    """PARAM_REQUEST_LIST(0, 0): MAVLink 2 trims its zero payload to one byte, so its length
+    byte reads as the "signed" flag to a scanner one byte early."""
+    frame = gcs().encode(gcs().mav.param_request_list_encode(0, 0))
+    assert frame[1] == 1
+    return frame
+
+
+@pytest.mark.parametrize("tail", [b"", bytes(300)])  # the false start incomplete, or complete
+def test_a_valid_frame_one_byte_after_a_false_start_is_found(tail):
+    frame = _tiny()
+    ing = Ingress(datagrams=True)
+    assert raw(ing.feed(b"\xfd" + frame + tail)) == [frame]
+    assert ing.stats.truncated == 1
+    check_books(ing)
+
+
+def test_a_signed_frame_without_a_key_is_searched_only_in_its_signature_block():
+    """A signed frame whose payload carries a whole frame is one frame: the CRC covers the
+    payload, so only the signature block can hide the start of another."""
+    inner = _tiny()
+    signer = Encoder(system_id=255, component_id=190, signing_key=bytes(range(32)))
+    outer = signer.encode(signer.mav.param_set_encode(1, 1, inner + b"xyz", 1.0,
+                                                      mavlink2.MAV_PARAM_TYPE_REAL32))
+    assert inner in outer
+    ing = Ingress()
+    assert raw(feed_whole(ing, outer)) == [outer]
+    assert nonzero_drops(ing.stats) == {}
+
+
+@pytest.mark.parametrize(("offset", "accepted"), [(0, True), (-1, False)])
+def test_the_replay_window_is_inclusive_at_both_ends(offset, accepted):
+    from bridge.wire.signing import Signing
+
+    key, now, window = bytes(range(32)), 3_000_000_000_000, 1000
+    for ts in (now - 6_000_000 + offset, now + window - offset):  # max_behind: one minute
+        ing = Ingress(signing=Signing(key, clock=lambda: now, max_ahead=window))
+        enc = Encoder(system_id=255, component_id=190, signing_key=key, clock=lambda t=ts: t)
+        assert len(ing.feed(enc.heartbeat())) == int(accepted), ts
+        assert ing.stats.replayed == int(not accepted)
