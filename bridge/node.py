@@ -336,11 +336,10 @@ class Bridge:
             dec = decoders.get(topic)
             if dec is None:
                 dec = decoders[topic] = Decoder()
-            msgs = dec.feed(payload)
-            if topic == c.KEY_FSW_MAVLINK:
-                self.rec.write_mavlink_decoded(t_ns, msgs)
+            if topic == c.KEY_FSW_MAVLINK:  # whole frames (screened), mostly the commands
+                self.rec.write_frames_decoded(t_ns, payload, dec)
                 continue
-            for m in msgs:
+            for m in dec.feed(payload):
                 name = f"{DECODED_PREFIX[topic]}/{m.get_type()}"
                 schema = mavlink_schema(m) if name not in self.rec.counts else None
                 self.rec.write(name, t_ns, mavlink_json(m), "json", schema)

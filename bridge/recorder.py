@@ -188,15 +188,17 @@ class Recorder:
             self.write(topic, t_ns, mavlink_json(msg), "json", schema)
 
     def write_frames_decoded(self, t_ns: int, data: bytes, decoder) -> None:
-        """The decoded copies of a payload of the stack's own frames: the two command frames
-        by ``command_fields_of`` once their channel exists, everything else (and the first of
-        each, whose schema comes from pymavlink's message) through ``decoder``."""
+        """The decoded copies of a payload of whole frames: the two command frames by
+        ``command_fields_of`` once their channel exists (counted and sequence-watched by
+        ``decoder`` all the same), everything else (and the first of each, whose schema comes
+        from pymavlink's message) through ``decoder``."""
         for _msgid, frame in split_frames(data):
             fast = command_fields_of(frame)
             if fast is not None:
                 topic = f"{c.MAVLINK_DECODED_PREFIX}/{fast[0]}"
                 if topic in self._channels:
                     self.write(topic, t_ns, msgspec.json.encode(fast[1]), "json")
+                    decoder.count_read(frame)
                     continue
             self.write_mavlink_decoded(t_ns, decoder.feed(frame))
 

@@ -396,3 +396,24 @@ def test_fast_reads_refuse_what_is_not_a_whole_good_unsigned_command_frame():
 
 def _split_signed(data: bytes) -> list[bytes]:
     return [f for _, f in mc.split_frames(data)]
+
+
+def test_frames_read_without_the_decoder_are_counted_and_sequence_watched_as_fed():
+    """The recorder reads the command frames itself and tells the decoder (``count_read``):
+    its figures are those of a decoder fed every frame, a lost frame's gap and a repeated
+    frame included."""
+    enc = Encoder()
+    frames = [f for k in range(300) for f in split_frames(
+        enc.actuator_command(1000 * k, [0.01 * k, -0.02], [0.3, 0.3]))]
+    frames += [enc.heartbeat()]
+    frames = frames[:100] + frames[101:] + [frames[-1]]  # one lost, one repeated
+    fed, told = Decoder(), Decoder()
+    for f in frames:
+        fed.feed(f)
+        if mc.command_fields_of(f) is not None:
+            told.count_read(f)
+        else:
+            told.feed(f)
+    assert told.stats == fed.stats
+    assert fed.stats.seq_gaps == 1 and fed.stats.duplicates == 1
+    assert told.ingress.stats.bytes_in == fed.ingress.stats.bytes_in

@@ -418,6 +418,21 @@ class Decoder:
     def feed(self, data: bytes) -> list:
         return self.ingress.feed(data)
 
+    def count_read(self, frame: bytes) -> None:
+        """A frame read without this decoder, whole, unsigned and CRC-checked by the caller
+        (``bridge.wire.mavlink.command_fields_of``): counted and sequence-watched as if it had
+        been fed, so the link's figures stay whole. Only between whole payloads: nothing of
+        an earlier one may be left buffered."""
+        ing = self.ingress
+        st = ing.stats
+        n = len(frame)
+        st.bytes_in += n
+        st.frames += 1
+        st.frame_bytes += n
+        st.accepted += 1
+        if ing.track_seq:
+            ing._watch_seq((frame[5], frame[6]), frame[4])
+
     def feed_first(self, data: bytes) -> list:
         """Parse only the first frame of a payload: the hot path of the plant, which needs
         the fin command (always the first frame) and leaves link statistics of the rest to
