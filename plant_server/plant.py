@@ -108,13 +108,17 @@ class StatePlant(Plant):
             self.actuators.apply_faults(self.faults, self.actuator_target)
         return events
 
+    def read_sensors(self, sensors: dict) -> dict[str, float]:
+        """Each of ``sensors`` (name -> (channel, true value of (t, x, actuator position)))
+        read now, through the active faults."""
+        t, x, pos, faults = self.t_s, self.x, self.actuators.position, self.faults
+        return {name: ch.read(true(t, x, pos), faults) for name, (ch, true) in sensors.items()}
+
     def sample(self):
         seq = self.sample_seq
         self.sample_seq += 1
-        t, x, pos = self.t_s, self.x, self.actuators.position
+        values = self.read_sensors(self.sensors)
         faults = self.faults
-        values = {name: ch.read(true(t, x, pos), faults)
-                  for name, (ch, true) in self.sensors.items()}
         if faults.active and faults.get("sample:drop"):
             return None
         if self.sample_fields is not None:

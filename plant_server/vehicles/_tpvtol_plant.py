@@ -32,14 +32,11 @@ class TpvtolPlant(StatePlant):
     def sample(self):
         seq = self.sample_seq
         self.sample_seq += 1
-        t, x, pos = self.t_s, self.x, self.actuators.position
+        values = self.read_sensors(self.sensors)
         faults = self.faults
-        values = {name: ch.read(true(t, x, pos), faults)
-                  for name, (ch, true) in self.sensors.items()}
         lost = faults.active and faults.get("position_fix:off")
         if not self.fix or (self.t_ns % self.fix_period_ns == 0 and not lost):
-            self.fix = {name: ch.read(true(t, x, pos), faults)
-                        for name, (ch, true) in self.fix_sensors.items()}
+            self.fix = self.read_sensors(self.fix_sensors)
             self.fix_t_ns = self.t_ns
         values.update(self.fix, fix_age_s=(self.t_ns - self.fix_t_ns) * 1e-9)
         if faults.active and faults.get("sample:drop"):
