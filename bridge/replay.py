@@ -50,6 +50,8 @@ class Divergence:
     actuator: int  # the first command that differs
     recorded: float  # in the actuator's unit
     replayed: float
+    recorded_step: int = -1  # the recorded step's own counter (``step`` plus the steps lost
+                             # from the log before it)
 
     @property
     def size(self) -> float:
@@ -65,10 +67,19 @@ class VerifyResult:
     max_at_t_ns: int
     unit: str = "rad"  # the first actuator's, for the report
     differing: int = 0  # of the steps compared, those with any command different
+    lost: int = 0  # control steps the log does not have (gaps in the recorded step counter)
+    first_lost: int = -1  # the recorded step counter of the first of them
 
     @property
     def identical(self) -> bool:
-        return self.first is None and self.compared == self.steps
+        return self.first is None and self.compared == self.steps and not self.lost
+
+    @property
+    def agrees_up_to_the_loss(self) -> bool:
+        """Every step before the first one the log lost is re-flown bit for bit: what a lossy
+        log can show (a law with state cannot be followed past a step whose input is unknown)."""
+        d = self.first
+        return d is None or (self.lost > 0 and d.recorded_step > self.first_lost)
 
 
 @dataclass
@@ -196,16 +207,24 @@ def verify(flight: RecordedFlight, replayed: list) -> VerifyResult:
     """Compare step by step, matched by (time, sample used): a recorded step that the log
     lost (a real-time publisher drops rather than blocks) is counted as missing, not as a
     divergence. Time alone is not enough: in real time a period without a new sample and the
-    next one that gets it can carry the same time."""
+    next one that gets it can carry the same time; steps that share both are matched in
+    their order."""
     first = None
     worst, worst_t = 0.0, 0
     law = flight_law(flight)
-    recorded = {(r.t_ns, r.sample_seq): r for r in flight.control}
+    recorded: dict[tuple[int, int], list] = {}
+    for r in flight.control:
+        recorded.setdefault((r.t_ns, r.sample_seq), []).append(r)
+    taken: dict[tuple[int, int], int] = {}
     compared = differing = 0
     for k, new in enumerate(replayed):
-        old = recorded.get((new.t_ns, new.sample_seq))
-        if old is None:
+        key = (new.t_ns, new.sample_seq)
+        same = recorded.get(key, ())
+        n = taken.get(key, 0)
+        if n >= len(same):
             continue
+        taken[key] = n + 1
+        old = same[n]
         compared += 1
         differs = False
         for j, (a, b) in enumerate(zip(law.commands_of(old), law.commands_of(new),
@@ -213,7 +232,7 @@ def verify(flight: RecordedFlight, replayed: list) -> VerifyResult:
             if a != b and not (a != a and b != b):  # NaN equals NaN here
                 differs = True
                 if first is None:
-                    first = Divergence(k, new.t_ns, new.sample_seq, j, a, b)
+                    first = Divergence(k, new.t_ns, new.sample_seq, j, a, b, old.seq)
                 if abs(a - b) > worst:
                     worst, worst_t = abs(a - b), new.t_ns
         differing += differs
@@ -221,9 +240,14 @@ def verify(flight: RecordedFlight, replayed: list) -> VerifyResult:
     if flight.truncated:  # steps past the cut were never in the log
         last = max((t for t, _ in recorded), default=0)
         steps = sum(1 for r in replayed if r.t_ns <= last)
+    # a real-time publisher drops rather than blocks: a step whose record was lost leaves a
+    # gap in the recorded counter, and its input (which sample, if any) with it
+    seqs = [r.seq for r in flight.control]
+    gaps = [(a, b) for a, b in zip(seqs, seqs[1:], strict=False) if b > a + 1]
+    lost = sum(b - a - 1 for a, b in gaps)
     acts = flight.scenario.vehicle_spec.actuators(flight.scenario)
     return VerifyResult(steps, compared, first, worst, worst_t, acts[0].unit if acts else "",
-                        differing)
+                        differing, lost, gaps[0][0] + 1 if gaps else -1)
 
 
 def flight_law(flight: RecordedFlight):
@@ -270,12 +294,20 @@ def report(result: VerifyResult, truncated: bool = False) -> str:
     if result.compared != result.steps:
         lines.append(f"{result.steps - result.compared} of {result.steps} steps have no "
                      "recorded command to compare (lost from the log)")
+    if result.lost:
+        lines.append(f"{result.lost} control steps lost from the log, the first at recorded "
+                     f"step {result.first_lost}: a re-fly cannot follow the flight past a step "
+                     "whose input the log does not have")
     d = result.first
     if d is not None:
         u = result.unit
         lines.append(f"first divergence at step {d.step} (t = {d.t_ns * 1e-9:.3f} s, sample "
                      f"{d.sample_seq}): actuator {d.actuator} recorded {d.recorded!r} {u}, "
                      f"now {d.replayed!r} {u}, a difference of {d.size:.6g} {u}")
+        if result.lost:
+            lines.append("it comes after the first lost step: every step before it agrees"
+                         if result.agrees_up_to_the_loss else
+                         "it comes before any lost step: the flight software differs")
         lines.append(f"largest difference {result.max_abs_diff:.6g} {u} at t = "
                      f"{result.max_at_t_ns * 1e-9:.3f} s; {result.differing} of "
                      f"{result.compared} steps differ")

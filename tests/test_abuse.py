@@ -408,6 +408,18 @@ def test_a_stalled_flight_software_fails_safe_resumes_and_the_summary_shows_it(t
     cleared = [t for t, sev, txt in texts if txt == "FAILSAFE cleared: control resumed"
                and t >= back["t_ns"]]
     assert cleared
+    # The log replays as flown, the stall's periods included (they share the time of the
+    # newest sample, which the plant's clock had reached): every step compared and equal, up
+    # to the first one the log lost, if the burst after SIGCONT lost one (its publishers drop
+    # rather than block).
+    from bridge import replay
+
+    assert len({(r["t_ns"], r["sample_seq"]) for r in control}) < len(control)
+    rec = replay.read_flight(out / "flight.mcap")
+    result = replay.verify(rec, replay.refly(rec))
+    assert result.compared == len(control), replay.report(result)
+    assert result.identical or (result.lost and result.agrees_up_to_the_loss), \
+        replay.report(result)
 
 
 # --- the screens themselves ------------------------------------------------------------------

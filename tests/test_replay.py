@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -88,6 +89,29 @@ def test_a_step_missing_from_the_log_is_reported_as_missing_not_as_a_change(flig
     assert result.first is None and result.compared == result.steps - 1
     assert not result.identical
     assert "1 of 2025 steps have no recorded command" in replay.report(result)
+
+
+def test_a_log_that_lost_a_step_replays_up_to_it_and_says_so(flight):
+    """A real-time log that lost a step's record lost its input too: the re-fly, which
+    follows the log, cannot follow the integrator past it. Verify names the loss, agrees with
+    every step before it, and does not call the flight identical."""
+    from bridge import replay
+
+    rec = replay.read_flight(flight)
+    rec.control = rec.control[:100] + rec.control[101:]
+    result = replay.verify(rec, replay.refly(rec))
+    assert (result.lost, result.first_lost) == (1, 100)
+    assert not result.identical and result.agrees_up_to_the_loss
+    assert result.first is not None and result.first.recorded_step > 100  # the PI's state
+    text = replay.report(result)
+    assert "1 control steps lost from the log, the first at recorded step 100" in text
+    assert "every step before it agrees" in text
+    # a divergence before the loss is the code's, not the log's
+    early = replay.verify(rec, [msgspec.structs.replace(i, output_rad=i.output_rad + 1e-9)
+                                if k == 50 else i
+                                for k, i in enumerate(replay.refly(rec))])
+    assert not early.agrees_up_to_the_loss and early.first.recorded_step == 50
+    assert "before any lost step" in replay.report(early)
 
 
 def test_publish_drives_a_separate_flight_software_process_to_the_same_commands(flight):

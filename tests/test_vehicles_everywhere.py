@@ -6,14 +6,12 @@ The pendulums and the tPVTOL need no code of their own for any of it (docs/vehic
 from __future__ import annotations
 
 import json
-import re
 import subprocess
 import sys
 import textwrap
 
 import pytest
 
-from bridge.tools.summary import FlightLog
 from bridge.wire import contract as c
 from bridge.wire import scenario as scn
 
@@ -95,16 +93,13 @@ def test_a_ground_station_sees_and_tunes_the_vehicle_and_replay_keeps_the_change
     # first control step whose record was lost: a law with state (an estimator) cannot be
     # re-flown past a step the log does not have.
     proc = arc_sitl("replay", str(tmp_path / "flight.mcap"), "--verify")
-    seqs = [r.seq for r in FlightLog(tmp_path / "flight.mcap").control]
-    lost = next((a + 1 for a, b in zip(seqs, seqs[1:], strict=False) if b != a + 1), None)
-    diverged = re.search(r"first divergence at step (\d+)", proc.stdout)
-    if summary["dropped_messages"] == 0:
-        assert proc.returncode == 0 and proc.stdout.startswith("identical"), proc.stdout
-    elif diverged:
-        assert lost is not None and int(diverged.group(1)) >= lost, proc.stdout
-    else:  # what was lost may or may not have been a control record
-        assert "no recorded command to compare" in proc.stdout or (
-            proc.returncode == 0 and proc.stdout.startswith("identical")), proc.stdout
+    if proc.returncode == 0:
+        assert proc.stdout.startswith("identical"), proc.stdout
+    else:  # only what the log lost may stop the re-fly from following the flight
+        assert summary["dropped_messages"] > 0, proc.stdout
+        assert "control steps lost from the log" in proc.stdout, proc.stdout
+        assert ("first divergence" not in proc.stdout
+                or "every step before it agrees" in proc.stdout), proc.stdout
 
 
 def _pty_link() -> tuple[subprocess.Popen, str, str]:
