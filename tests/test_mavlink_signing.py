@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
+import tempfile
+from pathlib import Path
 
 import fastcrc
 import pytest
@@ -347,14 +350,60 @@ def test_a_directory_is_not_a_key_file(tmp_path):
         load_signing_key(tmp_path)
 
 
-def _unreadable(tmp_path, how: str):
-    p = tmp_path / "secret.key"
-    if how == "no permission":  # root reads it anyway: then only the other two can run
-        if os.geteuid() == 0:
-            pytest.skip("root reads any file")
+NOBODY = 65534
+
+
+def _load_as_nobody(p) -> str:
+    """``load_signing_key(p)`` in a forked child that has given up root (root reads a file
+    whatever its mode): the error it raised, as text."""
+    r, w = os.pipe()
+    child = os.fork()
+    if child == 0:  # pragma: no cover - the child's result comes back through the pipe
+        try:
+            os.close(r)
+            os.setgid(NOBODY)
+            os.setuid(NOBODY)
+            try:
+                load_signing_key(p)
+                said = "read it"
+            except SigningKeyError as e:
+                said = f"SigningKeyError: {e}"
+            except BaseException as e:  # noqa: BLE001 - anything else is the test's failure
+                said = f"{type(e).__name__}: {e}"
+            os.write(w, said.encode())
+        finally:
+            os._exit(0)
+    os.close(w)
+    with os.fdopen(r, "rb") as f:
+        said = f.read().decode()
+    os.waitpid(child, 0)
+    return said
+
+
+def test_a_key_file_without_read_permission_is_an_error(tmp_path):
+    # a directory every user may enter, so that only the file's own mode refuses
+    d = Path(tempfile.mkdtemp(prefix="arc-key-"))
+    try:
+        d.chmod(0o755)
+        p = d / "secret.key"
         p.write_text(KEY.hex())
         p.chmod(0)
-    elif how == "symlink loop":  # ELOOP, for root too
+        if os.geteuid() == 0:
+            said = _load_as_nobody(p)
+        else:
+            try:
+                load_signing_key(p)
+                said = "read it"
+            except SigningKeyError as e:
+                said = f"SigningKeyError: {e}"
+        assert said == f"SigningKeyError: signing key file {p}: cannot read it (Permission denied)"
+    finally:
+        shutil.rmtree(d)
+
+
+def _unreadable(tmp_path, how: str):
+    p = tmp_path / "secret.key"
+    if how == "symlink loop":  # ELOOP, for root too
         p.symlink_to(p)
     else:  # a path through a file: ENOTDIR
         p.write_text(KEY.hex())
@@ -362,7 +411,7 @@ def _unreadable(tmp_path, how: str):
     return p
 
 
-@pytest.mark.parametrize("how", ["no permission", "symlink loop", "not a directory"])
+@pytest.mark.parametrize("how", ["symlink loop", "not a directory"])
 def test_an_unreadable_key_file_is_an_error(tmp_path, how):
     p = _unreadable(tmp_path, how)
     with pytest.raises(SigningKeyError, match="cannot read it") as e:
