@@ -171,10 +171,11 @@ def test_a_hil_flight_is_served_live_too(tmp_path):
 @pytest.mark.integration
 def test_a_client_that_stops_reading_never_holds_a_lockstep_flight_up(tmp_path):
     """Subscribed to every channel, then reading nothing more (the client's queue fills and it
-    leaves the rest in the socket) while a lockstep flight flies to landing: the flight goes
-    on at full speed and the log holds every message."""
+    leaves the rest in the socket) while a lockstep flight flies 20 s, thousands of messages
+    beyond what the server queues for a client: the flight goes on at full speed and the log
+    holds every message."""
     port = free_port_pair()
-    run = _start(tmp_path, port, "--until", "landing")
+    run = _start(tmp_path, port, "--max-time", "20")
     try:
         with _connect(port, run) as ws:
             json.loads(ws.recv())  # serverInfo
@@ -195,10 +196,10 @@ def test_a_client_that_stops_reading_never_holds_a_lockstep_flight_up(tmp_path):
             run.wait()
     assert run.returncode == 0, err
     s = json.loads((tmp_path / "summary.json").read_text())
-    assert s["end_reason"] == "landing" and s["dropped_messages"] == 0  # no sequence gap
+    assert s["end_reason"] == "max_time" and s["dropped_messages"] == 0  # no sequence gap
     (report,) = [c.NodeReport.decode(d) for _, d in
                  read_messages(tmp_path / "flight.mcap")[c.KEY_FSW_REPORT]]
-    assert report.steps == s["control_steps"] > 4000  # every step of the 40 s flight is logged
+    assert report.steps == s["control_steps"] == 2000  # every step of the flight is logged
 
 
 def test_foxglove_is_refused_where_it_cannot_serve(tmp_path):
