@@ -42,6 +42,11 @@ def _zenoh_message(exc: Exception) -> str:
     return re.sub(r"(\s+at \S+\.rs:\d+\.?)+\s*$", "", str(exc)).strip()
 
 
+DATA_QUEUE_KEY = "transport/link/tx/queue/size/data"  # the priority our publishers use
+DEFAULT_DATA_QUEUE = 2  # Zenoh's default, in batches
+DATA_QUEUE_BATCHES = 16  # Zenoh's largest
+
+
 def session_config(listen: Iterable[str] = (), connect: Iterable[str] = (),
                    file: str | os.PathLike | None = None) -> zenoh.Config:
     """The session's configuration: ``file`` (Zenoh JSON5) if given, the node's settings on
@@ -65,6 +70,12 @@ def session_config(listen: Iterable[str] = (), connect: Iterable[str] = (),
         "connect/retry",
         '{"period_init_ms": 20, "period_max_ms": 200, "period_increase_factor": 2}',
     )
+    # An express message is a batch of its own, and Zenoh queues 2 batches per priority: a
+    # real-time publisher whose own transmit thread is kept off the CPU for a millisecond
+    # (Zenoh's wait before a drop) loses the third message. Zenoh's largest queue takes the
+    # scheduler's hiccups instead; a file that sets its own size keeps it.
+    if conf.get_json(DATA_QUEUE_KEY) == str(DEFAULT_DATA_QUEUE):
+        conf.insert_json5(DATA_QUEUE_KEY, str(DATA_QUEUE_BATCHES))
     return conf
 
 
