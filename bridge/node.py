@@ -30,6 +30,7 @@ import os
 import sys
 import threading
 import time
+from collections import deque
 
 from bridge.gcs import Decimator, PeerLink
 from bridge.hil import HilLink
@@ -63,7 +64,8 @@ SEQ_CHECKED = (c.KEY_TRUTH, c.KEY_FSW_CONTROL, c.KEY_FSW_MAVLINK)  # and the fli
 STATUS_PERIOD_NS = 1_000_000_000  # the bridge's HEARTBEAT and SYS_STATUS
 RAW_MAVLINK = frozenset({c.KEY_FSW_MAVLINK, c.KEY_GCS_MAVLINK})  # the raw keys published
 HIL_WATCH_S = 0.1  # HIL: how often the heartbeats are looked at while no sample comes
-DECODE_BATCH = 20_000  # payloads kept for decoding: 200 s of the default flight, a few MB
+IDLE_DECODE = 256  # payloads decoded at a time, while no message waits: about 3 ms
+DECODE_BATCH = 4096  # payloads kept at most: decoded then, idle or not (about 50 ms)
 DECODED_PREFIX = {c.KEY_FSW_MAVLINK: c.MAVLINK_DECODED_PREFIX,
                   c.KEY_GCS_MAVLINK: f"{c.MAVLINK_DECODED_PREFIX}/gcs",
                   c.KEY_BRIDGE_MAVLINK: f"{c.MAVLINK_DECODED_PREFIX}/bridge",
@@ -87,8 +89,9 @@ class Bridge:
         self.decoder = Decoder()
         self.last_seq: dict[str, int] = {}
         self.last_t_ns = 0
-        # frames by topic, decoded for viewers when the log closes
-        self.frames: list[tuple[str, int, bytes]] = []
+        # raw frames by topic, decoded for viewers while nothing else waits
+        self.frames: deque[tuple[str, int, bytes]] = deque()
+        self.backlog_max = 0  # most messages read back to back before the inbox ran empty
         self.decoders = {c.KEY_FSW_MAVLINK: self.decoder}  # by topic, across batches
         self.counters = {"messages": 0, "forwarded_payloads": 0, "dropped_seq_gaps": 0,
                          "dropped_bad_frames": 0, "dropped_bad_messages": 0}
@@ -302,9 +305,18 @@ class Bridge:
         return "reports_complete"
 
     def _record(self) -> None:
-        recv = self.inbox.recv
+        recv, try_recv = self.inbox.recv, self.inbox.try_recv
+        run = 0
         while self.waiting:
-            msg = recv()
+            msg = try_recv()
+            if msg is None:  # caught up
+                self.backlog_max = max(self.backlog_max, run)
+                run = 0
+                if len(self.frames) >= IDLE_DECODE:
+                    self._decode_frames(IDLE_DECODE)
+                    continue
+                msg = recv()
+            run += 1
             payload = msg.payload.to_bytes()
             if payload == b"":
                 if self.stop_reason:
@@ -325,14 +337,15 @@ class Bridge:
             if payload:
                 self.handle(str(msg.key_expr), payload, msg.attachment)
 
-    def _decode_frames(self) -> None:
-        """The decoded copies, for viewers, of the frames kept so far. Decoding every frame
-        live would cost the recorder more than the rest of its work together and slow a
-        lockstep flight down: the raw frames go to the log as they come, their decoded
-        copies when the log closes, or every ``DECODE_BATCH`` payloads, so a flight of any
-        length keeps a bounded number."""
-        decoders = self.decoders
-        for topic, t_ns, payload in self.frames:
+    def _decode_frames(self, n: int | None = None) -> None:
+        """The decoded copies, for viewers, of the first ``n`` frames kept (all: None). The
+        raw frames go to the log as they come; their decoded copies, the costlier part, while
+        the inbox is empty (``IDLE_DECODE`` at a time), at ``DECODE_BATCH`` if it never is,
+        and when the log closes: the recorder's reading never waits for more than a few
+        milliseconds of decoding, and what it keeps is bounded."""
+        decoders, frames = self.decoders, self.frames
+        for _ in range(len(frames) if n is None else min(n, len(frames))):
+            topic, t_ns, payload = frames.popleft()  # link threads append meanwhile
             dec = decoders.get(topic)
             if dec is None:
                 dec = decoders[topic] = Decoder()
@@ -343,7 +356,6 @@ class Bridge:
                 name = f"{DECODED_PREFIX[topic]}/{m.get_type()}"
                 schema = mavlink_schema(m) if name not in self.rec.counts else None
                 self.rec.write(name, t_ns, mavlink_json(m), "json", schema)
-        self.frames.clear()
 
     def finish(self, reason: str, wall_s: float) -> None:
         self._watch_stop.set()
@@ -355,6 +367,7 @@ class Bridge:
                 self.hil.close()
             return
         self._decode_frames()
+        self.stats["inbox_backlog_max"] = float(self.backlog_max)
         st = self.decoder.stats
         self.counters["dropped_bad_frames"] = st.bad_frames
         # In HIL the flight computer's losses on the line are counted by the link itself
