@@ -1,0 +1,151 @@
+"""Unit tests of the roll law's runtime (``flightsw/laws/roll.py``, ``RollLaw``): the rules its
+``[controller]`` section is checked against, its parameter table and the info record of a
+step. The loop itself is tested in ``tests/test_controller.py``, the parameter protocol in
+``tests/test_params.py``."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+
+import pytest
+
+from bridge.wire import scenario as scn
+from bridge.wire.scenario import ScenarioError
+from flightsw.core import make_config
+from flightsw.laws.pid import PidInfo
+from flightsw.laws.roll import LAW, ControlInfo, LoopState
+
+
+@pytest.fixture(scope="module")
+def ksp():
+    return scn.load("ksp")
+
+
+def _section(sc, **fields):
+    return dataclasses.replace(sc.controller, **fields)
+
+
+SCHEDULE = {"kp": None, "ki": None, "schedule_qbar_pa": [100.0, 1000.0],
+            "schedule_kp": [1.0, 0.1], "schedule_ki": [0.5, 0.05]}
+TOGETHER = ("[x] schedule_qbar_pa: schedule_qbar_pa, schedule_kp and schedule_ki must be given "
+            "together, of the same length, two points or more")
+
+
+@pytest.mark.parametrize(("fields", "message"), [
+    ({**SCHEDULE, "schedule_ki": [0.5]}, TOGETHER),
+    ({**SCHEDULE, "schedule_kp": [1.0, 0.5, 0.1]}, TOGETHER),
+    ({**SCHEDULE, "schedule_qbar_pa": [100.0], "schedule_kp": [1.0], "schedule_ki": [1.0]},
+     TOGETHER),
+    ({"schedule_kp": [1.0, 0.1]}, TOGETHER),
+    ({**SCHEDULE, "schedule_qbar_pa": [0.0, 1000.0]},
+     "[x] schedule_qbar_pa: must be positive and increasing"),
+    ({**SCHEDULE, "schedule_qbar_pa": [100.0, 100.0]},
+     "[x] schedule_qbar_pa: must be positive and increasing"),
+    ({**SCHEDULE, "schedule_ki": [0.5, -0.05]}, "[x] schedule_kp: gains must not be negative "
+                                                "(the sign is [controller] sign)"),
+    ({**SCHEDULE, "kp": 1.0}, "[x] kp: fixed gains (kp, ki) and a schedule (schedule_kp, "
+                              "schedule_ki): give one"),
+    ({**SCHEDULE, "ki": 1.0}, "[x] kp: fixed gains (kp, ki) and a schedule (schedule_kp, "
+                              "schedule_ki): give one"),
+    ({"gyro_unit": "rpm"}, "[x] gyro_unit: must be 'rad/s' or 'deg/s', got 'rpm'"),
+    ({"gyro_roll_axis": "x"}, "[x] gyro_roll_axis: must be one of ('+x', '-x', '+y', '-y', "
+                              "'+z', '-z'), got 'x'"),
+    ({"stale_periods": 0}, "[x] stale_periods: must be at least 1"),
+    ({"max_valid_rate_rad_s": 0.0}, "[x] max_valid_rate_rad_s: must be positive"),
+    ({"output_rate_limit_deg_s": 0.5}, "[x] output_rate_limit_deg_s: must be 0 (none) or at "
+                                       "least 1 deg/s (slower would freeze the fins where "
+                                       "they are)"),
+    ({"output_rate_limit_deg_s": -1.0}, "[x] output_rate_limit_deg_s: must be 0 (none) or at "
+                                        "least 1 deg/s (slower would freeze the fins where "
+                                        "they are)"),
+    ({"kp": -1.0}, "[x] kp: must not be negative"),
+    ({"ki": -1.0}, "[x] ki: must not be negative"),
+    ({"kd": -1.0}, "[x] kd: must not be negative"),
+    ({"tf": -1.0}, "[x] tf: must not be negative"),
+    ({"sign": 0}, "[x] sign: must be +1 or -1"),
+    ({"max_deflection_deg": 0.0}, "[x] max_deflection_deg: must be positive"),
+])
+def test_each_rule_names_its_field_and_why(ksp, fields, message):
+    with pytest.raises(ScenarioError, match=f"^{re.escape('ksp.toml: ' + message)}$"):
+        LAW.validate(ksp, _section(ksp, **fields), "[x]")
+
+
+def test_the_edges_of_the_rules_are_accepted(ksp):
+    LAW.validate(ksp, _section(ksp, **SCHEDULE), "[x]")
+    LAW.validate(ksp, _section(ksp, **{**SCHEDULE, "schedule_kp": [0.0, 0.0],
+                                       "schedule_ki": [0.0, 0.0]}), "[x]")
+    LAW.validate(ksp, _section(ksp, stale_periods=1, output_rate_limit_deg_s=1.0, kp=0.0,
+                               ki=0.0, kd=0.0, tf=0.0, sign=-1, gyro_unit="deg/s",
+                               gyro_roll_axis="-z", max_valid_rate_rad_s=1e-3,
+                               max_deflection_deg=1e-3), "[x]")
+    LAW.validate(ksp, _section(ksp, output_rate_limit_deg_s=0.0, sign=1), "[x]")
+
+
+def test_the_parameter_table(ksp):
+    cfg = make_config(ksp)._replace(output_rate=math.radians(90.0), stale_periods=5,
+                                    max_valid=(12.0,), reference_rad_s=0.25)
+    state = LoopState()
+    rows = [(p.name, p.lo, p.hi, p.integer, p.zero_off, p.read_only) for p in LAW.params(cfg)]
+    assert rows == [
+        ("RR_KP", 0.0, 1000.0, False, False, False),
+        ("RR_KI", 0.0, 1000.0, False, False, False),
+        ("RR_KD", 0.0, 1000.0, False, False, False),
+        ("RR_TF", 0.0, 10.0, False, False, False),
+        ("RR_REF_RAD_S", -50.0, 50.0, False, False, False),
+        ("RR_OUT_LIM_DEG", 0.1, ksp.fins.max_deflection_deg, False, False, False),
+        ("RR_SLEW_DEG_S", 1.0, 100_000.0, False, True, False),
+        ("RR_STALE_PER", 1.0, 1000.0, True, False, False),
+        ("RR_MAX_RAD_S", 0.1, 1000.0, False, False, False),
+    ]
+    values = [p.get(cfg, state) for p in LAW.params(cfg)]
+    g = cfg.gains
+    assert values[:5] == [g.kp, g.ki, g.kd, g.tf, 0.25]
+    assert values[5] == pytest.approx(min(ksp.controller.max_deflection_deg,
+                                          ksp.fins.max_deflection_deg), rel=1e-12)
+    assert values[6] == pytest.approx(90.0, rel=1e-12)
+    assert values[7:] == [5.0, 12.0] and type(values[7]) is float
+    # the gains shown are those in force: a schedule's, in the state
+    flown = state._replace(gains=g._replace(kp=7.0, ki=8.0, kd=9.0, tf=0.5))
+    assert [p.get(cfg, flown) for p in LAW.params(cfg)[:4]] == [7.0, 8.0, 9.0, 0.5]
+
+
+def test_info_of_a_step_that_ran_and_of_one_that_did_not(ksp):
+    cfg = make_config(ksp)
+    scale = cfg.sign * cfg.output_scale_rad
+    state = LoopState(steps=4, failsafe="held", outputs=(0.0, 0.0))
+    detail = PidInfo(0.1, 0.2, 0.3, 0.4, 0.9, 0.8, True, True)
+    info = LAW.info(cfg, state, 50, 3, (0.5,), detail, (0.01, 0.01), "given")
+    assert info == ControlInfo(seq=4, sample_seq=3, t_ns=50,
+                               reference_rad_s=cfg.reference_rad_s, measurement_rad_s=0.5,
+                               error_rad_s=0.1, p=0.2, i=0.3, d=0.4, output_raw_rad=0.9 * scale,
+                               output_rad=0.01, saturated=True, failsafe="")
+    assert LAW.commands_of(info) == (0.01,)
+    held = state._replace(pid=state.pid._replace(integrator=0.6))
+    info = LAW.info(cfg, held, 60, 4, None, None, (0.0, 0.0))
+    assert math.isnan(info.measurement_rad_s) and math.isnan(info.error_rad_s)
+    assert (info.p, info.i, info.d, info.output_raw_rad) == (0.0, 0.6, 0.0, 0.0)
+    assert not info.saturated and info.failsafe == "held"
+    info = LAW.info(cfg, held, 60, 4, (0.2,), None, (0.0, 0.0), "gyro not finite")
+    assert info.measurement_rad_s == 0.2 and info.failsafe == "gyro not finite"
+
+
+def test_the_attitude_integrates_the_measured_rate(ksp):
+    cfg = make_config(ksp)
+    prev = (3.0, 0.0, 0.0, 0.1, 0.0, 0.0)
+
+    def shown(m):
+        info = LAW.info(cfg, LoopState(), 0, 0, (m,), None, (0.0, 0.0))
+        return LAW.attitude(cfg, info, prev, 0.5)
+
+    assert shown(1.0) == (pytest.approx(3.5 - math.tau), 0.0, 0.0, 1.0, 0.0, 0.0)
+    assert shown(-2.0) == (pytest.approx(2.0), 0.0, 0.0, -2.0, 0.0, 0.0)
+    assert shown(math.nan) is prev
+
+
+def test_the_noun_and_the_sensor(ksp):
+    cfg = make_config(ksp)
+    assert LAW.output_noun(cfg) == "fins"
+    assert LAW.sensor_names(cfg) == (("gyro", "rad/s"),)
+    assert LAW.initial_state(cfg) == LoopState(outputs=(0.0,) * ksp.fins.count)
