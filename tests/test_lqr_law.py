@@ -1,0 +1,275 @@
+"""Unit tests of the state-feedback law's runtime (``flightsw/laws/lqr.py``, ``LqrLaw``): the
+rules its ``[controller]`` section is checked against, its parameters, the info record of a
+step and the attitude a ground station is shown. The designs themselves (K, the Kalman gain,
+the schedule) are tested in ``tests/test_state_vehicles.py`` and ``tests/test_booster.py``."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+
+import pytest
+
+from bridge.wire import scenario as scn
+from bridge.wire.scenario import ScenarioError
+from flightsw.core import make_config
+from flightsw.laws.lqr import LAW, LqrState, StateFeedbackInfo
+from plant_server.vehicles.cart_pendulum import CartSample
+
+
+@pytest.fixture(scope="module")
+def cart():
+    return scn.load("cart-pendulum")
+
+
+@pytest.fixture(scope="module")
+def booster():
+    return scn.load("booster")
+
+
+def _section(sc, name="lqr", **fields):
+    return dataclasses.replace(sc.controllers[name], **fields)
+
+
+# --- validate --------------------------------------------------------------------------------
+
+STATES = "x_m, v_m_s, theta_rad, omega_rad_s"
+
+
+def test_the_shipped_sections_pass(cart, booster):
+    for sc in (cart, booster):
+        for name, section in sc.controllers.items():
+            if section.law == "lqr":
+                LAW.validate(sc, section, f"[controllers.{name}]")
+
+
+@pytest.mark.parametrize(("fields", "message"), [
+    ({"integral": ["y_m"]}, "[x] integral: 'y_m' is not a state of cart-pendulum"),
+    ({"q": [1.0, 1.0, 1.0]}, f"[x] q: one weight per state ({STATES}): 4, got 3"),
+    ({"integral": ["x_m"]},
+     f"[x] q: one weight per state ({STATES}) and per integral (x_m): 5, got 4"),
+    ({"q": [1.0, 1.0, -1.0, 1.0]}, "[x] q: Q must be positive semi-definite: a diagonal "
+                                   "weight is negative ([1.0, 1.0, -1.0, 1.0])"),
+    ({"r": [1.0, 1.0]}, "[x] r: one weight per input: 1, got 2"),
+    ({"r": [0.0]}, "[x] r: R must be positive definite: every weight positive, got [0.0]"),
+    ({"measure": ["x_m", "y_m"]}, f"[x] measure: 'y_m' is not a state of cart-pendulum "
+                                  f"({STATES})"),
+    ({"estimator": "ekf"},
+     "[x] estimator: must be one of ('none', 'kalman'), got 'ekf'"),
+    ({"measure": ["x_m", "theta_rad"]},
+     "[x] measure: without an estimator every state must be measured; ['v_m_s', "
+     "'omega_rad_s'] is not (estimator = \"kalman\" estimates it)"),
+    ({"stale_periods": 0}, "[x] stale_periods: must be at least 1"),
+    ({"max_valid": [1.0]}, "[x] max_valid: one limit per measurement (4)"),
+    ({"output_rate_limit": -1.0}, "[x] output_rate_limit: must not be negative"),
+    ({"blend_s": 0.0}, "[x] blend_s: must be positive"),
+    ({"attitude_pitch": "pitch"}, "[x] attitude_pitch: must name a state of cart-pendulum, "
+                                  "got 'pitch'"),
+    ({"attitude_pitchspeed": "q"}, "[x] attitude_pitchspeed: must name a state of "
+                                   "cart-pendulum, got 'q'"),
+    ({"schedule": "t_ns"}, "[x] schedule: cart-pendulum has no design points to schedule "
+                           "over"),
+    ({"schedule": "x_m", "stage": "nope"},
+     "[x] stage: must be a field of the vehicle's sample, got 'nope'"),
+    ({"schedule": "nope"}, "[x] schedule: must be a field of the vehicle's sample, got 'nope'"),
+    ({"reference_over": "t_ns"}, "[x] reference_over: cart-pendulum has no reference "
+                                 "programme"),
+])
+def test_each_rule_names_its_field_and_why(cart, fields, message):
+    with pytest.raises(ScenarioError,
+                       match=f"^{re.escape('cart-pendulum.toml: ' + message)}$"):
+        LAW.validate(cart, _section(cart, **fields), "[x]")
+
+
+@pytest.mark.parametrize(("fields", "message"), [
+    ({"process_noise": [1e-3, 1e-2, 1e-3]},
+     "[x] process_noise: one positive std per state (4)"),
+    ({"process_noise": [1e-3, 1e-2, 0.0, 1e-2]},
+     "[x] process_noise: one positive std per state (4)"),
+    ({"measurement_noise": []}, "[x] measurement_noise: one positive std per measurement (1)"),
+    ({"measurement_noise": [0.0]},
+     "[x] measurement_noise: one positive std per measurement (1)"),
+    ({"schedule": "x_m"},
+     "[x] schedule: cart-pendulum has no design points to schedule over"),
+])
+def test_the_estimators_rules(cart, fields, message):
+    with pytest.raises(ScenarioError,
+                       match=f"^{re.escape('cart-pendulum.toml: ' + message)}$"):
+        LAW.validate(cart, _section(cart, "lqg", **fields), "[x]")
+
+
+def test_a_schedule_flies_the_measured_state(booster):
+    section = booster.controllers["lqr"]
+    assert section.schedule  # the booster's design is scheduled
+    with pytest.raises(ScenarioError, match="^" + re.escape(
+            "booster.toml: [x] estimator: a gain schedule flies the measured state "
+            "(no estimator)") + "$"):
+        LAW.validate(booster, dataclasses.replace(
+            section, estimator="kalman", process_noise=[1.0, 1.0],
+            measurement_noise=[1.0, 1.0]), "[x]")
+    LAW.validate(booster, dataclasses.replace(section, stage=""), "[x]")
+
+
+def test_the_edges_of_the_rules_are_accepted(cart):
+    LAW.validate(cart, _section(cart, q=[0.0, 0.0, 0.0, 0.0], stale_periods=1,
+                                output_rate_limit=0.0, max_valid=[1.0, 2.0, 3.0, 4.0],
+                                blend_s=1e-6, integral=[], attitude_pitch="",
+                                attitude_pitchspeed=""), "[x]")
+    LAW.validate(cart, _section(cart, integral=["x_m"], q=[1.0] * 5), "[x]")
+
+
+# --- parameters ------------------------------------------------------------------------------
+
+
+@pytest.fixture()
+def loop(cart):
+    cfg = make_config(cart, "lqr")._replace(stale_periods=4, blend_s=0.25)
+    state = LAW.initial_state(cfg)
+    for k in range(3):
+        state, _, _ = LAW.step(cfg, state, None, (0.01 * k, 0.0, 0.05, 0.0), 0.01)
+    return cfg, state
+
+
+def test_the_parameter_table(loop):
+    cfg, state = loop
+    table = LAW.params(cfg)
+    rows = [(p.name, p.lo, p.hi, p.integer, p.read_only) for p in table]
+    assert rows == [
+        ("LQ_Q1", 0.0, 1e9, False, False), ("LQ_Q2", 0.0, 1e9, False, False),
+        ("LQ_Q3", 0.0, 1e9, False, False), ("LQ_Q4", 0.0, 1e9, False, False),
+        ("LQ_R1", 1e-9, 1e9, False, False),
+        *((f"LQ_K1_{i}", -1e12, 1e12, False, True) for i in range(1, 5)),
+        ("LQ_STALE_PER", 1.0, 1000.0, True, False),
+        ("LQ_BLEND_S", 0.01, 100.0, False, False),
+    ]
+    values = [p.get(cfg, state) for p in table]
+    assert values == [1.0, 1.0, 10.0, 1000.0, 0.005, *cfg.k[0], 4.0, 0.25]
+    assert type(values[-2]) is float
+    # a gain shown is the one in force: the state's, else the design's
+    flown = state._replace(k_now=((1.0, 2.0, 3.0, 4.0),))
+    assert [p.get(cfg, flown) for p in table[5:9]] == [1.0, 2.0, 3.0, 4.0]
+    assert [p.get(cfg, state._replace(k_now=())) for p in table[5:9]] == list(cfg.k[0])
+
+
+def test_the_stale_periods_and_blend_sets(loop):
+    cfg, state = loop
+    new_cfg, new_state = LAW.apply_param(cfg, state, "LQ_STALE_PER", 9.0)
+    assert new_cfg == cfg._replace(stale_periods=9) and new_state is state
+    assert type(new_cfg.stale_periods) is int
+    new_cfg, new_state = LAW.apply_param(cfg, state, "LQ_BLEND_S", 2.0)
+    assert new_cfg == cfg._replace(blend_s=2.0) and new_state is state
+    with pytest.raises(KeyError, match="LQ_K1_1"):
+        LAW.apply_param(cfg, state, "LQ_K1_1", 1.0)
+
+
+def test_a_weight_set_designs_again_and_the_bias_takes_up_the_jump(cart, loop):
+    cfg, state = loop
+    new_cfg, new_state = LAW.apply_param(cfg, state, "LQ_R1", 0.05)
+    assert new_cfg.r == (0.05,) and new_cfg.q == cfg.q
+    assert new_cfg.k == LAW.configure(cart, section=_section(cart, r=[0.05])).k
+    assert new_state.k_now == new_cfg.k
+    err = [a - b for a, b in zip(state.x_est, state.ref, strict=True)]
+    old_fb = sum(k * e for k, e in zip(state.k_now[0], err, strict=True))
+    new_fb = sum(k * e for k, e in zip(new_cfg.k[0], err, strict=True))
+    assert new_state.bias[0] == pytest.approx(state.bias[0] + new_fb - old_fb, rel=1e-12)
+    assert abs(new_fb - old_fb) > 0.01
+    q_cfg, _ = LAW.apply_param(cfg, state, "LQ_Q2", 7.0)
+    assert q_cfg.q == (1.0, 7.0, 10.0, 1000.0) and q_cfg.r == cfg.r
+
+
+# --- the info record and the attitude --------------------------------------------------------
+
+
+def test_info_of_a_step_that_ran(loop):
+    cfg, state = loop
+    state = state._replace(steps=5, failsafe="held")
+    detail = ((1.0, 2.0, 3.0, 4.0), (1.5, 2.0, 3.0, 4.0), (50.0,), True, (0.0, 0.0, 0.0, 0.0))
+    info = LAW.info(cfg, state, 30, 4, (1.0, 2.0, 3.0, 4.0), detail, (20.0,), "given")
+    assert info == StateFeedbackInfo(seq=5, sample_seq=4, t_ns=30,
+                                     measurement=(1.0, 2.0, 3.0, 4.0),
+                                     estimate=(1.5, 2.0, 3.0, 4.0),
+                                     reference=(0.0, 0.0, 0.0, 0.0), output_raw=(50.0,),
+                                     outputs=(20.0,), saturated=True, failsafe="")
+    assert LAW.commands_of(info) == (20.0,)
+
+
+def test_info_while_the_law_does_not_run(loop):
+    cfg, state = loop
+    state = state._replace(steps=6, failsafe="held", ref=(0.5, 0.0, 0.0, 0.0))
+    info = LAW.info(cfg, state, 40, 5, None, None, (0.0,))
+    assert all(math.isnan(v) for v in info.measurement) and len(info.measurement) == 4
+    assert info.estimate == state.x_est and info.reference == (0.5, 0.0, 0.0, 0.0)
+    assert info.output_raw == (0.0,) and not info.saturated
+    assert info.failsafe == "held" and info.seq == 6
+    info = LAW.info(cfg, state._replace(ref=()), 40, 5, (1.0, 2.0, 3.0, 4.0), None, (0.0,),
+                    "x_m not finite")
+    assert info.measurement == (1.0, 2.0, 3.0, 4.0) and info.reference == cfg.x_ref
+    assert info.failsafe == "x_m not finite"
+
+
+def test_the_attitude_shown_is_the_estimates_pitch(loop, cart):
+    cfg, state = loop
+    prev = (0.0, 0.1, 0.0, 0.0, 0.2, 0.0)
+
+    def shown(est, attitude=cfg.attitude):
+        info = LAW.info(cfg, state, 0, 0, None, ((), est, (), False, ()), ())
+        return LAW.attitude(cfg._replace(attitude=attitude), info, prev, 0.01)
+
+    assert cfg.attitude == (2, 3)
+    assert shown((9.0, 9.0, 0.3, -0.4)) == (0.0, 0.3, 0.0, 0.0, -0.4, 0.0)
+    assert shown((9.0, 9.0, math.nan, math.inf)) == (0.0, 0.1, 0.0, 0.0, 0.2, 0.0)
+    assert shown((0.7, 9.0, 0.3, -0.4), (0, -1)) == (0.0, 0.7, 0.0, 0.0, 0.2, 0.0)
+    assert shown((0.7, 0.8, 0.3, -0.4), (-1, 1)) == (0.0, 0.1, 0.0, 0.0, 0.8, 0.0)
+    assert shown((0.7, 0.8, 0.3, -0.4), (-1, -1)) is None
+
+
+def test_configure_refuses_what_it_does_not_take(cart):
+    with pytest.raises(ValueError, match="^" + re.escape(
+            "the lqr law has no presets (got --controller fast); the scenario's "
+            "controllers: lqr, lqg") + "$"):
+        LAW.configure(cart, preset="fast")
+    with pytest.raises(ValueError, match="^" + re.escape("the lqr law takes no a, fin_deg")):
+        LAW.configure(cart, fin_deg=1.0, a=2)
+
+
+def test_measure_and_sensor_names_follow_the_section(cart):
+    cfg = make_config(cart, "lqg")
+    sample = CartSample(seq=0, t_ns=0, x_m=0.25, v_m_s=1.0, theta_rad=0.1, omega_rad_s=0.0)
+    assert LAW.measure(cfg, sample) == (0.25,)
+    assert LAW.sensor_names(cfg) == (("x_m", "m"),)
+    assert LAW.output_noun(cfg) == "outputs"
+    assert LqrState().stage != LqrState().stage  # NaN until a schedule has flown a stage
+
+
+# --- the gain schedule -----------------------------------------------------------------------
+
+
+def _point(stage, value, k, limit=1.0):
+    return (stage, value, (), (), ((k, 2.0 * k),), (limit,))
+
+
+POINTS = (_point(1.0, 10.0, 1.0, 0.1), _point(1.0, 20.0, 3.0, 0.2), _point(1.0, 40.0, 7.0, 0.3),
+          _point(2.0, 50.0, 100.0, 0.5))
+
+
+@pytest.mark.parametrize(("stage", "value", "k", "limits"), [
+    (1.0, 5.0, ((1.0, 2.0),), (0.1,)),  # before the first point: the first
+    (1.0, 10.0, ((1.0, 2.0),), (0.1,)),
+    (1.0, 15.0, ((2.0, 4.0),), (0.1,)),  # linear between, the lower point's limits
+    (1.0, 20.0, ((3.0, 6.0),), (0.1,)),
+    (1.0, 25.0, ((4.0, 8.0),), (0.2,)),
+    (1.0, 40.0, ((7.0, 14.0),), (0.2,)),
+    (1.0, 45.0, ((7.0, 14.0),), (0.3,)),  # beyond the last: the last
+    (2.0, 10.0, ((100.0, 200.0),), (0.5,)),  # a stage of one point: that point
+    (2.0, 99.0, ((100.0, 200.0),), (0.5,)),
+    (3.0, 10.0, ((100.0, 200.0),), (0.5,)),  # no points of its own: the nearest stage's
+    (1.4, 15.0, ((2.0, 4.0),), (0.1,)),
+    (0.0, 25.0, ((4.0, 8.0),), (0.2,)),
+])
+def test_the_schedule_at_a_value(stage, value, k, limits):
+    from flightsw.laws.lqr import scheduled
+
+    got_k, got_limits = scheduled(POINTS, stage, value)
+    assert got_limits == limits
+    assert got_k == (tuple(pytest.approx(v, rel=1e-12) for v in k[0]),)
