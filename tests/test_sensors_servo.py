@@ -156,3 +156,181 @@ def test_a_flight_s_samples_carry_the_pitot_reading():
     plant.advance((0.0,), 3000)  # 3 s: near burnout, Mach about 0.55
     truth, sample = plant.truth(), plant.imu_sample()
     assert 1.05 < sample.diff_pressure_pa / truth.qbar_pa < 1.10
+
+
+# --- the sensor models one part at a time ----------------------------------------------------
+
+
+def _normals(seed: int, n: int) -> list[float]:
+    return np.random.default_rng(seed).standard_normal(n).tolist()
+
+
+def test_noise_is_the_generators_stream_in_blocks():
+    from plant_server.sensors import Noise
+
+    ref = _normals(3, 2 * Noise.BLOCK)
+    n = Noise(np.random.default_rng(3))
+    assert [n.take() for _ in range(Noise.BLOCK + 5)] == ref[:Noise.BLOCK + 5]
+    n = Noise(np.random.default_rng(3))
+    triples = [n.take3() for _ in range(Noise.BLOCK // 3 + 1)]
+    assert [v for t in triples for v in t] == ref[:Noise.BLOCK + 3]
+    # a triple never straddles two blocks: what is left of one is skipped
+    n = Noise(np.random.default_rng(3))
+    n.take()
+    for _ in range(Noise.BLOCK // 3 - 1):
+        n.take3()
+    assert n.i == Noise.BLOCK - 2
+    assert n.take3() == tuple(ref[Noise.BLOCK:Noise.BLOCK + 3])
+    n = Noise(np.random.default_rng(3))
+    n.take(), n.take(), n.take()
+    assert n.take3() == tuple(ref[3:6])  # exactly three left in the block: no new block
+
+
+def test_a_noisy_gyro_adds_its_bias_and_sigma_times_the_draws():
+    g = _gyro(noise_std=0.3, bias=0.01)
+    ref = _normals(7, 3)
+    r = g.read((1.0, 2.0, 3.0))
+    assert r == pytest.approx(tuple(v + 0.01 + 0.3 * n for v, n in
+                                    zip((1.0, 2.0, 3.0), ref, strict=True)), rel=1e-15)
+
+
+def test_a_noise_burst_adds_in_quadrature_and_reaches_an_ideal_gyro():
+    ref = _normals(7, 6)
+    g = _gyro(noise_std=0.3)
+    r = g.read((0.0, 0.0, 0.0), noise_std=0.4)
+    assert r == pytest.approx(tuple(0.5 * n for n in ref[:3]), rel=1e-12)
+    ideal = _gyro()
+    assert ideal.ideal
+    r = ideal.read((1.0, 0.0, 0.0), noise_std=0.4)
+    assert r == pytest.approx((1.0 + 0.4 * ref[0], 0.4 * ref[1], 0.4 * ref[2]), rel=1e-12)
+    assert ideal.read((1.0, 0.0, 0.0)) == (1.0, 0.0, 0.0)  # the burst over: ideal again
+
+
+def test_a_biased_gyro_without_noise_draws_nothing():
+    g = _gyro(bias=0.25)
+    assert not g.ideal
+    assert g.read((1.0, -1.0, 0.0)) == (1.25, -0.75, 0.25)
+    assert g.noise.buf == []
+
+
+@pytest.mark.parametrize("kw", [{"noise_std": 0.1}, {"bias": 0.1}, {"resolution": 0.1},
+                                {"range": 1.0}])
+def test_any_imperfection_makes_a_gyro_not_ideal(kw):
+    assert not _gyro(**kw).ideal
+    assert _gyro(scale_error=0.1, delay_s=0.01).ideal  # these act on the ideal path too
+
+
+def test_the_range_clips_every_axis_at_once():
+    g = _gyro(range=1.0)
+    assert g.read((0.5, -3.0, 1.0)) == (0.5, -1.0, 1.0)
+    assert g.read((2.0, 0.25, -0.5)) == (1.0, 0.25, -0.5)
+    assert g.read((-1.0, 1.0, 0.0)) == (-1.0, 1.0, 0.0)
+
+
+def test_an_extra_delay_reaches_back_at_most_the_history_kept():
+    g = _gyro(delay_s=0.02)  # 2 periods of 0.01 s; a second more is kept
+    assert g.history.maxlen == 2 + 100 + 1
+    out = [g.read((float(k), 0.0, 0.0), extra_delay=1)[0] for k in range(6)]
+    assert out == [0.0, 0.0, 0.0, 0.0, 1.0, 2.0]
+    for k in range(6, 200):
+        g.read((float(k), 0.0, 0.0))
+    assert g.read((200.0, 0.0, 0.0), extra_delay=1000)[0] == 200.0 - 102
+
+
+def test_the_barometer_adds_bias_noise_resolution_and_delay():
+    from plant_server.sensors import Baro
+    from plant_server.vehicles.rocket import Barometer
+
+    ref = _normals(5, 3)
+    b = Baro(Barometer(noise_std_m=0.5, bias_m=2.0), np.random.default_rng(5), 0.01)
+    assert [b.read(100.0) for _ in range(3)] == pytest.approx(
+        [102.0 + 0.5 * n for n in ref], rel=1e-15)
+    b = Baro(Barometer(resolution_m=0.5), np.random.default_rng(5), 0.01)
+    assert (b.read(100.26), b.read(100.24), b.read(-0.3)) == (100.5, 100.0, -0.5)
+    b = Baro(Barometer(delay_s=0.02), np.random.default_rng(5), 0.01)
+    assert [b.read(float(k)) for k in range(5)] == [0.0, 0.0, 0.0, 1.0, 2.0]
+    assert b.noise.buf == []
+
+
+def test_the_pitot_adds_bias_noise_and_resolution():
+    from plant_server.sensors import PitotProbe, impact_pressure
+    from plant_server.vehicles.rocket import Pitot
+
+    ref = _normals(4, 2)
+    p = PitotProbe(Pitot(noise_std_pa=3.0, bias_pa=10.0), np.random.default_rng(4))
+    q = impact_pressure(1000.0, 0.5)
+    assert [p.read(1000.0, 0.5) for _ in range(2)] == pytest.approx(
+        [q + 10.0 + 3.0 * n for n in ref], rel=1e-15)
+    p = PitotProbe(Pitot(resolution_pa=25.0), np.random.default_rng(4))
+    assert p.read(1000.0, 0.0) == 1000.0 and p.read(1013.0, 0.0) == 1025.0
+    assert p.noise.buf == []
+
+
+def test_impact_pressure_is_continuous_where_the_formula_changes():
+    from plant_server.sensors import impact_pressure
+
+    below, at = impact_pressure(1000.0, 0.000999), impact_pressure(1000.0, 0.001)
+    assert below == pytest.approx(1000.0 * (1 + 0.000999**2 / 4), rel=1e-15)
+    assert at == pytest.approx(below, rel=1e-8)
+    # the next term of the series: qbar (1 + M^2/4 + M^4/40)
+    assert impact_pressure(1000.0, 0.3) == pytest.approx(1000.0 * (1 + 0.09 / 4 + 0.0081 / 40),
+                                                         rel=1e-5)
+
+
+def _schedule(*specs):
+    from bridge.wire.scenario import parse_fault
+    from plant_server.faults import FaultSchedule
+
+    s = FaultSchedule(tuple(parse_fault(x) for x in specs))
+    s.update(0)
+    return s
+
+
+def _channel(**kw):
+    from plant_server.sensors import Channel, ChannelConfig
+
+    return Channel("theta_rad", ChannelConfig(**kw), np.random.default_rng(9), 0.01)
+
+
+def test_a_channel_adds_bias_noise_resolution_and_delay():
+    ref = _normals(9, 3)
+    c = _channel(noise_std=0.1, bias=1.0)
+    assert [c.read(2.0) for _ in range(3)] == pytest.approx([3.0 + 0.1 * n for n in ref],
+                                                             rel=1e-15)
+    c = _channel(resolution=0.25)
+    assert (c.read(0.3), c.read(0.4), c.read(-0.1)) == (0.25, 0.5, -0.0)
+    c = _channel(delay_s=0.03)
+    assert c.delay == 3 and c.history.maxlen == 3 + 100 + 1
+    assert [c.read(float(k)) for k in range(6)] == [0.0, 0.0, 0.0, 0.0, 1.0, 2.0]
+    assert c.noise.buf == []
+
+
+def test_a_channels_faults():
+    ref = _normals(9, 2)
+    c = _channel(noise_std=0.3)
+    assert c.read(1.0, _schedule("theta_rad:noise@0=0.4")) == pytest.approx(
+        1.0 + 0.5 * ref[0], rel=1e-12)
+    assert c.read(1.0, _schedule("omega_rad_s:noise@0=0.4")) == pytest.approx(
+        1.0 + 0.3 * ref[1], rel=1e-12)  # another channel's fault
+    c = _channel()
+    delay = _schedule("theta_rad:delay@0=0.02")
+    assert [c.read(float(k), delay) for k in range(5)] == [0.0, 0.0, 0.0, 1.0, 2.0]
+    assert c.read(5.0, _schedule()) == 5.0  # no fault active: no delay
+    stuck = _schedule("theta_rad:stuck@0")
+    assert c.read(6.0, stuck) == 5.0 and c.read(7.0, stuck) == 5.0
+    assert _channel().read(4.0, stuck) == 4.0  # stuck before any reading: the reading
+    assert c.read(8.0, _schedule("theta_rad:off@0")) == 0.0
+    assert math.isnan(c.read(8.0, _schedule("theta_rad:nan@0")))
+    assert c.read(9.0, _schedule("omega_rad_s:nan@0")) == 9.0
+    assert c.last == 9.0
+
+
+def test_streams_are_independent_and_reproducible():
+    from plant_server.sensors import streams
+
+    a, b = streams(1, 3), streams(1, 4)
+    assert len(a) == 3 and len(b) == 4
+    draws = [g.standard_normal(4).tolist() for g in a]
+    assert draws == [g.standard_normal(4).tolist() for g in b[:3]]
+    assert draws[0] != draws[1] != draws[2]
+    assert streams(2, 1)[0].standard_normal(4).tolist() != draws[0]
