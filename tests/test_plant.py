@@ -260,3 +260,170 @@ def test_scales_out_of_range_are_refused_by_name(path, value, why):
     with pytest.raises(scenario.ScenarioError, match=rf"\[{path.split('.')[0]}\] "
                                                       rf"{path.split('.')[1]}: {why}"):
         scenario.load("vanguard", [f"{path}={value}"])
+
+
+# --- the state-space plant's parts: RK4, the actuators, StatePlant ---------------------------
+
+
+def test_rk4_is_exact_to_fourth_order_and_takes_the_stage_times():
+    from plant_server.plant import rk4
+
+    # dx/dt = t^3: RK4 integrates a cubic in t exactly; the stages' times are t, t+h, t+dt
+    x = rk4(lambda t, x, u, p: (t ** 3,), 1.0, (0.0,), (), None, 0.5)
+    assert x[0] == pytest.approx((1.5 ** 4 - 1.0) / 4, rel=1e-14)
+    # dx/dt = x: one step is the exponential's series to dt^4 / 24
+    dt = 0.1
+    x = rk4(lambda t, x, u, p: (x[0],), 0.0, (2.0,), (), None, dt)
+    assert x[0] == pytest.approx(2.0 * (1 + dt + dt ** 2 / 2 + dt ** 3 / 6 + dt ** 4 / 24),
+                                 rel=1e-15)
+    # a double integrator with its input and parameters: position, velocity
+    x = rk4(lambda t, x, u, p: (x[1], p["k"] * u[0]), 0.0, (1.0, 2.0), (3.0,), {"k": 2.0}, 0.5)
+    assert x == pytest.approx((1.0 + 2.0 * 0.5 + 6.0 * 0.125, 2.0 + 6.0 * 0.5), rel=1e-15)
+
+
+def _actuators(limits=(1.0,), rates=(0.0,), taus=(0.0,), step_s=0.01):
+    from plant_server.plant import Actuators
+
+    return Actuators(limits, rates, taus, step_s)
+
+
+def test_actuator_commands_are_limited_and_a_bad_one_is_neutral():
+    a = _actuators(limits=(1.0, 2.0), rates=(0.0, 0.0), taus=(0.0, 0.0))
+    a.set((5.0, -5.0))
+    assert a.command == (1.0, -2.0)
+    a.set((math.nan, math.inf))
+    assert a.command == (0.0, 0.0)
+    a.set((-0.5, 1.5))
+    assert a.command == (-0.5, 1.5) and a.step() == (-0.5, 1.5)  # no lag: there at once
+    with pytest.raises(ValueError, match=r"^expected 2 commands, got 1$"):
+        a.set((0.0,))
+
+
+def test_an_actuator_lags_as_a_first_order_system():
+    a = _actuators(taus=(0.1,), step_s=0.01)
+    alpha = 1.0 - math.exp(-0.1)
+    assert a.alpha == (pytest.approx(alpha, rel=1e-15),)
+    a.set((1.0,))
+    assert a.step() == (pytest.approx(alpha, rel=1e-15),)
+    assert a.step() == (pytest.approx(alpha + (1 - alpha) * alpha, rel=1e-15),)
+    for _ in range(8):
+        a.step()
+    assert a.position[0] == pytest.approx(1.0 - math.exp(-1.0), rel=1e-12)
+
+
+def test_an_actuators_rate_limit_and_the_slow_and_jam_faults():
+    a = _actuators(rates=(5.0,), step_s=0.01)  # 0.05 per step at most
+    a.set((1.0,))
+    assert a.step() == (pytest.approx(0.05),)
+    a.set((-1.0,))
+    assert a.step() == (pytest.approx(0.0),)
+    a.slow = 0.2  # the slow fault: a fifth of the rate
+    assert a.step() == (pytest.approx(-0.01),)
+    free = _actuators(step_s=0.001)
+    free.slow = 0.5  # no rate limit: slowed from 1000 units/s, 0.5 per step
+    free.set((1.0,))
+    assert free.step() == (pytest.approx(0.5),)
+    free.jammed = True
+    free.set((-1.0,))
+    assert free.step() == (pytest.approx(0.5),) and free.position == (pytest.approx(0.5),)
+
+
+def test_actuator_faults_come_from_the_schedule():
+    from bridge.wire.scenario import parse_fault
+    from plant_server.faults import FaultSchedule
+
+    a = _actuators()
+    s = FaultSchedule((parse_fault("drive:slow@0+1=0.2"), parse_fault("drive:jam@2")))
+    s.update(0)
+    a.apply_faults(s, "drive")
+    assert (a.slow, a.jammed) == (0.2, False)
+    a.apply_faults(s, "motor")  # another target's
+    assert (a.slow, a.jammed) == (1.0, False)
+    s.update(2_000_000_000)
+    a.apply_faults(s, "drive")
+    assert (a.slow, a.jammed) == (1.0, True)
+
+
+def _state_plant(faults=(), ends=None, sample_fields=None, max_time_s=1.0):
+    from types import SimpleNamespace
+
+    from bridge.wire.scenario import parse_fault
+    from plant_server.plant import StatePlant
+    from plant_server.sensors import Channel, ChannelConfig
+
+    sc = SimpleNamespace(timing=SimpleNamespace(physics_step_ns=1_000_000, max_time_s=max_time_s),
+                         faults=tuple(parse_fault(f) for f in faults))
+    ch = Channel("x", ChannelConfig(), None, 0.01)
+    sensors = {"x": (ch, lambda t, x, pos: x[0] + 10.0 * t + 100.0 * pos[0])}
+    return StatePlant(sc, lambda t, x, u, p: (t * p["k"], u[0]), {"k": 2.0}, (0, 0),
+                      _actuators(step_s=0.001), "drive", sensors, dict, dict,
+                      lambda pl: {"x": pl.x[0], "v": pl.x[1]}, ends, sample_fields)
+
+
+def test_a_state_plant_integrates_its_steps_with_the_commands_held():
+    pl = _state_plant()
+    assert pl.x == (0.0, 0.0) and type(pl.x[0]) is float
+    pl.advance((0.5,), 100)
+    assert pl.t_ns == 100_000_000 and pl.t_s == pytest.approx(0.1)
+    # dx0/dt = 2 t from t = 0: t^2 (each step's own time); dx1/dt = the position held, 0.5
+    assert pl.x == pytest.approx((0.01, 0.05), rel=1e-12)
+    pl.advance((1.0,), 100)
+    assert pl.x == pytest.approx((0.04, 0.15), rel=1e-12)
+
+
+def test_a_state_plants_samples_and_truth():
+    pl = _state_plant(sample_fields=lambda p: {"clock": p.t_s})
+    pl.advance((0.5,), 100)
+    assert pl.read_sensors(pl.sensors) == {"x": pytest.approx(0.01 + 1.0 + 50.0)}
+    assert pl.sample() == {"seq": 0, "t_ns": 100_000_000, "x": pytest.approx(51.01),
+                           "clock": pytest.approx(0.1)}
+    assert pl.sample()["seq"] == 1 and pl.sample_seq == 2
+    assert pl.truth() == {"seq": 0, "t_ns": 100_000_000, "x": pytest.approx(0.01),
+                          "v": pytest.approx(0.05)}
+    assert pl.truth()["seq"] == 1
+    assert "clock" not in _state_plant().sample()
+
+
+def test_a_dropped_sample_still_counts():
+    pl = _state_plant(faults=("sample:drop@0.05+0.05",))
+    assert pl.update_faults() == []  # nothing due at t = 0
+    pl.advance((0.0,), 50)
+    (event,) = pl.update_faults()
+    assert (event.target, event.kind, event.phase) == ("sample", "drop", "start")
+    assert pl.sample() is None and pl.sample_seq == 1
+    pl.advance((0.0,), 50)
+    pl.update_faults()
+    assert pl.sample()["seq"] == 1
+
+
+def test_an_actuator_fault_reaches_the_actuators_when_it_starts():
+    pl = _state_plant(faults=("drive:jam@0.01",))
+    pl.advance((1.0,), 5)
+    pl.update_faults()
+    assert not pl.actuators.jammed
+    pl.advance((1.0,), 5)
+    pl.update_faults()
+    assert pl.actuators.jammed
+    pl.advance((-1.0,), 5)
+    assert pl.actuators.position == (1.0,)
+
+
+def test_a_state_plant_ends_at_max_time_or_its_own_end():
+    pl = _state_plant(max_time_s=0.01)
+    pl.advance((0.0,), 9)
+    assert pl.ended("x") is None
+    pl.advance((0.0,), 1)
+    assert pl.ended("x") == "max_time"
+    mine = _state_plant(ends=lambda p, until: until if p.x[1] > 0.002 else None)
+    mine.advance((1.0,), 2)
+    assert mine.ended("moved") is None
+    mine.advance((1.0,), 1)
+    assert mine.ended("moved") == "moved"
+
+
+def test_the_plant_interfaces_defaults():
+    pl = _state_plant()
+    assert pl.events() == [] and pl.stats() == {}
+    from plant_server.plant import Plant
+
+    assert Plant.update_faults(pl) == []
