@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 import shutil
+import tomllib
+import typing
 from pathlib import Path
 
 import pytest
@@ -426,3 +429,342 @@ def test_a_slew_limit_is_none_or_at_least_1_deg_s(tmp_path, value, ok):
     else:
         with pytest.raises(ScenarioError, match=r"output_rate_limit_deg_s: must be 0 \(none\)"):
             scn.load(str(path))
+
+
+# --- the parts of the loader one at a time -----------------------------------------------------
+
+P = Path("x.toml")
+
+
+@pytest.mark.parametrize(("typ", "raw", "message"), [
+    (float, "1", "expected a number, got '1'"),
+    (float, True, "expected a number, got True"),
+    (float, float("inf"), "must be finite, got inf"),
+    (float, float("nan"), "must be finite, got nan"),
+    (int, 1.0, "expected a whole number, got 1.0"),
+    (int, False, "expected a whole number, got False"),
+    (bool, 1, "expected true or false, got 1"),
+    (str, 1, "expected a string, got 1"),
+    (Path, 1, "expected a file name, got 1"),
+    (Path, "nosuch.csv", "file not found: nosuch.csv"),
+    (dict[str, float], [1.0], "expected a table, got [1.0]"),
+    (list[float], 1.0, "expected a list of numbers, got 1.0"),
+    (list[float], [], "expected a list of numbers, got []"),
+    (list[str], [], "expected a list of strings, got []"),
+    (list[str], ["a", 1], "expected a list of strings, got ['a', 1]"),
+    (list[int], "a", "expected a list of values, got 'a'"),
+])
+def test_convert_names_the_field_and_what_it_expected(typ, raw, message):
+    with pytest.raises(ScenarioError, match=f"^{re.escape('x.toml: [s] f: ' + message)}$"):
+        scn.convert(P, "[s] f", typ, raw)
+
+
+def test_convert_returns_each_type():
+    assert scn.convert(P, "w", float, 2) == 2.0 and type(scn.convert(P, "w", float, 2)) is float
+    assert scn.convert(P, "w", int, 3) == 3
+    assert scn.convert(P, "w", bool, False) is False
+    assert scn.convert(P, "w", str, "s") == "s"
+    assert scn.convert(P, "w", float | None, 1.5) == 1.5
+    assert scn.convert(P, "w", list[float], [1, 2.5]) == [1.0, 2.5]
+    assert scn.convert(P, "w", tuple[float, ...], [1, 2]) == (1.0, 2.0)
+    assert scn.convert(P, "w", tuple[float, ...], []) == ()  # an empty tuple is allowed
+    assert scn.convert(P, "w", list[list[float]], [[1], [2, 3]]) == [[1.0], [2.0, 3.0]]
+    assert scn.convert(P, "w", dict[str, float], {"a": 1}) == {"a": 1.0}
+    assert scn.convert(P, "w", typing.Any, {"z": [1]}) == {"z": [1]}
+    path = scn.convert(VANGUARD, "w", Path, "kerberos.eng")
+    assert path == (scn.BUILTIN_DIR / "kerberos.eng").resolve()
+    with pytest.raises(ScenarioError, match=r"^x.toml: w\[1\]: expected a number, got 'b'$"):
+        scn.convert(P, "w", list[float], [1.0, "b"])
+    with pytest.raises(ScenarioError, match=r"^x.toml: w.b: expected a number, got 'c'$"):
+        scn.convert(P, "w", dict[str, float], {"a": 1.0, "b": "c"})
+    with pytest.raises(AssertionError, match="unhandled field type"):
+        scn.convert(P, "w", complex, 1)
+
+
+def test_is_optional():
+    assert scn._is_optional(float | None) == (True, float)
+    assert scn._is_optional(typing.Optional[int]) == (True, int)  # noqa: UP045
+    assert scn._is_optional(float) == (False, float)
+    assert scn._is_optional(int | str) == (False, int | str)
+    assert scn._is_optional(int | str | None) == (False, int | str | None)
+
+
+def test_parse_table_converts_refuses_and_defaults():
+    f = scn.parse_table(P, "faults.0", scn.Fault, {"target": "gyro", "kind": "off",
+                                                    "start_s": 1})
+    assert f == scn.Fault("gyro", "off", 1.0) and f.label == "gyro:off"
+    with pytest.raises(ScenarioError, match=r"^x.toml: \[faults.0\] must be a table$"):
+        scn.parse_table(P, "faults.0", scn.Fault, [1])
+    with pytest.raises(ScenarioError,
+                       match=r"^x.toml: \[faults.0\] unknown field 'a'$"):
+        scn.parse_table(P, "faults.0", scn.Fault, {"target": "g", "kind": "off",
+                                                    "start_s": 1.0, "z": 1, "a": 2})
+    with pytest.raises(ScenarioError,
+                       match=r"^x.toml: \[faults.0\] missing field 'start_s'$"):
+        scn.parse_table(P, "faults.0", scn.Fault, {"target": "g", "kind": "off"})
+    with pytest.raises(ScenarioError,
+                       match=r"^x.toml: \[faults.0\] start_s: expected a number, got 'x'$"):
+        scn.parse_table(P, "faults.0", scn.Fault, {"target": "g", "kind": "off",
+                                                    "start_s": "x"})
+
+
+def _data(name="vanguard"):
+    return scn.read(name)[1]
+
+
+def _parse_error(data, name="vanguard"):
+    with pytest.raises(ScenarioError) as info:
+        scn.parse(data, scn.BUILTIN_DIR / f"{name}.toml")
+    return str(info.value)
+
+
+def test_parse_refuses_a_bad_whole_file():
+    d = _data()
+    assert _parse_error({**d, "plant": 3}) == \
+        "vanguard.toml: top-level field 'plant' must be a string"
+    assert _parse_error({**d, "plant": "zeppelin"}).startswith("vanguard.toml: plant: ")
+    assert _parse_error({**d, "faults": {"a": 1}}) == \
+        "vanguard.toml: faults must be an array of tables ([[faults]])"
+    assert _parse_error({**d, "study": {"a": 1}}) == \
+        "vanguard.toml: study must be an array of tables ([[study]])"
+    assert _parse_error({**d, "controllers": [1]}) == \
+        "vanguard.toml: [controllers] must be a table of [controllers.NAME] tables"
+    assert _parse_error({**d, "controller": 1}) == "vanguard.toml: [controller] must be a table"
+    assert _parse_error({**d, "controllers": {"a": 1}}) == \
+        "vanguard.toml: [controllers.a] must be a table"
+    assert _parse_error({**d, "controller": {**d["controller"], "law": 1}}) == \
+        "vanguard.toml: [controller] law: expected a string, got 1"
+    assert _parse_error({**d, "controller": {**d["controller"], "law": "nope"}}).startswith(
+        "vanguard.toml: [controller] law: ")
+    assert _parse_error({**d, "zz": 1, "aa": 2}) == \
+        "vanguard.toml: unknown top-level field 'aa'"
+    assert _parse_error({**d, "source": "x"}) == \
+        "vanguard.toml: unknown top-level field 'source'"
+    p = _data("pendulum")
+    assert _parse_error({**p, "controller": {"law": "roll"}}, "pendulum") == \
+        "pendulum.toml: [controller] law: 'roll' flies rocket, not pendulum"
+
+
+def test_parse_reads_the_common_sections():
+    d = _data("pendulum")
+    sc = scn.parse({**d, "faults": [{"target": "theta_rad", "kind": "off", "start_s": 1.0}],
+                    "verdict": {"max_saturated_run_s": 3.0}},
+                   scn.BUILTIN_DIR / "pendulum.toml")
+    assert sc.faults == (scn.Fault("theta_rad", "off", 1.0),)
+    assert sc.verdict == scn.Verdict(max_saturated_run_s=3.0)
+    assert [s.label for s in sc.study] == ["lqr", "pid"]
+    assert sc.plant == "pendulum" and sc.name == "pendulum"
+    assert sc.controller.law == "lqr" and set(sc.controllers) == {"lqr", "pid"}
+    # a file that names no plant is the rocket; a [controller] without a law is the vehicle's
+    v = _data()
+    assert "plant" not in v and scn.parse(v, VANGUARD).plant == scn.DEFAULT_PLANT == "rocket"
+    ctl = dict(p for p in v["controller"].items() if p[0] != "law")
+    assert scn.parse({**v, "controller": ctl}, VANGUARD).controller.law == "roll"
+
+
+@pytest.mark.parametrize(("changes", "message"), [
+    ({"imu_rate_hz": 1000, "physics_rate_hz": 1000, "control_rate_hz": 1000, "until": "x"},
+     "[timing] until: must be 'apogee' or 'landing', got 'x'"),
+    ({"max_time_s": -1.0}, "[timing] max_time_s: must be positive"),
+    ({"answer_timeout_s": 0.0}, "[timing] answer_timeout_s: must be positive"),
+    ({"imu_rate_hz": 2000, "physics_rate_hz": 2000, "control_rate_hz": 1000},
+     "[timing] imu_rate_hz: at most 1000 Hz"),
+])
+def test_the_timing_rules(changes, message):
+    sc = scn.load("vanguard")
+    with pytest.raises(ScenarioError, match=f"^{re.escape('vanguard.toml: ' + message)}$"):
+        scn.validate(dataclasses.replace(sc, timing=dataclasses.replace(sc.timing, **changes)))
+
+
+def test_the_timing_edges_are_accepted():
+    sc = scn.load("vanguard")
+    t = dataclasses.replace(sc.timing, physics_rate_hz=1000, imu_rate_hz=1000,
+                            control_rate_hz=1000, until="landing")
+    scn.validate(dataclasses.replace(sc, timing=t))
+    scn.validate(dataclasses.replace(sc, timing=dataclasses.replace(t, until="")))
+    assert scn.until(dataclasses.replace(sc, timing=dataclasses.replace(t, until=""))) == \
+        "apogee"
+    assert scn.until(dataclasses.replace(sc, timing=t)) == "landing"
+
+
+@pytest.mark.parametrize(("fault", "message"), [
+    (scn.Fault("wing", "off", 1.0), "[[faults]] #2 target: must be one of "),
+    (scn.Fault("gyro", "jam", 1.0), "[[faults]] #2 kind: gyro faults are "),
+    (scn.Fault("gyro", "off", -1.0), "[[faults]] #2: start_s and duration_s must not be "
+                                     "negative"),
+    (scn.Fault("gyro", "off", 1.0, -1.0), "[[faults]] #2: start_s and duration_s must not be "
+                                          "negative"),
+    (scn.Fault("servo", "slow", 1.0, value=1.0), "[[faults]] #2 value: servo:slow needs a "
+                                                 "speed factor between 0 and 1, e.g. "
+                                                 "servo:slow@8=0.2"),
+    (scn.Fault("servo", "slow", 1.0, value=0.0), "[[faults]] #2 value: servo:slow needs a "
+                                                 "speed factor"),
+    (scn.Fault("gyro", "noise", 1.0, value=0.0), "[[faults]] #2 value: gyro:noise needs a "
+                                                 "sigma, e.g. gyro:noise@4+1=0.5"),
+    (scn.Fault("gyro", "delay", 1.0, value=0.0), "[[faults]] #2 value: gyro:delay needs a "
+                                                 "delay that is a whole number of IMU periods "
+                                                 "(0.01 s), e.g. gyro:delay@5=0.05"),
+    (scn.Fault("gyro", "delay", 1.0, value=0.015), "[[faults]] #2 value: gyro:delay needs a "
+                                                   "delay"),
+])
+def test_the_fault_rules(fault, message):
+    sc = scn.load("ksp")
+    assert sc.timing.imu_rate_hz == 100
+    ok = scn.Fault("gyro", "off", 0.0)
+    with pytest.raises(ScenarioError, match=f"^{re.escape('ksp.toml: ' + message)}"):
+        scn.with_overrides(sc, faults=(ok, fault))
+
+
+def test_fault_edges_are_accepted():
+    sc = scn.load("ksp")
+    scn.with_overrides(sc, faults=(scn.Fault("servo", "slow", 0.0, 0.0, 0.999),
+                                   scn.Fault("gyro", "noise", 0.0, 0.0, 1e-9),
+                                   scn.Fault("gyro", "delay", 0.0, 0.0, 0.03),
+                                   scn.Fault("gyro", "stuck", 0.0, 0.0, -5.0)))
+    assert scn.whole(3.0 + 1e-10) and not scn.whole(3.0 + 1e-8) and scn.whole(-2.0)
+
+
+@pytest.mark.parametrize(("changes", "message"), [
+    ({"max_saturated_fraction": 1.01}, "[verdict] max_saturated_fraction: must be a fraction, "
+                                       "0 to 1"),
+    ({"max_saturated_fraction": -0.01}, "[verdict] max_saturated_fraction: must be a "
+                                        "fraction, 0 to 1"),
+    ({"max_saturated_run_s": 0.0}, "[verdict] max_saturated_run_s: must be positive"),
+    ({"limit_cycle_swings": 1}, "[verdict] limit_cycle_swings: at least 2"),
+    ({"limit_cycle_gap_s": 0.0}, "[verdict] limit_cycle_gap_s: must be positive"),
+    ({"max_abs": {"theta": 1.0}}, "[verdict] max_abs.theta: not a field of pendulum's truth "
+                                  "(theta_rad, omega_rad_s, torque_cmd_n_m, torque_n_m, "
+                                  "disturbance_n_m)"),
+    ({"max_abs": {"theta_rad": 0.0}}, "[verdict] max_abs.theta_rad: must be positive"),
+])
+def test_the_verdict_rules(changes, message):
+    sc = scn.load("pendulum")
+    with pytest.raises(ScenarioError, match=f"^{re.escape('pendulum.toml: ' + message)}"):
+        scn.validate(dataclasses.replace(sc, verdict=scn.Verdict(**changes)))
+
+
+def test_verdict_edges_are_accepted():
+    sc = scn.load("pendulum")
+    for v in (scn.Verdict(max_saturated_fraction=0.0), scn.Verdict(max_saturated_fraction=1.0),
+              scn.Verdict(limit_cycle_swings=2, max_abs={"theta_rad": 1e-9})):
+        scn.validate(dataclasses.replace(sc, verdict=v))
+
+
+def test_a_controllers_section_is_validated_by_its_law():
+    with pytest.raises(ScenarioError, match=re.escape(
+            "pendulum.toml: [controllers.pid] kp: must not be negative")):
+        scn.load("pendulum", ["controllers.pid.kp=-1.0"])
+
+
+def test_parse_fault_reads_every_part():
+    assert scn.parse_fault(" gyro : noise @4+1=0.5") == scn.Fault("gyro", "noise", 4.0, 1.0,
+                                                                  0.5)
+    assert scn.parse_fault("servo:jam@2") == scn.Fault("servo", "jam", 2.0, 0.0, 0.0)
+    for bad in ("gyro:off@x", "gyro:off@1+y", "gyro:off@1=z"):
+        with pytest.raises(ScenarioError, match="^" + re.escape(
+                f"--fault {bad!r}: expected TARGET:KIND@START[+DURATION][=VALUE], e.g. "
+                "gyro:stuck@5.0") + "$"):
+            scn.parse_fault(bad)
+    with pytest.raises(ScenarioError, match="^" + re.escape(
+            "--fault ':off@1': unknown fault (kinds: off, stuck, noise, nan, delay, drop, "
+            "jam, slow)") + "$"):
+        scn.parse_fault(":off@1")
+
+
+def test_parse_value_is_toml_or_a_bare_word():
+    assert scn.parse_value("3") == 3 and scn.parse_value("-0.1") == -0.1
+    assert scn.parse_value("true") is True and scn.parse_value("[1, 2]") == [1, 2]
+    assert scn.parse_value('"x"') == "x" and scn.parse_value("pi-ksp") == "pi-ksp"
+
+
+@pytest.mark.parametrize(("item", "message"), [
+    ("initial.theta_rad", "--set 'initial.theta_rad': expected PATH=VALUE, e.g. "
+                          "initial.theta_rad=-0.1"),
+    ("=1", "--set '=1': expected PATH=VALUE, e.g. initial.theta_rad=-0.1"),
+    ("initial..theta_rad=1", "--set 'initial..theta_rad=1': expected PATH=VALUE, e.g. "
+                             "initial.theta_rad=-0.1"),
+    ("pendulum.mass_kg.x=1", "--set 'pendulum.mass_kg.x=1': 'pendulum.mass_kg' is a value, "
+                             "not a table"),
+    ("controllers.nope.kp=1", "--set 'controllers.nope.kp=1': no [controllers.nope] in the "
+                              "scenario"),
+    ("controllers.pid.kq=1", "--set 'controllers.pid.kq=1': no field 'kq' in "
+                             "[controllers.pid] (known: "),
+    ("controller.zz=1", "--set 'controller.zz=1': no field 'zz' in [controller] (known: "),
+    ("source=1", "--set 'source=1': no field 'source' in the scenario (known: "),
+    ("pendulum.zz=1", "--set 'pendulum.zz=1': no field 'zz' in [pendulum] (known: "),
+    ("plant=zeppelin", "--set 'plant=zeppelin': "),
+])
+def test_a_bad_set_item_is_named(item, message):
+    with pytest.raises(ScenarioError) as info:
+        scn.load("pendulum", [item])
+    assert str(info.value).startswith(message)
+
+
+def test_sets_apply_in_order_plant_and_law_first():
+    # kp is no field of the lqr law's [controller]: the law is set before it is checked
+    data = {**_data("pendulum"), "controller": {"law": "lqr", "measure": "theta_rad"}}
+    data = scn.apply_sets(data, ["controller.kp=1.0", "controller.law=pid", "controller.kp=2.0",
+                                 "name=n2"], scn.BUILTIN_DIR / "pendulum.toml")
+    assert data["controller"] == {"law": "pid", "measure": "theta_rad", "kp": 2.0}
+    assert data["name"] == "n2"
+    original = _data("pendulum")
+    assert original["controller"]["law"] == "lqr"  # the data given is left as it was
+    with pytest.raises(ScenarioError, match=re.escape(
+            "--set 'timing.max_time_s=-1.0', 'name=x': pendulum.toml: [timing] max_time_s: "
+            "must be positive")):
+        scn.load("pendulum", ["timing.max_time_s=-1.0", "name=x"])
+    put: dict = {"a": 1}
+    scn._put(put, ["a", "b", "c"], 2)
+    assert put == {"a": {"b": {"c": 2}}}
+
+
+def test_to_toml_writes_scalars_tables_and_arrays_of_tables():
+    text = scn.to_toml({"name": "n", "ok": True, "no": False, "n": 3, "x": 0.5,
+                        "v": [1.0, "a", [True]], "t": {"a": 1, "u": {"b": "q\"r"}},
+                        "faults": [{"target": "g"}, {"target": "h"}], "e": []})
+    assert text == ('name = "n"\nok = true\nno = false\nn = 3\nx = 0.5\n'
+                    'v = [1.0, "a", [true]]\ne = []\n\n[t]\na = 1\n\n[t.u]\nb = "q\\"r"\n\n'
+                    '[[faults]]\ntarget = "g"\n\n[[faults]]\ntarget = "h"\n')
+    assert tomllib.loads(text)["t"]["u"]["b"] == 'q"r'
+    with pytest.raises(TypeError, match="^cannot write NoneType to TOML$"):
+        scn.to_toml({"a": None})
+    assert not scn._is_table_array([]) and not scn._is_table_array([{}, 1])
+
+
+def test_write_stands_on_its_own(tmp_path):
+    path, data = scn.read("vanguard")
+    dest = scn.write(scn.apply_sets(data, ["roll.misalignment=3e-5"], path), path,
+                     tmp_path / "sub" / "flown.toml")
+    assert dest == tmp_path / "sub" / "flown.toml"
+    assert sorted(p.name for p in dest.parent.iterdir()) == ["flown.toml", *sorted(DATA_FILES)]
+    sc = scn.load(str(dest))
+    assert sc.roll.misalignment == 3e-5
+    assert sorted(p.name for p in sc.data_files()) == sorted(DATA_FILES)
+    written = tomllib.loads(dest.read_text())
+    assert written["motor"]["thrust_curve"] == "kerberos.eng"
+    # writing it again over itself copies nothing onto itself
+    scn.write(written, dest, dest)
+    assert scn.load(str(dest)) == dataclasses.replace(sc, source=dest)
+
+
+def test_resolve_and_builtin_names(tmp_path):
+    assert "pendulum" in scn.builtin_names() and scn.builtin_names() == sorted(
+        scn.builtin_names())
+    assert scn.resolve("vanguard") == scn.BUILTIN_DIR / "vanguard.toml"
+    with pytest.raises(ScenarioError, match="^scenario file not found: "):
+        scn.resolve(str(tmp_path / "none.toml"))
+    with pytest.raises(ScenarioError, match=r"^unknown scenario 'nope' \(built in: booster, "):
+        scn.resolve("nope")
+    (tmp_path / "bad.toml").write_text("a = ")
+    with pytest.raises(ScenarioError, match="^bad.toml: not valid TOML: "):
+        scn.read(str(tmp_path / "bad.toml"))
+
+
+def test_timing_periods_and_the_law_of_a_controller():
+    sc = scn.load("pendulum")
+    t = sc.timing
+    assert (t.physics_step_ns, t.imu_period_ns, t.control_period_ns) == (
+        1_000_000, 10_000_000, 10_000_000)
+    assert sc.law_spec.name == "lqr" and sc.law_for("pid").name == "pid"
+    assert sc.law_for(None).name == "lqr" and sc.law_for("lqr").name == "lqr"
+    assert sc.law_for("no-such").name == "lqr"  # a preset of the default law
