@@ -329,3 +329,87 @@ def test_info_while_the_law_does_not_run(tpvtol):
                     "gyro_rad_s not finite")
     assert info.reference == -0.1 and info.measurement == 0.2
     assert info.failsafe == "gyro_rad_s not finite"
+
+
+# --- the shared math: retune's branches, the gain schedule ------------------------------------
+
+
+def _run(gains, limits, n=10):
+    state = PidState()
+    for k in range(n):
+        state, _ = pid_step(gains, limits, state, 0.0, 0.1 - 0.003 * k, 0.01)
+    return state
+
+
+def test_retune_rescales_the_filtered_derivative_to_the_new_kd():
+    old, limits = PidGains(1.0, 0.5, kd=0.2, tf=0.05), PidLimits(10.0)
+    s = _run(old, limits)
+    assert s.derivative != 0.0
+    t = retune(old, old._replace(kd=0.6), limits, s)
+    assert t.derivative == pytest.approx(3.0 * s.derivative, rel=1e-12)
+    assert t.integrator == pytest.approx(s.integrator + s.derivative - t.derivative, rel=1e-12)
+    assert (t.prev_error, t.output, t.started) == (s.prev_error, s.output, True)
+    # from no derivative the filter starts at zero
+    pi = PidGains(1.0, 0.5)
+    s = _run(pi, limits)
+    assert retune(pi, pi._replace(kd=0.4), limits, s).derivative == 0.0
+
+
+@pytest.mark.parametrize("change", [{"tf": 0.1}, {"form": "thesis"}])
+def test_retune_keeps_the_filter_when_its_constant_or_form_changes(change):
+    old, limits = PidGains(1.0, 0.5, kd=0.2, tf=0.05), PidLimits(10.0)
+    s = _run(old, limits)
+    assert retune(old, old._replace(**change), limits, s).derivative == s.derivative
+    # and drops it with the derivative
+    t = retune(old, old._replace(kd=0.0, **change), limits, s)
+    assert t.derivative == 0.0
+    assert t.integrator == pytest.approx(s.integrator + s.derivative, rel=1e-12)
+
+
+def test_retune_takes_up_the_p_term_at_the_last_error():
+    old, limits = PidGains(1.0, 0.5), PidLimits(10.0)
+    s = _run(old, limits)
+    t = retune(old, old._replace(kp=3.0), limits, s)
+    assert t.integrator == pytest.approx(s.integrator - 2.0 * s.prev_error, rel=1e-12)
+
+
+def test_retune_clamps_the_integrator_unless_anti_windup_is_none():
+    old = PidGains(100.0, 0.5)
+    s = _run(old, PidLimits(1e6))
+    new = old._replace(kp=0.0)  # the integrator would take up 100 * e, beyond the limit
+    assert s.prev_error < -0.05
+    assert retune(old, new, PidLimits(1.0), s).integrator == -1.0
+    assert retune(old, new, PidLimits(1.0, "clamp"), s).integrator == -1.0
+    free = retune(old, new, PidLimits(1.0, "none"), s)
+    assert free.integrator == pytest.approx(s.integrator + 100.0 * s.prev_error, rel=1e-12)
+
+
+def test_retune_refuses_a_non_finite_result():
+    old = PidGains(1.0, 0.5)
+    s = _run(old, PidLimits(1.0, "none"))
+    assert retune(old, old._replace(kp=math.inf), PidLimits(1.0, "none"), s) is s
+
+
+def test_the_thesis_derivative_is_kd_over_tf_times_the_rate():
+    g, limits = PidGains(0.0, 0.0, kd=0.3, tf=0.1, form="thesis"), PidLimits(100.0)
+    s, _ = pid_step(g, limits, PidState(), 0.0, -0.1, 0.01)
+    _, info = pid_step(g, limits, s, 0.0, -0.2, 0.01)
+    assert info.d == pytest.approx(0.3 / 0.1 * (0.2 - 0.1) / 0.01, rel=1e-12)
+
+
+def test_the_schedule_between_points_and_with_a_zero_gain():
+    from flightsw.laws.pid import GainSchedule, _log_lerp, scheduled_gains
+
+    s = GainSchedule((100.0, 200.0, 400.0), (4.0, 2.0, 1.0), (0.0, 1.0, 3.0))
+    assert scheduled_gains(s, 200.0) == pytest.approx((2.0, 1.0), rel=1e-15)
+    kp, ki = scheduled_gains(s, 141.42135623730951)  # halfway in log qbar
+    assert kp == pytest.approx(2.0 * math.sqrt(2.0), rel=1e-12)
+    assert ki == pytest.approx(0.5, rel=1e-12)  # from 0: a straight line
+    kp, ki = scheduled_gains(s, 300.0)
+    f = math.log(1.5) / math.log(2.0)
+    assert kp == pytest.approx(2.0 * 0.5 ** f, rel=1e-12)
+    assert ki == pytest.approx(1.0 * 3.0 ** f, rel=1e-12)
+    assert scheduled_gains(s, 400.0) == (1.0, 3.0) and scheduled_gains(s, 100.0) == (4.0, 0.0)
+    assert scheduled_gains(s, -5.0) == (4.0, 0.0)
+    assert _log_lerp(2.0, 0.0, 0.25) == 1.5 and _log_lerp(0.0, 2.0, 0.25) == 0.5
+    assert _log_lerp(-1.0, 1.0, 0.5) == 0.0
