@@ -149,3 +149,150 @@ def test_the_noun_and_the_sensor(ksp):
     assert LAW.output_noun(cfg) == "fins"
     assert LAW.sensor_names(cfg) == (("gyro", "rad/s"),)
     assert LAW.initial_state(cfg) == LoopState(outputs=(0.0,) * ksp.fins.count)
+
+
+# --- configure, step, override, refusals -----------------------------------------------------
+
+
+def test_configure_builds_the_loop_from_the_section_and_its_preset(ksp):
+    from flightsw.laws.pid import PidGains, PidLimits
+    from flightsw.laws.roll import KSP_UNIT_RAD
+
+    section = _section(ksp, max_deflection_deg=8.0, gyro_unit="deg/s", gyro_roll_axis="-y",
+                       stale_periods=6, max_valid_rate_rad_s=9.0, output_rate_limit_deg_s=45.0,
+                       kd=0.25, sign=-1, reference_rad_s=0.5)
+    cfg = LAW.configure(ksp, section=section, anti_windup="clamp")
+    assert cfg.law is LAW and cfg.controller == "pi-ksp"
+    assert cfg.gains == PidGains(1.11, 0.666, 0.25, 0.0)
+    assert cfg.limits == PidLimits(pytest.approx(math.radians(8.0) / KSP_UNIT_RAD), "clamp")
+    assert (cfg.gyro_axis, cfg.gyro_scale) == (1, pytest.approx(-math.pi / 180))
+    assert (cfg.sign, cfg.output_scale_rad, cfg.reference_rad_s) == (-1, KSP_UNIT_RAD, 0.5)
+    assert (cfg.control_period_ns, cfg.nominal_dt_s) == (10_000_000, pytest.approx(0.01))
+    assert (cfg.stale_periods, cfg.max_valid) == (6, (9.0,))
+    assert cfg.max_valid_rate_rad_s == 9.0
+    assert cfg.output_rate == pytest.approx(math.radians(45.0)) == cfg.output_rate_rad_s
+    assert (cfg.n_fins, cfg.fin_limit_deg) == (2, 10.0)
+    assert (cfg.fixed_fin_rad, cfg.schedule, cfg.fixed_fin_from_ns) == (None, None, 0)
+    # the smaller of the controller's and the fins' deflection
+    wide = LAW.configure(ksp, section=_section(ksp, max_deflection_deg=30.0))
+    assert wide.limits.output_limit == pytest.approx(math.radians(10.0) / KSP_UNIT_RAD)
+    assert LAW.configure(ksp, preset="pi-vanguard").controller == "pi-vanguard"
+
+
+def test_configure_holds_a_fixed_fin_within_the_limit(ksp):
+    cfg = LAW.configure(ksp, preset="open-loop", fin_deg=25.0, step_at_s=1.5)
+    assert cfg.fixed_fin_rad == pytest.approx(math.radians(10.0))
+    assert cfg.fixed_fin_from_ns == 1_500_000_000
+    assert LAW.configure(ksp, preset="open-loop", fin_deg=-25.0).fixed_fin_rad == \
+        pytest.approx(-math.radians(10.0))
+    assert LAW.configure(ksp, preset="open-loop", fin_deg=3.0, step_at_s=0.0).fixed_fin_rad \
+        == pytest.approx(math.radians(3.0))
+    assert not LAW.slews(cfg) and LAW.slews(make_config(ksp))
+
+
+@pytest.mark.parametrize(("options", "message"), [
+    ({"gyro": 1}, "the roll law takes no gyro"),
+    ({"preset": "pid-ksp-thesis", "tf_zero": True},
+     "controller 'pid-ksp-thesis': the thesis's derivative (Kd/Tf) de/dt needs tf > 0, got 0.0"),
+    ({"fin_deg": 2.0}, "a fixed fin deflection goes with --controller open-loop, not pi-ksp"),
+    ({"preset": "open-loop", "fin_deg": 2.0, "step_at_s": -1.0},
+     "a step time goes with a fixed fin deflection (--fin-deg) and is a time >= 0 s, got -1.0"),
+    ({"anti_windup": "soft"}, "anti-windup must be one of ('none', 'clamp', 'conditional'), "
+                              "got 'soft'"),
+])
+def test_configure_refuses_what_it_cannot_fly(ksp, options, message):
+    sc = ksp
+    if options.pop("tf_zero", False):
+        sc = dataclasses.replace(ksp, controller=_section(ksp, tf=0.0))
+    with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
+        LAW.configure(sc, **options)
+
+
+def test_the_schedule_comes_from_the_section_or_the_preset(ksp):
+    from flightsw.laws.pid import GainSchedule
+    from flightsw.laws.roll import _schedule, get
+
+    scheduled = get("pi-vanguard-scheduled")
+    c = _section(ksp)
+    assert _schedule(c, "pi-vanguard-scheduled", scheduled.schedule) is scheduled.schedule
+    assert _schedule(_section(ksp, kp=1.0), "x", scheduled.schedule) is None
+    assert _schedule(_section(ksp, ki=1.0), "x", scheduled.schedule) is None
+    own = _section(ksp, **SCHEDULE)
+    assert _schedule(own, "pi-ksp", None) == GainSchedule((100.0, 1000.0), (1.0, 0.1),
+                                                          (0.5, 0.05))
+    with pytest.raises(ValueError, match="^a gain schedule needs a controller, not open-loop$"):
+        _schedule(own, "open-loop", None)
+
+
+def test_a_step_drives_every_fin_with_the_sign_and_scale(ksp):
+    from plant_server.vehicles.rocket import ImuSample
+
+    cfg = LAW.configure(ksp, section=_section(ksp, sign=-1, gyro_roll_axis="+z"))
+    sample = ImuSample(seq=0, t_ns=0, gyro=(9.0, 9.0, 0.2), accel=(0.0, 0.0, 0.0),
+                       baro_alt_m=0.0)
+    y = LAW.measure(cfg, sample)
+    assert y == (0.2,)
+    state, fins, info = LAW.step(cfg, LAW.initial_state(cfg), sample, y, 0.01)
+    assert fins == (pytest.approx(-cfg.output_scale_rad * info.output),) * 2
+    assert info.error == -0.2 and state.gains is None and state.pid.started
+    assert LAW.resume(cfg, state) == state._replace(pid=state.pid._replace(started=False))
+
+
+def test_a_fixed_fin_is_neutral_before_its_time(ksp):
+    from plant_server.vehicles.rocket import ImuSample
+
+    cfg = LAW.configure(ksp, preset="open-loop", fin_deg=4.0, step_at_s=0.02)
+
+    def fin(t_ns):
+        s = ImuSample(seq=0, t_ns=t_ns, gyro=(1.0, 0.0, 0.0), accel=(0.0, 0.0, 0.0),
+                      baro_alt_m=0.0)
+        return LAW.step(cfg, LAW.initial_state(cfg), s, (1.0,), 0.01)[1]
+
+    assert fin(19_999_999) == (0.0, 0.0)
+    assert fin(20_000_000) == (pytest.approx(math.radians(4.0)),) * 2
+
+
+def test_override_replaces_one_gain(ksp):
+    cfg = make_config(ksp, "pi-vanguard-scheduled")
+    assert cfg.schedule is not None
+    for name in ("kp", "ki"):  # a fixed Kp or Ki: the schedule is not flown
+        new = LAW.override(cfg, name, 3.0)
+        assert getattr(new.gains, name) == 3.0 and new.schedule is None
+    for name in ("kd", "tf"):
+        new = LAW.override(cfg, name, 0.5)
+        assert getattr(new.gains, name) == 0.5 and new.schedule is cfg.schedule
+    with pytest.raises(ValueError, match="^the roll law takes no gain 'gain'$"):
+        LAW.override(cfg, "gain", 1.0)
+
+
+def test_the_laws_own_refusals(ksp):
+    sched = make_config(ksp, "pi-vanguard-scheduled")
+    assert LAW.refuse_param(sched, "RR_KP", 1.0) == (
+        "RR_KP follows the gain schedule", "PARAM_SET refused RR_KP: set by the schedule")
+    assert LAW.refuse_param(sched, "RR_KI", 1.0)[0] == "RR_KI follows the gain schedule"
+    assert LAW.refuse_param(sched, "RR_KD", 1.0) == ("", "")
+    fixed = make_config(ksp)
+    assert LAW.refuse_param(fixed, "RR_KP", 1.0) == ("", "")
+    thesis = make_config(ksp, "pid-ksp-thesis")
+    assert LAW.refuse_param(thesis, "RR_TF", 0.0) == (
+        "RR_TF must be > 0 for the thesis PID", "PARAM_SET refused RR_TF: must be > 0 (thesis)")
+    assert LAW.refuse_param(thesis, "RR_TF", 0.1) == ("", "")
+    assert LAW.refuse_param(make_config(ksp, "pid-ksp"), "RR_TF", 0.0) == ("", "")
+
+
+def test_the_parameter_sets(ksp):
+    cfg, state = make_config(ksp), LoopState()
+    new, s = LAW.apply_param(cfg, state, "RR_OUT_LIM_DEG", 5.0)
+    assert new.limits.output_limit * cfg.output_scale_rad == pytest.approx(math.radians(5.0))
+    assert new.limits.anti_windup == cfg.limits.anti_windup and s is state
+    assert LAW.apply_param(cfg, state, "RR_SLEW_DEG_S", 90.0)[0].output_rate == \
+        pytest.approx(math.pi / 2)
+    assert LAW.apply_param(cfg, state, "RR_REF_RAD_S", 0.3)[0].reference_rad_s == 0.3
+    assert LAW.apply_param(cfg, state, "RR_MAX_RAD_S", 4.0)[0].max_valid == (4.0,)
+    stale = LAW.apply_param(cfg, state, "RR_STALE_PER", 8.0)[0].stale_periods
+    assert stale == 8 and type(stale) is int
+    with pytest.raises(KeyError, match="PID_KP"):
+        LAW.apply_param(cfg, state, "PID_KP", 1.0)
+    # a gain set on fixed gains leaves the state's gains alone (None)
+    new, s = LAW.apply_param(cfg, state, "RR_KD", 0.2)
+    assert new.gains.kd == 0.2 and s.gains is None
