@@ -273,3 +273,146 @@ def test_the_schedule_at_a_value(stage, value, k, limits):
     got_k, got_limits = scheduled(POINTS, stage, value)
     assert got_limits == limits
     assert got_k == (tuple(pytest.approx(v, rel=1e-12) for v in k[0]),)
+
+
+# --- the step, on a configuration small enough to work out by hand --------------------------
+
+
+def _small(pendulum_cfg, **fields):
+    base = dict(states=("a", "b"), measure=("a", "b"), measure_index=(0, 1), m=None,
+                ad=((1.0, 0.1), (0.0, 1.0)), bd=((0.0,), (0.1,)), x_op=(0.1, 0.0),
+                u_op=(0.2,), x_ref=(0.0, 0.0), k=((2.0, 1.0),), limits=(10.0,),
+                integral_index=(), blend_s=0.5, points=(), ref_points=())
+    base.update(fields)
+    return pendulum_cfg._replace(**base)
+
+
+@pytest.fixture(scope="module")
+def pend():
+    return make_config(scn.load("pendulum"))
+
+
+def _step(cfg, state, y, dt=0.01, sample=None):
+    return LAW.step(cfg, state, sample, y, dt)
+
+
+def test_the_measured_state_fed_back(pend):
+    cfg = _small(pend)
+    state = LAW.initial_state(cfg)
+    assert state == LqrState(x_est=(0.1, 0.0), bias=(0.0,), outputs=(0.0,), z=(),
+                             k_now=((2.0, 1.0),))
+    new, out, detail = _step(cfg, state._replace(bias=(0.4,)), (0.5, -1.0))
+    assert out == (pytest.approx(0.2 - (2.0 * 0.5 - 1.0) + 0.4),)
+    assert detail == ((0.5, -1.0), (0.5, -1.0), out, False, (0.0, 0.0))
+    assert new.x_est == (0.5, -1.0) and new.started and new.ref == (0.0, 0.0)
+    assert new.bias == (pytest.approx(0.4 * math.exp(-0.01 / 0.5), rel=1e-15),)
+    assert new.k_now == cfg.k and math.isnan(new.stage)
+    # a state not measured is the operating point's
+    part = _small(pend, measure=("b",), measure_index=(1,))
+    new, out, _ = _step(part, LAW.initial_state(part), (-1.0,))
+    assert new.x_est == (0.1, -1.0) and out == (pytest.approx(0.2 - (0.2 - 1.0)),)
+
+
+def test_the_command_is_limited_and_says_so(pend):
+    cfg = _small(pend, limits=(0.5,))
+    _, out, detail = _step(cfg, LAW.initial_state(cfg), (1.0, 1.0))
+    assert out == (-0.5,) and detail[2] == (pytest.approx(0.2 - 3.0),) and detail[3] is True
+    _, out, _ = _step(cfg, LAW.initial_state(cfg), (-1.0, -1.0))
+    assert out == (0.5,)
+
+
+def test_the_kalman_filter_predicts_and_corrects(pend):
+    m = ((0.5,), (0.25,))
+    cfg = _small(pend, measure=("a",), measure_index=(0,), m=m)
+    state = LAW.initial_state(cfg)
+    first, out1, _ = _step(cfg, state, (0.3,))
+    assert first.x_est == (0.3, 0.0)  # the first sample starts the filter: no prediction
+    first = first._replace(outputs=out1)
+    second, _, detail = _step(cfg, first, (0.4,))
+    dx, du = (0.3 - 0.1, 0.0), out1[0] - 0.2
+    prior = (0.1 + dx[0] + 0.1 * dx[1], 0.0 + dx[1] + 0.1 * du)
+    innov = 0.4 - prior[0]
+    assert second.x_est == pytest.approx((prior[0] + 0.5 * innov, prior[1] + 0.25 * innov),
+                                         rel=1e-12)
+    assert detail[1] == second.x_est and detail[0] == (0.4,)
+
+
+def test_an_integral_state_integrates_unless_it_would_push_the_limit(pend):
+    cfg = _small(pend, integral_index=(0,), k=((2.0, 1.0, 0.5),), limits=(10.0,))
+    state = LAW.initial_state(cfg)
+    assert state.z == (0.0,)
+    new, out, _ = _step(cfg, state, (0.5, 0.0), dt=0.1)
+    assert new.z == (pytest.approx(0.05),)
+    assert out == (pytest.approx(0.2 - (1.0 + 0.5 * 0.05)),)
+    tight = cfg._replace(limits=(0.5,))
+    held, out, _ = _step(tight, state._replace(z=(1.0,)), (0.5, 0.0), dt=0.1)
+    assert held.z == (1.0,) and out == (-0.5,)  # growing into the limit: held
+    back, out, _ = _step(tight, state._replace(z=(-3.0,)), (0.5, 0.0), dt=0.1)
+    assert back.z == (pytest.approx(-2.95),)  # moving the command back: integrates
+    assert out == (0.5,)
+
+
+def test_a_reference_programme_over_a_sample_field(pend):
+    from types import SimpleNamespace
+
+    cfg = _small(pend, ref_points=((0.0, (0.0, 0.0)), (10.0, (1.0, 0.5))), reference_over="t")
+    new, out, detail = _step(cfg, LAW.initial_state(cfg), (0.5, 0.0),
+                             sample=SimpleNamespace(t=4.0))
+    assert new.ref == (pytest.approx(0.4), pytest.approx(0.2)) and detail[4] == new.ref
+    assert out == (pytest.approx(0.2 - (2.0 * 0.1 - 0.2)),)
+
+
+def test_a_new_stage_of_the_schedule_is_bumpless(pend):
+    from types import SimpleNamespace
+
+    points = (_point(1.0, 0.0, 1.0, 10.0), _point(1.0, 10.0, 1.0, 10.0),
+              _point(2.0, 0.0, 3.0, 10.0))
+    cfg = _small(pend, points=points, schedule_field="v", stage_field="s")
+    state = LAW.initial_state(cfg)
+    one, out1, _ = _step(cfg, state, (0.5, 0.0), sample=SimpleNamespace(v=5.0, s=1.0))
+    assert one.stage == 1.0 and one.k_now == ((1.0, 2.0),)
+    two, out2, _ = _step(cfg, one, (0.5, 0.0), sample=SimpleNamespace(v=5.0, s=2.0))
+    assert two.k_now == ((3.0, 6.0),)
+    assert out2 == (pytest.approx(out1[0], rel=1e-12),)  # the bias took up the jump
+    assert two.bias == (pytest.approx((3.0 - 1.0) * 0.5 * math.exp(-0.02), rel=1e-12),)
+    # no stage field: stage 0, the nearest stage's points
+    nostage = cfg._replace(stage_field="")
+    s0, _, _ = _step(nostage, state, (0.5, 0.0), sample=SimpleNamespace(v=5.0))
+    assert s0.stage == 0.0 and s0.k_now == ((1.0, 2.0),)
+    # the same stage again: no bias
+    again, _, _ = _step(cfg, one, (0.5, 0.0), sample=SimpleNamespace(v=5.0, s=1.0))
+    assert again.bias == (0.0,)
+
+
+def test_configure_builds_the_loop_from_the_section(cart):
+    c = _section(cart, "lqg", max_valid=[2.0], output_rate_limit=50.0, stale_periods=7,
+                 blend_s=0.3, discrete=True)
+    cfg = LAW.configure(cart, section=c)
+    assert cfg.law is LAW and cfg.states == ("x_m", "v_m_s", "theta_rad", "omega_rad_s")
+    assert (cfg.measure, cfg.measure_index, cfg.units) == (("x_m",), (0,), ("m",))
+    assert cfg.q == (1.0, 1.0, 10.0, 1000.0) and cfg.r == (0.005,)
+    assert (cfg.max_valid, cfg.output_rate, cfg.stale_periods, cfg.blend_s) == (
+        (2.0,), 50.0, 7, 0.3)
+    assert cfg.discrete and cfg.m is not None and len(cfg.m) == 4 and len(cfg.m[0]) == 1
+    assert (cfg.control_period_ns, cfg.nominal_dt_s) == (10_000_000, pytest.approx(0.01))
+    assert cfg.limits == (200.0,) and cfg.attitude == (2, 3)
+    assert cfg.x_ref == tuple(getattr(cart.reference, s) for s in cfg.states)
+    assert (cfg.points, cfg.schedule_field, cfg.ref_points, cfg.reference_over) == (
+        (), "", (), "")
+    plain = LAW.configure(cart, section=_section(cart, attitude_pitch="",
+                                                 attitude_pitchspeed=""))
+    assert plain.m is None and plain.attitude == (-1, -1)
+    assert plain.max_valid == (0.0,) * 4 and plain.measure == plain.states
+    assert not plain.discrete and plain.k != cfg.k
+
+
+def test_configure_follows_the_booster_programme():
+    sc = scn.load("booster", ["reference.programme_met_s=[0.0, 10.0]",
+                              "reference.programme_pitch_deg=[90.0, 80.0]"])
+    cfg = make_config(sc)
+    assert cfg.reference_over == "met_s" and cfg.schedule_field and cfg.points
+    rate = math.radians(-10.0) / 10.0
+    assert cfg.ref_points == ((0.0, (pytest.approx(math.pi / 2), 0.0)),
+                              (0.0, (pytest.approx(math.pi / 2), pytest.approx(rate))),
+                              (10.0, (pytest.approx(math.radians(80.0)), pytest.approx(rate))),
+                              (10.0, (pytest.approx(math.radians(80.0)), 0.0)))
