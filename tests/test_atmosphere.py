@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -121,3 +122,54 @@ def test_kernel_air_agrees_with_isa_above_30_km_and_below_sea_level():
         p, rho, a = kernel.air(h, layers)
         _, p_ref, rho_ref, a_ref = isa(h)
         assert (p, rho, a) == pytest.approx((p_ref, rho_ref, a_ref), rel=1e-9)
+
+
+# U.S. Standard Atmosphere 1976, table 4: base geopotential altitude [m], lapse rate [K/m],
+# base temperature [K] and base pressure [Pa] of each layer
+USSA_1976_BASES = [
+    (0.0, -0.0065, 288.15, 101325.0),
+    (11_000.0, 0.0, 216.65, 22632.06),
+    (20_000.0, 0.0010, 216.65, 5474.889),
+    (32_000.0, 0.0028, 228.65, 868.0187),
+    (47_000.0, 0.0, 270.65, 110.9063),
+    (51_000.0, -0.0028, 270.65, 66.93887),
+    (71_000.0, -0.0020, 214.65, 3.956420),
+]
+
+
+def test_the_layers_are_the_standards():
+    assert len(atm._BASES) == len(USSA_1976_BASES)
+    for (h, lapse, t, p), (h_ref, lapse_ref, t_ref, p_ref) in zip(atm._BASES, USSA_1976_BASES,
+                                                                  strict=True):
+        assert (h, lapse) == (h_ref, lapse_ref)
+        assert t == pytest.approx(t_ref, abs=1e-9)
+        assert p == pytest.approx(p_ref, rel=1e-5)  # the table rounds R and M differently
+
+
+def test_the_standards_constants():
+    assert (atm.G0, atm.R_AIR, atm.GAMMA_AIR) == (9.80665, 287.05287, 1.4)
+    assert (atm.EARTH_RADIUS_M, atm.T_SL, atm.P_SL) == (6_356_766.0, 288.15, 101_325.0)
+    assert atm.TOP_GEOPOTENTIAL_M == 84_852.0
+
+
+def test_the_top_is_84852_m_geopotential():
+    r = atm.EARTH_RADIUS_M
+    top = r * 84_852.0 / (r - 84_852.0)  # its geometric altitude, 86 km
+    t, p, rho, a = isa(top - 1e-3)
+    assert t == pytest.approx(186.946, abs=1e-3)
+    with pytest.raises(ValueError, match="^" + re.escape(
+            f"altitude {top + 0.5:.0f} m is above the standard's 86 km") + "$"):
+        isa(top + 0.5)
+
+
+def test_an_isothermal_layer_falls_exponentially():
+    t0, p0 = atm._in_layer(0.0, 0.0, 216.65, 22632.06)
+    assert (t0, p0) == (216.65, 22632.06)
+    t, p = atm._in_layer(1000.0, 0.0, 216.65, 22632.06)
+    assert t == 216.65
+    assert p == pytest.approx(22632.06 * math.exp(-9.80665 * 1000.0 / (287.05287 * 216.65)),
+                              rel=1e-15)
+    t, p = atm._in_layer(1000.0, -0.0065, 288.15, 101325.0)
+    assert t == pytest.approx(281.65, abs=1e-12)
+    assert p == pytest.approx(101325.0 * (281.65 / 288.15) ** (9.80665 / (287.05287 * 0.0065)),
+                              rel=1e-14)
