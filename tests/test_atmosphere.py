@@ -138,12 +138,24 @@ USSA_1976_BASES = [
 
 
 def test_the_layers_are_the_standards():
-    assert len(atm._BASES) == len(USSA_1976_BASES)
-    for (h, lapse, t, p), (h_ref, lapse_ref, t_ref, p_ref) in zip(atm._BASES, USSA_1976_BASES,
+    # the table is built once at import; build it again here so the builder itself is tested
+    bases = atm._bases()
+    assert bases == atm._BASES
+    for (h, lapse, t, p), (h_ref, lapse_ref, t_ref, p_ref) in zip(bases, USSA_1976_BASES,
                                                                   strict=True):
         assert (h, lapse) == (h_ref, lapse_ref)
         assert t == pytest.approx(t_ref, abs=1e-9)
         assert p == pytest.approx(p_ref, rel=1e-5)  # the table rounds R and M differently
+
+
+def test_the_standards_top_itself_is_in_range():
+    # the geometric altitude whose geopotential altitude is exactly the top, 84 852 m
+    r, h = atm.EARTH_RADIUS_M, atm.TOP_GEOPOTENTIAL_M
+    top = r * h / (r - h)
+    assert atm.geopotential_m(top) == atm.TOP_GEOPOTENTIAL_M
+    assert atm.isa(top)[0] == pytest.approx(186.946, abs=1e-6)
+    with pytest.raises(ValueError, match="above the standard"):
+        atm.isa(math.nextafter(top, math.inf))
 
 
 def test_the_standards_constants():

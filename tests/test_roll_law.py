@@ -201,7 +201,7 @@ def test_configure_holds_a_fixed_fin_within_the_limit(ksp):
                               "got 'soft'"),
 ])
 def test_configure_refuses_what_it_cannot_fly(ksp, options, message):
-    sc = ksp
+    sc, options = ksp, dict(options)  # the parameter's dict is shared by every run of the test
     if options.pop("tf_zero", False):
         sc = dataclasses.replace(ksp, controller=_section(ksp, tf=0.0))
     with pytest.raises(ValueError, match=f"^{re.escape(message)}$"):
