@@ -178,6 +178,77 @@ def test_a_weight_set_designs_again_and_the_bias_takes_up_the_jump(cart, loop):
     assert q_cfg.q == (1.0, 7.0, 10.0, 1000.0) and q_cfg.r == cfg.r
 
 
+def test_a_weight_set_on_a_discrete_design_designs_it_discretely(cart):
+    sc = dataclasses.replace(cart, controllers={**cart.controllers,
+                                                "lqr": _section(cart, discrete=True)})
+    cfg = make_config(sc, "lqr")
+    state = LAW.initial_state(cfg)
+    new_cfg, _ = LAW.apply_param(cfg, state, "LQ_R1", 0.05)
+    assert new_cfg.k == LAW.configure(sc, section=_section(sc, r=[0.05], discrete=True)).k
+    assert new_cfg.k != LAW.configure(cart, section=_section(cart, r=[0.05])).k
+
+
+def _scheduled_state(cfg, t_s, **fields):
+    from flightsw.laws.lqr import scheduled
+
+    stage = cfg.points[0][0]
+    base = dict(x_est=tuple(x + 0.01 * (i + 1) for i, x in enumerate(cfg.x_ref)), z=(0.02,),
+                stage=stage, k_now=scheduled(cfg.points, stage, t_s)[0], ref=cfg.x_ref,
+                bias=(0.001,), last_t_ns=round(t_s * 1e9), started=True)
+    base.update(fields)
+    return LAW.initial_state(cfg)._replace(**base)
+
+
+def _feedback(k, state, ref):
+    err = (*(a - b for a, b in zip(state.x_est, ref, strict=True)), *state.z)
+    return sum(a * b for a, b in zip(k[0], err, strict=True))
+
+
+def test_a_weight_set_designs_every_point_of_a_schedule_again(booster):
+    from flightsw.laws.lqr import gains, scheduled
+
+    cfg = make_config(booster, "lqr")
+    p0, p1 = cfg.points[0], cfg.points[1]
+    assert p0[0] == p1[0] and cfg.integral_index == (0,)
+    t = 0.5 * (p0[1] + p1[1])  # between two design points: the gain is interpolated
+    state = _scheduled_state(cfg, t)
+    new_cfg, new_state = LAW.apply_param(cfg, state, "LQ_Q1", 40.0)
+    q = (40.0, *cfg.q[1:])
+    assert new_cfg.q == q and new_cfg.r == cfg.r
+    dt, ii = cfg.nominal_dt_s, cfg.integral_index
+    assert new_cfg.k == tuple(tuple(float(x) for x in row)
+                              for row in gains(cfg.a, cfg.b, q, cfg.r, cfg.discrete, dt, ii)[0])
+    for old, new in zip(cfg.points, new_cfg.points, strict=True):
+        assert new[:4] == old[:4] and new[5] == old[5]
+        k = gains(old[2], old[3], q, cfg.r, cfg.discrete, dt, ii, zoh=False)[0]
+        assert new[4] == tuple(tuple(float(x) for x in row) for row in k) != old[4]
+    k_new = scheduled(new_cfg.points, p0[0], t)[0]
+    assert new_state.k_now == k_new != state.k_now
+    jump = _feedback(k_new, state, cfg.x_ref) - _feedback(state.k_now, state, cfg.x_ref)
+    assert abs(jump) > 1e-4
+    assert new_state.bias == (pytest.approx(0.001 + jump, rel=1e-12, abs=1e-15),)
+    assert new_state._replace(bias=state.bias, k_now=state.k_now) == state
+
+
+def test_a_weight_set_before_any_step_takes_the_design_and_the_first_point(booster):
+    from flightsw.laws.lqr import scheduled
+
+    cfg = make_config(booster, "lqr")
+    ref = tuple(x - 0.02 for x in cfg.x_ref)
+    # no reference and no gain flown yet: the design's; no sample yet: the first point's value
+    state = _scheduled_state(cfg, 0.0, ref=(), k_now=(), last_t_ns=-1)
+    new_cfg, new_state = LAW.apply_param(cfg, state, "LQ_R1", 3.0)
+    k_new = scheduled(new_cfg.points, cfg.points[0][0], cfg.points[0][1])[0]
+    assert new_state.k_now == k_new
+    jump = _feedback(k_new, state, cfg.x_ref) - _feedback(cfg.k, state, cfg.x_ref)
+    assert new_state.bias == (pytest.approx(0.001 + jump, rel=1e-12, abs=1e-15),)
+    # a reference in force is the one the error is taken from
+    flown = _scheduled_state(cfg, 0.0, ref=ref, k_now=(), last_t_ns=-1)
+    _, flown_new = LAW.apply_param(cfg, flown, "LQ_R1", 3.0)
+    jump = _feedback(k_new, flown, ref) - _feedback(cfg.k, flown, ref)
+    assert flown_new.bias == (pytest.approx(0.001 + jump, rel=1e-12, abs=1e-15),)
+
+
 # --- the info record and the attitude --------------------------------------------------------
 
 
