@@ -390,6 +390,16 @@ def test_retune_refuses_a_non_finite_result():
     assert retune(old, old._replace(kp=math.inf), PidLimits(1.0, "none"), s) is s
 
 
+@pytest.mark.parametrize(("measurement", "dt"), [(math.nan, 0.01), (0.0, 0.0), (0.0, math.nan)])
+def test_a_step_it_cannot_take_leaves_the_state_and_says_nothing_moved(measurement, dt):
+    g, limits = PidGains(1.0, 0.5), PidLimits(10.0)
+    s = _run(g, limits)
+    new, info = pid_step(g, limits, s, 0.25, measurement, dt)
+    assert new is s
+    assert info[1:6] == (0.0,) * 5 and info[6] is False and info[7] is False
+    assert math.isnan(info.error) if math.isnan(measurement) else info.error == 0.25
+
+
 def test_the_thesis_derivative_is_kd_over_tf_times_the_rate():
     g, limits = PidGains(0.0, 0.0, kd=0.3, tf=0.1, form="thesis"), PidLimits(100.0)
     s, _ = pid_step(g, limits, PidState(), 0.0, -0.1, 0.01)
@@ -413,3 +423,15 @@ def test_the_schedule_between_points_and_with_a_zero_gain():
     assert scheduled_gains(s, -5.0) == (4.0, 0.0)
     assert _log_lerp(2.0, 0.0, 0.25) == 1.5 and _log_lerp(0.0, 2.0, 0.25) == 0.5
     assert _log_lerp(-1.0, 1.0, 0.5) == 0.0
+
+
+def test_a_long_schedule_interpolates_in_the_segment_around_the_value():
+    from flightsw.laws.pid import GainSchedule, scheduled_gains
+
+    qs = (100.0, 200.0, 400.0, 800.0, 1600.0)
+    s = GainSchedule(qs, (1.0, 2.0, 4.0, 8.0, 16.0), (5.0, 4.0, 3.0, 2.0, 1.0))
+    for i in range(len(qs) - 1):
+        mid = math.sqrt(qs[i] * qs[i + 1])  # halfway in log qbar
+        kp, ki = scheduled_gains(s, mid)
+        assert kp == pytest.approx(s.kp[i] * math.sqrt(2.0), rel=1e-12)
+        assert ki == pytest.approx(s.ki[i] * math.sqrt(s.ki[i + 1] / s.ki[i]), rel=1e-12)

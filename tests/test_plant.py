@@ -297,6 +297,15 @@ def test_actuator_commands_are_limited_and_a_bad_one_is_neutral():
     assert a.command == (-0.5, 1.5) and a.step() == (-0.5, 1.5)  # no lag: there at once
     with pytest.raises(ValueError, match=r"^expected 2 commands, got 1$"):
         a.set((0.0,))
+    fresh = _actuators(limits=(1.0, 2.0), rates=(0.0, 0.0), taus=(0.0, 0.0))
+    assert fresh.command == (0.0, 0.0) and fresh.step() == (0.0, 0.0)  # neutral until set
+    assert (fresh.jammed, fresh.slow) == (False, 1.0)
+
+
+def test_an_actuator_with_no_rate_limit_and_no_fault_moves_any_distance_in_a_step():
+    a = _actuators(limits=(50.0,), step_s=0.001)
+    a.set((20.0,))
+    assert a.step() == (20.0,)  # not the 1 unit per step a slowed one would be held to
 
 
 def test_an_actuator_lags_as_a_first_order_system():
@@ -380,8 +389,16 @@ def test_a_state_plants_samples_and_truth():
     assert pl.sample()["seq"] == 1 and pl.sample_seq == 2
     assert pl.truth() == {"seq": 0, "t_ns": 100_000_000, "x": pytest.approx(0.01),
                           "v": pytest.approx(0.05)}
-    assert pl.truth()["seq"] == 1
+    assert pl.truth()["seq"] == 1 and pl.truth()["seq"] == 2
     assert "clock" not in _state_plant().sample()
+
+
+def test_a_state_plants_sensors_are_read_through_their_faults():
+    pl = _state_plant(faults=("x:off@0.05",))
+    pl.advance((0.5,), 60)
+    assert pl.read_sensors(pl.sensors)["x"] != 0.0  # the fault is not in force until updated
+    pl.update_faults()
+    assert pl.read_sensors(pl.sensors) == {"x": 0.0}
 
 
 def test_a_dropped_sample_still_counts():

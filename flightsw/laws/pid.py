@@ -139,8 +139,6 @@ def retune(old: PidGains, new: PidGains, limits: PidLimits, state: PidState) -> 
         return state
     e = state.prev_error
     d_new = state.derivative * (new.kd / old.kd) if old.kd else 0.0
-    if new.form != old.form or new.tf != old.tf:
-        d_new = 0.0 if not new.kd else d_new
     i_new = state.integrator + (old.kp - new.kp) * e + (state.derivative - d_new)
     if limits.anti_windup != "none":
         i_new = saturate(i_new, limits.output_limit)
