@@ -296,3 +296,39 @@ def test_the_parameter_sets(ksp):
     # a gain set on fixed gains leaves the state's gains alone (None)
     new, s = LAW.apply_param(cfg, state, "RR_KD", 0.2)
     assert new.gains.kd == 0.2 and s.gains is None
+
+
+def test_configure_names_every_option_it_does_not_take(ksp):
+    with pytest.raises(ValueError, match="^the roll law takes no gyro, wind$"):
+        LAW.configure(ksp, wind=1, gyro=2)
+
+
+def test_the_sections_own_gains_replace_the_presets(ksp):
+    from flightsw.laws.pid import PidGains
+
+    cfg = LAW.configure(ksp, section=_section(ksp, kp=2.0, ki=0.3, tf=0.05))
+    assert cfg.gains == PidGains(2.0, 0.3, 0.0, 0.05)
+    with pytest.raises(ValueError, match="^a gain schedule needs a controller, not open-loop$"):
+        LAW.configure(ksp, section=_section(ksp, **SCHEDULE), preset="open-loop")
+
+
+def test_a_scheduled_step_flies_the_gains_at_its_dynamic_pressure_without_a_kick(ksp):
+    from types import SimpleNamespace
+
+    from flightsw.laws.pid import pid_step, retune
+
+    cfg = LAW.configure(ksp, section=_section(ksp, **SCHEDULE))
+
+    def at(qbar_pa):
+        return SimpleNamespace(t_ns=0, diff_pressure_pa=qbar_pa)
+
+    one, _, _ = LAW.step(cfg, LAW.initial_state(cfg), at(100.0), (0.3,), 0.01)
+    assert one.gains == cfg.gains._replace(kp=1.0, ki=0.5) and one.pid.started
+    two, fins, info = LAW.step(cfg, one, at(1000.0), (0.3,), 0.01)
+    assert two.gains == cfg.gains._replace(kp=0.1, ki=0.05)
+    # the integrator took up the change of the P term before the step ran with the new gains
+    taken_up = retune(one.gains, two.gains, cfg.limits, one.pid)
+    assert taken_up.integrator != one.pid.integrator
+    pid, expected = pid_step(two.gains, cfg.limits, taken_up, cfg.reference_rad_s, 0.3, 0.01)
+    assert (two.pid, info) == (pid, expected)
+    assert fins == (cfg.sign * expected.output * cfg.output_scale_rad,) * cfg.n_fins

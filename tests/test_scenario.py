@@ -768,3 +768,35 @@ def test_timing_periods_and_the_law_of_a_controller():
     assert sc.law_spec.name == "lqr" and sc.law_for("pid").name == "pid"
     assert sc.law_for(None).name == "lqr" and sc.law_for("lqr").name == "lqr"
     assert sc.law_for("no-such").name == "lqr"  # a preset of the default law
+
+
+def test_a_set_path_is_checked_against_the_schema_with_the_fields_it_could_be():
+    path, data = scn.read("vanguard")
+    known = ("aero, atmosphere, description, faults, fins, fixed_condition, motor, name, plant, "
+             "roll, roll_tf, sensors, servo, study, timing, vehicle, verdict")
+    assert scn._schema_of(data, ["bogus"], path) == \
+        f"no field 'bogus' in the scenario (known: {known})"
+    for ok in (["name"], ["description"], ["controller"], ["controller", "kp"],
+               ["timing", "max_time_s"]):
+        assert scn._schema_of(data, ok, path) == "", ok
+    assert scn._schema_of(data, ["name", "x"], path) == "'name' is a value, not a table"
+    # no [controller] table: the vehicle's default law's fields
+    assert scn._schema_of({}, ["controller", "kp"], path) == ""
+    assert scn._schema_of({}, ["controllers", "fast", "kp"], path) == \
+        "no [controllers.fast] in the scenario"
+    assert scn._schema_of({"controllers": {"fast": {}}}, ["controllers", "fast", "kp"],
+                          path) == ""
+    assert scn._schema_of({"plant": "nope"}, ["timing"], path) == \
+        "unknown vehicle 'nope' (known: booster, cart-pendulum, pendulum, rocket, tpvtol)"
+
+
+def test_write_makes_its_directories_and_points_the_data_files_at_the_copies(tmp_path):
+    path, data = scn.read("vanguard")
+    data = scn.apply_sets(data, [], path)
+    data["motor"]["thrust_curve"] = str((path.parent / "kerberos.eng").resolve())
+    dest = scn.write(data, path, tmp_path / "a" / "b" / "flown.toml")
+    written = tomllib.loads(dest.read_text())
+    assert written["motor"]["thrust_curve"] == "kerberos.eng"
+    assert (dest.parent / "kerberos.eng").is_file()
+    text = dest.read_text()
+    assert text.startswith("name = ") and text.endswith("\n") and not text.endswith("\n\n")

@@ -37,6 +37,12 @@ def test_deg_per_second_gyro_reports_degrees():
     assert r[0] == pytest.approx(math.degrees(1.0))
 
 
+def test_every_axis_is_scaled_and_quantised_alike():
+    assert _gyro(unit="deg/s").read((1.0, 2.0, -3.0)) == pytest.approx(
+        (math.degrees(1.0), math.degrees(2.0), math.degrees(-3.0)), rel=1e-15)
+    assert _gyro(resolution=0.1).read((0.26, -0.26, 0.26)) == pytest.approx((0.3, -0.3, 0.3))
+
+
 def test_mounting_maps_axes_with_signs():
     g = _gyro(axes=["-y", "+z", "-x"])
     assert g.read((1.0, 2.0, 3.0)) == (-2.0, 3.0, -1.0)
