@@ -302,6 +302,23 @@ def test_configure_refuses_what_it_does_not_take(cart):
         LAW.configure(cart, preset="fast")
     with pytest.raises(ValueError, match="^" + re.escape("the lqr law takes no a, fin_deg")):
         LAW.configure(cart, fin_deg=1.0, a=2)
+    with pytest.raises(ValueError, match=re.escape("the scenario's controllers: none") + "$"):
+        LAW.configure(dataclasses.replace(cart, controllers={}), preset="fast")
+
+
+def test_an_estimator_on_two_states_that_do_not_observe_names_both(cart):
+    c = _section(cart, "lqg", measure=["theta_rad", "omega_rad_s"])
+    with pytest.raises(ValueError, match="^" + re.escape(
+            "measuring theta_rad, omega_rad_s does not observe cart-pendulum: the "
+            "observability matrix of (A, C) has rank ")):
+        LAW.configure(cart, section=c)
+
+
+def test_two_integrals_are_named_in_the_weights_rule(cart):
+    with pytest.raises(ScenarioError, match=re.escape(
+            f"[x] q: one weight per state ({STATES}) and per integral (x_m, theta_rad): 6, "
+            "got 4")):
+        LAW.validate(cart, _section(cart, integral=["x_m", "theta_rad"]), "[x]")
 
 
 def test_measure_and_sensor_names_follow_the_section(cart):

@@ -800,3 +800,17 @@ def test_write_makes_its_directories_and_points_the_data_files_at_the_copies(tmp
     assert (dest.parent / "kerberos.eng").is_file()
     text = dest.read_text()
     assert text.startswith("name = ") and text.endswith("\n") and not text.endswith("\n\n")
+
+
+def test_set_takes_the_plant_and_the_law_first_whatever_their_place():
+    # a field of the new plant or law is checked against its schema, not the file's
+    path, data = scn.read("pendulum")
+    with pytest.raises(ScenarioError, match=re.escape("pendulum.toml: missing section [cart]")):
+        scn.apply_sets(data, ["initial.x_m=0.5", "plant=cart-pendulum"], path)
+    with pytest.raises(ScenarioError, match=re.escape("no field 'x_m' in [initial] (known: "
+                                                      "omega_rad_s, theta_rad)")):
+        scn.apply_sets(data, ["initial.x_m=0.5"], path)
+    path, data = scn.read("cart-pendulum")
+    with pytest.raises(ScenarioError, match=re.escape("[controller] unknown field "
+                                                      "'attitude_pitch'")):
+        scn.apply_sets(data, ["controller.kp=2.0", "controller.law=pid"], path)
