@@ -286,6 +286,9 @@ class HilLink:
                     early = sent is None and newest < t_us <= newest + EARLY_PERIODS * (
                         self.control_period_ns // 1000)
                     if early:  # perhaps a lost sample's answer, quicker than its tick
+                        # a second for the same period (the timer named it again after a
+                        # late sample): the one it replaces answers nothing
+                        self._early_dropped += t_us in self._early
                         self._early[t_us] = frame
                     elif sent is not None:
                         self.counters["hil_commands"] += 1  # expect() counts them too

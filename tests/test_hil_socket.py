@@ -246,9 +246,13 @@ def test_a_timer_answer_quicker_than_its_tick_is_kept_for_it():
         sample(20)
         answer(20)  # and its own answer
         answer(999_000)  # no period near it
-        assert published == [0, 10_000_000, 20_000_000]
+        answer(30)  # the timer names the period ahead twice (a late sample came between)
+        answer(30)
+        sample(30)  # both were the timer's
+        answer(30)
+        assert published == [0, 10_000_000, 20_000_000, 30_000_000]
         counters, _ = hil.report()
-        assert counters["hil_commands"] == 3 and counters["hil_unmatched_commands"] == 2
+        assert counters["hil_commands"] == 4 and counters["hil_unmatched_commands"] == 4
         assert counters["hil_timer_periods"] == 1 and counters["dropped_hil_missing_commands"] == 0
     finally:
         peer.close()
