@@ -504,3 +504,36 @@ def test_configure_follows_the_booster_programme():
                               (0.0, (pytest.approx(math.pi / 2), pytest.approx(rate))),
                               (10.0, (pytest.approx(math.radians(80.0)), pytest.approx(rate))),
                               (10.0, (pytest.approx(math.radians(80.0)), 0.0)))
+
+
+# --- the design's building blocks ------------------------------------------------------------
+
+
+def test_the_kalman_gain_is_the_filters_riccati_solution():
+    import numpy as np
+    import scipy.linalg as sl
+
+    from flightsw.laws.lqr import kalman_gain
+
+    ad, c = np.array([[1.0, 0.01], [0.0, 0.98]]), np.array([[1.0, 0.0]])
+    process, measurement = (0.02, 0.3), (0.05,)  # sigmas, not variances
+    w, v = np.diag(np.square(process)), np.diag(np.square(measurement))
+    p = sl.solve_discrete_are(ad.T, c.T, w, v)  # the prior's covariance
+    expected = p @ c.T @ np.linalg.inv(c @ p @ c.T + v)
+    assert np.allclose(kalman_gain(ad, c, process, measurement), expected, rtol=1e-9, atol=0.0)
+
+
+def test_each_integral_state_integrates_its_own_state():
+    import numpy as np
+
+    from flightsw.laws.lqr import augmented
+
+    a, b = np.array([[0.0, 1.0, 0.0], [2.0, 0.0, 0.5], [0.0, 0.0, -1.0]]), np.ones((3, 1))
+    aa, ba = augmented(a, b, (2, 0))
+    expected = np.zeros((5, 5))
+    expected[:3, :3] = a
+    expected[3, 2] = expected[4, 0] = 1.0
+    assert np.array_equal(aa, expected)
+    assert np.array_equal(ba, np.vstack([b, np.zeros((2, 1))]))
+    plain_a, plain_b = augmented(a, b)  # no integral: the plant's own
+    assert np.array_equal(plain_a, a) and np.array_equal(plain_b, b)
