@@ -95,6 +95,16 @@ def python_flight(tmp_path_factory):
     return fly
 
 
+def _lockstep_margin(own_timer_steps: int) -> float:
+    """How close a lockstep flight of the C program is to the Python loop's. Lockstep waits
+    for every answer, but the program's stale-sensor timer runs on its wall clock: on a
+    machine loaded enough that a sample comes 1.5 periods late by that clock, the timer flies
+    steps of its own (and after three, its failsafe), which the Python loop never does. Their
+    commands are counted and never applied, but the law's state has moved: the flight then
+    agrees in size, as a real-time one does, not to 1 %."""
+    return RMS_LOCKSTEP if own_timer_steps == 0 else RMS_REALTIME
+
+
 def _c_command(program: Path, scenario: str) -> str:
     return f"{program} {{url}}" + (f" {KSP_FLAGS}" if scenario == "ksp" else "")
 
@@ -122,9 +132,10 @@ def test_the_c_program_flies_the_whole_flight_in_lockstep_every_sample_answered(
     assert h["peer_samples"] == steps
     timer = h["peer_steps"] - steps
     assert h["unmatched_commands"] + h["duplicate_commands"] == timer
-    assert _rms(log) == pytest.approx(_rms(reference), rel=RMS_LOCKSTEP)
     fsw = json.loads((tmp_path / "fsw-exec.log").read_text().splitlines()[-2])
     assert fsw["reason"] == "flight_over" and fsw["counters"]["steps"] >= steps
+    assert fsw["counters"]["timer_steps"] == timer
+    assert _rms(log) == pytest.approx(_rms(reference), rel=_lockstep_margin(timer))
 
 
 def _free_port(kind: str) -> int:
@@ -192,13 +203,17 @@ def test_a_sample_lost_in_lockstep_is_answered_by_the_programs_stale_timer(
     assert h["commands"] == 300 and h["dropped_missing_commands"] == 0
     assert _report(tmp_path / "flight.mcap", c.KEY_PLANT_REPORT).counters["answers"] == 300
     fsw = json.loads((tmp_path / "fsw-exec.log").read_text().splitlines()[-2])
-    assert fsw["counters"]["failsafes"] == 1 and fsw["counters"]["timer_steps"] >= 5
+    own = fsw["counters"]["timer_steps"] - 5  # beyond the five lost periods'
+    assert own >= 0 and fsw["counters"]["failsafes"] >= 1
     reference = python_flight("ksp", *fault)
-    fins = {r["t_ns"]: r["fin_cmd_rad"] for r in _truth(tmp_path / "flight.mcap")}
-    ref_fins = {r["t_ns"]: r["fin_cmd_rad"] for r in _truth(reference)}
-    for t_ns in range(1_000_000_000, 1_060_000_000, 10_000_000):  # held, held, neutral...
-        assert fins[t_ns] == pytest.approx(ref_fins[t_ns], abs=1e-6), t_ns
-    assert _rms(tmp_path / "flight.mcap") == pytest.approx(_rms(reference), rel=RMS_LOCKSTEP)
+    if own == 0:  # the timer flew the lost periods only: the Python loop's ticks, step by step
+        assert fsw["counters"]["failsafes"] == 1
+        fins = {r["t_ns"]: r["fin_cmd_rad"] for r in _truth(tmp_path / "flight.mcap")}
+        ref_fins = {r["t_ns"]: r["fin_cmd_rad"] for r in _truth(reference)}
+        for t_ns in range(1_000_000_000, 1_060_000_000, 10_000_000):  # held, held, neutral
+            assert fins[t_ns] == pytest.approx(ref_fins[t_ns], abs=1e-6), t_ns
+    assert _rms(tmp_path / "flight.mcap") == pytest.approx(_rms(reference),
+                                                           rel=_lockstep_margin(own))
 
 
 def test_a_timer_answer_quicker_than_its_tick_is_kept_for_it():
