@@ -416,4 +416,21 @@ def test_frames_read_without_the_decoder_are_counted_and_sequence_watched_as_fed
             told.feed(f)
     assert told.stats == fed.stats
     assert fed.stats.seq_gaps == 1 and fed.stats.duplicates == 1
-    assert told.ingress.stats.bytes_in == fed.ingress.stats.bytes_in
+    assert told.ingress.stats == fed.ingress.stats  # frames, their bytes, losses by source
+
+
+def test_frames_read_without_the_decoder_are_watched_per_sender():
+    """Three senders whose sequence numbers interleave: each is watched on its own, by its
+    (system, component), whichever way its frames came in."""
+    one, two, three = Encoder(1, 1), Encoder(1, 240), Encoder(2, 1)
+    frames = []
+    for k in range(20):
+        frames += split_frames(three.actuator_command(1000 * k, [0.03, 0.0], [0.3, 0.3]))
+        frames += split_frames(one.actuator_command(1000 * k, [0.01, 0.0], [0.3, 0.3]))
+        frames += split_frames(two.actuator_command(1000 * k, [0.02, 0.0], [0.3, 0.3]))
+    fed, told = Decoder(), Decoder()
+    for f in frames:
+        fed.feed(f)
+        told.count_read(f)
+    assert told.ingress.stats == fed.ingress.stats
+    assert fed.stats.seq_gaps == 0 and fed.ingress.stats.frames == 120
