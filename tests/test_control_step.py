@@ -87,6 +87,8 @@ class Recorder(core.Law):
         return cfg.slews
 
     def info(self, cfg, state, t_ns, sample_seq, y, detail, outputs, failsafe=""):
+        if not isinstance(cfg, Cfg):  # a real law's info reads its configuration
+            raise TypeError(f"info was given {cfg!r}, not the loop's configuration")
         return Info(state.steps, t_ns, sample_seq, y, detail == "ran", outputs, failsafe,
                     state.failsafe)
 
