@@ -329,6 +329,10 @@ def test_a_channels_faults():
     assert math.isnan(c.read(8.0, _schedule("theta_rad:nan@0")))
     assert c.read(9.0, _schedule("omega_rad_s:nan@0")) == 9.0
     assert c.last == 9.0
+    # a delay fault adds to the channel's own delay
+    slow = _channel(delay_s=0.01)
+    delay = _schedule("theta_rad:delay@0=0.02")
+    assert [slow.read(float(k), delay) for k in range(6)] == [0.0, 0.0, 0.0, 0.0, 1.0, 2.0]
 
 
 def test_streams_are_independent_and_reproducible():
