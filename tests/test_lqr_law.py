@@ -537,3 +537,23 @@ def test_each_integral_state_integrates_its_own_state():
     assert np.array_equal(ba, np.vstack([b, np.zeros((2, 1))]))
     plain_a, plain_b = augmented(a, b)  # no integral: the plant's own
     assert np.array_equal(plain_a, a) and np.array_equal(plain_b, b)
+
+
+def test_configure_keeps_the_discretised_plant_and_the_filter_gain_it_designed(cart, booster):
+    import numpy as np
+
+    from flightsw.laws.lqr import gains, kalman_gain
+
+    section = cart.controllers["lqg"]
+    cfg = LAW.configure(cart, section=section)
+    _, _, ad, bd = gains(cfg.a, cfg.b, cfg.q, cfg.r, cfg.discrete, cfg.nominal_dt_s,
+                         cfg.integral_index)
+    assert cfg.ad == tuple(tuple(float(x) for x in row) for row in ad)
+    assert cfg.bd == tuple(tuple(float(x) for x in row) for row in bd)
+    c = np.zeros((len(cfg.measure_index), len(cfg.states)))
+    for row, i in enumerate(cfg.measure_index):
+        c[row, i] = 1.0  # the estimator measures the states themselves
+    m = kalman_gain(ad, c, section.process_noise, section.measurement_noise)
+    assert np.allclose(np.array(cfg.m), m, rtol=1e-12, atol=0.0)
+    scheduled = make_config(booster, "lqr")
+    assert scheduled.stage_field == booster.controllers["lqr"].stage != ""
