@@ -293,6 +293,7 @@ def test_the_attitude_shown_is_the_estimates_pitch(loop, cart):
     assert shown((0.7, 9.0, 0.3, -0.4), (0, -1)) == (0.0, 0.7, 0.0, 0.0, 0.2, 0.0)
     assert shown((0.7, 0.8, 0.3, -0.4), (-1, 1)) == (0.0, 0.1, 0.0, 0.0, 0.8, 0.0)
     assert shown((0.7, 0.8, 0.3, -0.4), (-1, -1)) is None
+    assert shown((0.7, 0.8, 0.3, -0.4), (-1, 0)) == (0.0, 0.1, 0.0, 0.0, 0.7, 0.0)  # state 0
 
 
 def test_configure_refuses_what_it_does_not_take(cart):
