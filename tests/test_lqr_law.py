@@ -558,3 +558,22 @@ def test_configure_keeps_the_discretised_plant_and_the_filter_gain_it_designed(c
     assert np.allclose(np.array(cfg.m), m, rtol=1e-12, atol=0.0)
     scheduled = make_config(booster, "lqr")
     assert scheduled.stage_field == booster.controllers["lqr"].stage != ""
+
+
+def test_the_linear_model_is_taken_at_the_operating_point_with_the_models_parameters():
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from flightsw.laws.lqr import linear_model
+
+    # x0' = x1 + k u0^2, x1' = -k sin(x0) + u1 u0: its Jacobians depend on x0, u0 and k
+    def f(t, x, u, p):
+        return (x[1] + p["k"] * u[0] ** 2, -p["k"] * np.sin(x[0]) + u[1] * u[0])
+
+    model = SimpleNamespace(f=f, states=("a", "b"), inputs=("u", "v"), params={"k": 3.0},
+                            x0=(0.5, 0.0), u0=(2.0, 1.0))
+    a, b = linear_model(model)
+    assert a.dtype == b.dtype == np.float64
+    assert np.allclose(a, [[0.0, 1.0], [-3.0 * np.cos(0.5), 0.0]], rtol=1e-5, atol=1e-7)
+    assert np.allclose(b, [[12.0, 0.0], [1.0, 2.0]], rtol=1e-5, atol=1e-7)
