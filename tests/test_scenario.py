@@ -814,3 +814,34 @@ def test_set_takes_the_plant_and_the_law_first_whatever_their_place():
     with pytest.raises(ScenarioError, match=re.escape("[controller] unknown field "
                                                       "'attitude_pitch'")):
         scn.apply_sets(data, ["controller.kp=2.0", "controller.law=pid"], path)
+
+
+def test_the_data_files_are_found_in_nested_tables_and_in_lists_of_them():
+    from dataclasses import dataclass
+
+    sc = scn.load("vanguard")
+    with_faults = dataclasses.replace(sc, faults=(scn.parse_fault("gyro:off@1"),))
+    assert with_faults.data_files() == sc.data_files() != []
+
+    @dataclass
+    class Item:
+        file: Path
+
+    @dataclass
+    class Table:
+        first: Path
+        items: tuple
+        numbers: list
+
+    walked = scn._walk_values(Table(Path("a.eng"), (Item(Path("b.csv")), 3.0), [1, 2]))
+    assert walked == [Path("a.eng"), Path("b.csv"), 3.0, 1, 2]
+
+
+def test_a_set_value_may_hold_an_equals_sign_and_a_fault_one_at():
+    path, data = scn.read("vanguard")
+    assert scn.apply_sets(data, ["description=a=b"], path)["description"] == "a=b"
+    with pytest.raises(ScenarioError, match=re.escape(
+            "--fault 'gyro:off@1@2': expected TARGET:KIND@START[+DURATION][=VALUE]")):
+        scn.parse_fault("gyro:off@1@2")
+    with pytest.raises(TypeError, match="^cannot write object to TOML$"):
+        scn._toml_value(object())
