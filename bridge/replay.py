@@ -22,6 +22,7 @@ returns the period to fly in place of ``control_step``, with its signature. ``--
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -212,19 +213,15 @@ def verify(flight: RecordedFlight, replayed: list) -> VerifyResult:
     first = None
     worst, worst_t = 0.0, 0
     law = flight_law(flight)
-    recorded: dict[tuple[int, int], list] = {}
+    recorded: dict[tuple[int, int], deque] = {}
     for r in flight.control:
-        recorded.setdefault((r.t_ns, r.sample_seq), []).append(r)
-    taken: dict[tuple[int, int], int] = {}
+        recorded.setdefault((r.t_ns, r.sample_seq), deque()).append(r)
     compared = differing = 0
     for k, new in enumerate(replayed):
-        key = (new.t_ns, new.sample_seq)
-        same = recorded.get(key, ())
-        n = taken.get(key, 0)
-        if n >= len(same):
+        same = recorded.get((new.t_ns, new.sample_seq))
+        if not same:
             continue
-        taken[key] = n + 1
-        old = same[n]
+        old = same.popleft()  # the recorded steps that share a key, in their order
         compared += 1
         differs = False
         for j, (a, b) in enumerate(zip(law.commands_of(old), law.commands_of(new),
