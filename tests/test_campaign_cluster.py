@@ -253,7 +253,12 @@ def test_ctrl_c_stops_a_local_campaign_in_order_for_resume(files, tmp_path):
     """Ctrl-C reaches the whole process group, the local cluster's workers too: the campaign
     says what it kept and how to go on; the workers leave it the signal, without a trace."""
     out = tmp_path / "interrupted"
-    proc = subprocess.Popen([sys.executable, "-m", "bridge.tools.cli", "campaign",
+    # Python leaves Ctrl-C ignored if it starts with it ignored, as a suite started in the
+    # background of a shell does: the campaign gets the handler a terminal's process has
+    with_ctrl_c = ("import runpy, signal, sys; signal.signal(signal.SIGINT, "
+                   "signal.default_int_handler); sys.argv[0] = 'arc-sitl'; "
+                   "runpy.run_module('bridge.tools.cli', run_name='__main__')")
+    proc = subprocess.Popen([sys.executable, "-c", with_ctrl_c, "campaign",
                              str(files / "long.toml"), "--workers", "1", "--out", str(out),
                              "--no-progress"], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
