@@ -16,6 +16,7 @@ The library is ``flightsw/c/build/libarcpid.so``, built by ``make -C flightsw/c`
 from __future__ import annotations
 
 import ctypes
+import fcntl
 import math
 import os
 import shutil
@@ -52,8 +53,13 @@ def build(*targets: str) -> None:
     if not (C_DIR / "Makefile").exists():
         raise CLawError(f"no C sources in {C_DIR}: they are not installed with the package, "
                         "build them in a checkout of the project")
-    proc = subprocess.run(["make", "-C", str(C_DIR), f"PYTHON={sys.executable}", *targets],
-                          capture_output=True, text=True)
+    # one make at a time in this tree: two at once (two shells, two test workers) would both
+    # write the same objects, and one could load a library the other is still linking
+    (C_DIR / "build").mkdir(exist_ok=True)
+    with open(C_DIR / "build" / ".make.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        proc = subprocess.run(["make", "-C", str(C_DIR), f"PYTHON={sys.executable}",
+                               *targets], capture_output=True, text=True)
     if proc.returncode != 0:
         raise CLawError(f"make -C {C_DIR} {' '.join(targets)} failed:\n"
                         f"{proc.stdout}{proc.stderr}")
