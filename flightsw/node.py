@@ -52,6 +52,15 @@ from flightsw.outbound import HeartbeatClock, Outbound
 from flightsw.params import CommandQueue, ParamServer
 
 
+def ground_station_inbound() -> Inbound:
+    """The filter of the ground-station frames the bridge publishes. Each payload holds whole
+    frames (``whole_frames`` checks it), so each is read as a datagram: a frame is complete
+    when its payload is. Read as a byte stream, a signed frame whose signature block holds an
+    STX byte near its end (8 of 2,000 in a test) would wait for the bytes of the
+    frame that might start there, until the next command arrived, maybe never."""
+    return Inbound(GCS_COMMANDS, datagrams=True)
+
+
 class FlightSoftware:
     def __init__(self, node: Node, sc: scn.Scenario, controller: str | None, anti_windup: str,
                  fin_deg: float | None = None, mode: str = "lockstep",
@@ -70,7 +79,7 @@ class FlightSoftware:
         # a parameter change is rare and a log without it cannot be re-flown: it may wait
         self.pub_param = node.publisher(c.KEY_FSW_PARAM)
         self.gcs_inbox = node.inbox(c.KEY_GCS_MAVLINK, capacity=256)
-        self.gcs_in = Inbound(GCS_COMMANDS)
+        self.gcs_in = ground_station_inbound()
         self.encoder = Encoder()
         self.params = ParamServer(self.cfg, self.encoder)
         self.services = Services(self.encoder)

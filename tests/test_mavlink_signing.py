@@ -104,6 +104,26 @@ def test_on_a_serial_stream_each_signed_frame_is_delivered_as_its_last_byte_arri
     assert ing.pending == 0 and ing.stats.accepted == 300
 
 
+def test_the_flight_software_takes_a_signed_command_it_cannot_check_whole_from_its_payload():
+    """The flight software has no key (the bridge checks signatures) and reads the frames the
+    bridge publishes, whole frames per payload. A signature block with an STX byte among its
+    last bytes could be the start of a frame cut short; read as a stream, the frame waited for
+    more bytes that never came. Read as the payload it is, it is taken at once."""
+    from bridge.wire.ingress import GCS_COMMANDS, Inbound
+    from bridge.wire.mavlink import SIG_LEN, STX_V2
+    from flightsw.node import ground_station_inbound
+
+    enc = sender()
+    frames = [param_set(enc, float(k)) for k in range(2000)]
+    held = [f for f in frames if Inbound(GCS_COMMANDS).feed(f) == []]  # read as a stream
+    assert len(held) >= 3 and all(STX_V2 in f[-SIG_LEN:] for f in held)
+    fsw = ground_station_inbound()
+    for frame in held:
+        (got,) = fsw.feed(frame)
+        assert got[1] == frame
+    assert fsw.counters["accepted"] == len(held)
+
+
 def test_encoder_timestamps_increase_while_the_clock_stands_still_or_steps_back():
     now = [T0]
     enc = Encoder(signing_key=KEY, clock=lambda: now[0])
