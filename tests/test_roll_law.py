@@ -122,6 +122,8 @@ def test_info_of_a_step_that_ran_and_of_one_that_did_not(ksp):
                                error_rad_s=0.1, p=0.2, i=0.3, d=0.4, output_raw_rad=0.9 * scale,
                                output_rad=0.01, saturated=True, failsafe="")
     assert LAW.commands_of(info) == (0.01,)
+    # a one-fin rocket's commands: the first fin's is the one reported
+    assert LAW.info(cfg, state, 50, 3, (0.5,), detail, (0.01,), "given").output_rad == 0.01
     held = state._replace(pid=state.pid._replace(integrator=0.6))
     info = LAW.info(cfg, held, 60, 4, None, None, (0.0, 0.0))
     assert math.isnan(info.measurement_rad_s) and math.isnan(info.error_rad_s)

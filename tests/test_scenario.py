@@ -726,6 +726,7 @@ def test_to_toml_writes_scalars_tables_and_arrays_of_tables():
                     'v = [1.0, "a", [true]]\ne = []\n\n[t]\na = 1\n\n[t.u]\nb = "q\\"r"\n\n'
                     '[[faults]]\ntarget = "g"\n\n[[faults]]\ntarget = "h"\n')
     assert tomllib.loads(text)["t"]["u"]["b"] == 'q"r'
+    assert scn.to_toml({"t": {"a": 1}}) == "[t]\na = 1\n"  # no blank line before a first table
     with pytest.raises(TypeError, match="^cannot write NoneType to TOML$"):
         scn.to_toml({"a": None})
     assert not scn._is_table_array([]) and not scn._is_table_array([{}, 1])
