@@ -64,13 +64,22 @@ def _connect(port: int, run: subprocess.Popen):
             time.sleep(0.02)
 
 
+def _next_text(ws) -> dict:
+    """The server's next JSON message. The flight's clock goes to every client as it runs, so
+    a time message can come between any two of a new client's (the SDK orders them per
+    client, not against its broadcasts): those are passed over."""
+    while isinstance(frame := ws.recv(), bytes):
+        assert frame[0] == TIME, frame[:1]
+    return json.loads(frame)
+
+
 def _watch(ws, run: subprocess.Popen, topic: str) -> tuple[dict, dict, list]:
     """serverInfo, the advertised channel of ``topic``, and (log time, payload, the run still
     going) of every message of it until the server closes the connection."""
     assert ws.subprotocol == SUBPROTOCOL
-    info = json.loads(ws.recv())
+    info = _next_text(ws)
     assert info["op"] == "serverInfo", info
-    first = json.loads(ws.recv())
+    first = _next_text(ws)
     # every channel of the flight at once, as the client connects (they are declared first)
     assert first["op"] == "advertise", first
     info["first_advertised"] = {ch["topic"] for ch in first["channels"]}
@@ -178,7 +187,7 @@ def test_a_client_that_stops_reading_never_holds_a_lockstep_flight_up(tmp_path):
     run = _start(tmp_path, port, "--max-time", "20")
     try:
         with _connect(port, run) as ws:
-            json.loads(ws.recv())  # serverInfo
+            assert _next_text(ws)["op"] == "serverInfo"
             subscribed = set()
             while c.KEY_FSW_CONTROL not in subscribed:
                 frame = ws.recv()
