@@ -175,10 +175,14 @@ class BoosterTruth(Message, frozen=True):
 # --- the physics ------------------------------------------------------------------------------
 
 
+# the geometric height of the ISA's top (84.852 km geopotential), less a metre
+_ISA_TOP_M = TOP_GEOPOTENTIAL_M * EARTH_RADIUS_M / (EARTH_RADIUS_M - TOP_GEOPOTENTIAL_M) - 1.0
+
+
 def ambient(z: float) -> tuple[float, float, float]:
     """Pressure [Pa], density [kg/m^3], speed of sound [m/s] at height ``z``: the ISA, and
     above its top its last layer's temperature held, pressure falling exponentially."""
-    top = TOP_GEOPOTENTIAL_M * EARTH_RADIUS_M / (EARTH_RADIUS_M - TOP_GEOPOTENTIAL_M) - 1.0
+    top = _ISA_TOP_M
     if z <= top:
         t, p, rho, a = isa(max(z, -4000.0))
         return p, rho, a
@@ -205,9 +209,16 @@ def wind(p: dict, z: float, t: float) -> float:
     return w
 
 
-def mass_properties(p: dict, t: float) -> dict[str, Any]:
-    """Stage, mass, centre of mass, inertia, thrust (in vacuum) and nozzle area, gimbal arm
-    and centre of pressure arm at time ``t`` (the mass flows are fixed, so all follow time)."""
+# The physics runs four times a physics step (RK4), so its hot path passes tuples, not dicts:
+# ``_mass`` and ``_forces`` are what ``dynamics`` calls, ``mass_properties`` and ``forces`` the
+# same numbers by name for the truth record, the design and the tests.
+_MASS_FIELDS = ("stage", "mass", "cm", "inertia", "burning", "l_t", "l_cp", "limit")
+_FORCE_FIELDS = ("pa", "rho", "wind", "vrx", "vrz", "speed", "qbar", "alpha", "mach",
+                 "thrust", "drag", "normal", "moment")
+
+
+def _mass(p: dict, t: float) -> tuple:
+    """``mass_properties`` as a tuple in the order of ``_MASS_FIELDS``."""
     s1, s2 = p["s1"], p["s2"]
     t1 = s1["burn_s"]
     if t < t1:
@@ -219,33 +230,40 @@ def mass_properties(p: dict, t: float) -> dict[str, Any]:
         prop2 = s2["prop"] - s2["mdot"] * min(max(burning_t, 0.0), s2["burn_s"])
         burning = s2 if 0.0 <= burning_t < s2["burn_s"] else None
     r2 = (p["diameter"] / 2.0) ** 2
-    parts = []  # (mass, centre above the vehicle's bottom, length)
-    base = 0.0
-    if stage == 1:
-        parts += [(s1["dry"], s1["length"] / 2.0, s1["length"])]
-        fill = s1["tank_len"] * prop1 / s1["prop"]
-        parts += [(prop1, s1["tank_bottom"] + fill / 2.0, fill)]
-        base = s1["length"]
-    bottom2 = base
-    parts += [(s2["dry"], base + s2["length"] / 2.0, s2["length"])]
+    # the parts as (mass, centre above the vehicle's bottom, length), the lowest first: the
+    # first stage's structure and propellant while it flies, the second's, the payload
+    base = s1["length"] if stage == 1 else 0.0
+    len2, pay_len, nose = s2["length"], p["payload_len"], p["nose_to_payload"]
     fill2 = s2["tank_len"] * prop2 / s2["prop"]
-    parts += [(prop2, base + s2["tank_bottom"] + fill2 / 2.0, fill2)]
-    top = base + s2["length"] + p["nose_to_payload"] + p["payload_len"]
-    parts += [(p["payload"], top - p["nose_to_payload"] - p["payload_len"] / 2.0,
-               p["payload_len"])]
-    mass = sum(m for m, _, _ in parts)
-    cm = sum(m * c for m, c, _ in parts) / mass
-    inertia = sum(m * (length * length / 12.0 + r2 / 4.0 + (c - cm) ** 2)
-                  for m, c, length in parts)
-    gimbal = (p["s1"]["gimbal_z"] if stage == 1 else bottom2 + p["s2"]["gimbal_z"])
-    return {"stage": stage, "mass": mass, "cm": cm, "inertia": inertia,
-            "burning": burning, "l_t": cm - gimbal, "l_cp": (top - p["cp_from_nose"]) - cm,
-            "limit": (s1 if stage == 1 else s2)["limit"]}
+    top = base + len2 + nose + pay_len
+    parts = ((s2["dry"], base + len2 / 2.0, len2),
+             (prop2, base + s2["tank_bottom"] + fill2 / 2.0, fill2),
+             (p["payload"], top - nose - pay_len / 2.0, pay_len))
+    if stage == 1:
+        fill = s1["tank_len"] * prop1 / s1["prop"]
+        parts = ((s1["dry"], s1["length"] / 2.0, s1["length"]),
+                 (prop1, s1["tank_bottom"] + fill / 2.0, fill)) + parts
+    mass = moment = 0.0  # summed in the parts' order, as sum() would
+    for m, c, _ in parts:
+        mass += m
+        moment += m * c
+    cm = moment / mass
+    inertia = 0.0
+    for m, c, length in parts:
+        inertia += m * (length * length / 12.0 + r2 / 4.0 + (c - cm) ** 2)
+    gimbal = s1["gimbal_z"] if stage == 1 else base + s2["gimbal_z"]
+    return (stage, mass, cm, inertia, burning, cm - gimbal, (top - p["cp_from_nose"]) - cm,
+            (s1 if stage == 1 else s2)["limit"])
 
 
-def forces(t: float, x: tuple, u: tuple, p: dict, mp: dict | None = None) -> dict[str, float]:
-    """Every force and moment on the vehicle at ``(t, x)`` with gimbal ``u[0]``."""
-    mp = mp or mass_properties(p, t)
+def mass_properties(p: dict, t: float) -> dict[str, Any]:
+    """Stage, mass, centre of mass, inertia, thrust (in vacuum) and nozzle area, gimbal arm
+    and centre of pressure arm at time ``t`` (the mass flows are fixed, so all follow time)."""
+    return dict(zip(_MASS_FIELDS, _mass(p, t), strict=True))
+
+
+def _forces(t: float, x: tuple, u: tuple, p: dict, mp: tuple) -> tuple:
+    """``forces`` as a tuple in the order of ``_FORCE_FIELDS``, from ``_mass``'s tuple."""
     _, z, vx, vz, theta, q = x
     pa, rho, a = ambient(z)
     w = wind(p, z, t)
@@ -255,34 +273,37 @@ def forces(t: float, x: tuple, u: tuple, p: dict, mp: dict | None = None) -> dic
     gamma = math.atan2(vrz, vrx) if speed > 1e-3 else theta
     alpha = math.remainder(theta - gamma, math.tau)
     mach = speed / a
-    burning = mp["burning"]
+    burning = mp[4]
     thrust = burning["engines"] * (burning["t_vac"] - pa * burning["area"]) if burning else 0.0
     drag = qbar * p["area"] * p["cd"](mach)
     normal = qbar * p["area"] * p["cna"] * math.sin(alpha)
     delta = u[0]
-    moment = mp["l_cp"] * normal - mp["l_t"] * thrust * math.sin(delta)
-    return {"pa": pa, "rho": rho, "wind": w, "vrx": vrx, "vrz": vrz, "speed": speed,
-            "qbar": qbar, "alpha": alpha, "mach": mach, "thrust": thrust, "drag": drag,
-            "normal": normal, "moment": moment}
+    moment = mp[6] * normal - mp[5] * thrust * math.sin(delta)
+    return pa, rho, w, vrx, vrz, speed, qbar, alpha, mach, thrust, drag, normal, moment
+
+
+def forces(t: float, x: tuple, u: tuple, p: dict, mp: dict | None = None) -> dict[str, float]:
+    """Every force and moment on the vehicle at ``(t, x)`` with gimbal ``u[0]``."""
+    m = _mass(p, t) if mp is None else tuple(mp[k] for k in _MASS_FIELDS)
+    return dict(zip(_FORCE_FIELDS, _forces(t, x, u, p, m), strict=True))
 
 
 def dynamics(t: float, x: tuple, u: tuple, p: dict) -> tuple[float, ...]:
-    mp = mass_properties(p, t)
-    f = forces(t, x, u, p, mp)
+    mp = _mass(p, t)
+    _, _, _, vrx, vrz, speed, _, _, _, thrust, drag, normal, moment = _forces(t, x, u, p, mp)
     _, z, vx, vz, theta, q = x
-    m = mp["mass"]
+    m = mp[1]
     ang = theta + u[0]
-    ax = f["thrust"] * math.cos(ang) - f["normal"] * math.sin(theta)
-    az = f["thrust"] * math.sin(ang) + f["normal"] * math.cos(theta)
-    if f["speed"] > 1e-3:
-        ax -= f["drag"] * f["vrx"] / f["speed"]
-        az -= f["drag"] * f["vrz"] / f["speed"]
+    ax = thrust * math.cos(ang) - normal * math.sin(theta)
+    az = thrust * math.sin(ang) + normal * math.cos(theta)
+    if speed > 1e-3:
+        ax -= drag * vrx / speed
+        az -= drag * vrz / speed
     g = MU_EARTH / (R_EARTH + z) ** 2
     dvx, dvz = ax / m, az / m - g
     if z <= 0.0 and dvz < 0.0 and vz <= 0.0:  # on the pad, the clamps carry the weight
-        dvx = dvz = 0.0
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    return vx, vz, dvx, dvz, q, f["moment"] / mp["inertia"]
+    return vx, vz, dvx, dvz, q, moment / mp[3]
 
 
 def pitch_model(p: dict, t: float, speed: float, z: float, mp: dict | None = None
