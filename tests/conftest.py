@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import sys
+import tempfile
 
 import pytest
 
@@ -11,6 +13,29 @@ import pytest
 # must be said before numba is first imported.
 if "MUTANT_UNDER_TEST" in os.environ:
     os.environ["NUMBA_DISABLE_JIT"] = "1"
+
+
+def _bytecode_outside_the_tree() -> None:
+    """Where ``PYTHONDONTWRITEBYTECODE`` is set, every one of the suite's hundreds of child
+    processes would compile the project's modules again (a quarter of a second each here).
+    Keep the wish, no bytecode in the source tree, and cache it in a folder of this user's
+    under the temporary directory instead, for this process and every child it starts."""
+    if not os.environ.get("PYTHONDONTWRITEBYTECODE") or os.environ.get("PYTHONPYCACHEPREFIX"):
+        return
+    folder = os.path.join(tempfile.gettempdir(), f"arc-sitl-pycache-{os.getuid()}")
+    try:
+        os.makedirs(folder, mode=0o700, exist_ok=True)
+        if os.stat(folder).st_uid != os.getuid():  # someone else's: not ours to trust
+            return
+    except OSError:
+        return
+    del os.environ["PYTHONDONTWRITEBYTECODE"]
+    os.environ["PYTHONPYCACHEPREFIX"] = folder
+    sys.dont_write_bytecode = False
+    sys.pycache_prefix = folder
+
+
+_bytecode_outside_the_tree()
 
 from sitl_helpers import free_port_pair  # noqa: E402
 
