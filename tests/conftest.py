@@ -47,16 +47,28 @@ def port() -> int:
 
 
 @pytest.fixture(scope="session")
-def fixed_points(tmp_path_factory):
+def fixed_points(tmp_path_factory, worker_id):
     """``arc-sitl identify --fixed-points --json``, run once: (its output, the file it is in).
-    The six runs take several seconds; the identification and the schedule tests share them."""
+    The six runs take several seconds; the identification and the schedule tests share them,
+    also from two workers of one run (``-n``): the first to come makes them, under a lock in
+    the run's own temporary folder, and the other reads what it made."""
+    import fcntl
     import json
 
     from sitl_helpers import arc_sitl
 
-    out = tmp_path_factory.mktemp("fixed-points")
-    r = arc_sitl("identify", "--fixed-points", "--out-dir", str(out), "--json")
-    assert r.returncode == 0, r.stderr
+    if worker_id == "master":  # one process: nobody to share with
+        out = tmp_path_factory.mktemp("fixed-points")
+    else:  # the folder every worker of this run has in common (not of an earlier run)
+        out = tmp_path_factory.getbasetemp().parent / "fixed-points"
+        out.mkdir(exist_ok=True)
     path = out / "points.json"
-    path.write_text(r.stdout)
-    return json.loads(r.stdout), path
+    with open(out.parent / "fixed-points.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not path.exists():
+            r = arc_sitl("identify", "--fixed-points", "--out-dir", str(out), "--json")
+            assert r.returncode == 0, r.stderr
+            tmp = path.with_suffix(".part")
+            tmp.write_text(r.stdout)
+            tmp.rename(path)
+    return json.loads(path.read_text()), path
