@@ -20,20 +20,34 @@ from sitl_helpers import arc_sitl, fin_commands, free_port_pair, read_messages
 pytestmark = pytest.mark.integration
 
 
-def _fly(out: Path, *extra: str) -> dict:
-    proc = arc_sitl("run", "--out", str(out), "--no-plot", "--port", str(free_port_pair()),
-                    *extra)
+def _run(out: Path, *extra: str, plot: bool = False) -> str:
+    """``arc-sitl run`` into ``out``; returns what it printed."""
+    proc = arc_sitl("run", "--out", str(out), *(() if plot else ("--no-plot",)), "--port",
+                    str(free_port_pair()), *extra)
     assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
+def _fly(out: Path, *extra: str) -> dict:
+    _run(out, *extra)
     return json.loads((out / "summary.json").read_text())
 
 
 @pytest.fixture(scope="module")
-def flights(tmp_path_factory) -> dict[str, tuple[Path, dict]]:
-    """Two three-process lockstep flights and one in-process flight of the default scenario."""
+def printed() -> dict[str, str]:
+    """What each of ``flights``' runs printed, by name (``flights`` fills it in)."""
+    return {}
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory, printed) -> dict[str, tuple[Path, dict]]:
+    """Two three-process lockstep flights and one in-process flight of the default scenario;
+    the in-process one also draws its plot, as ``arc-sitl run`` does by default."""
     out = {}
     for name, extra in (("a", ()), ("b", ()), ("inproc", ("--in-process",))):
         d = tmp_path_factory.mktemp(f"flight-{name}")
-        out[name] = (d / "flight.mcap", _fly(d, *extra))
+        printed[name] = _run(d, *extra, plot=name == "inproc")
+        out[name] = (d / "flight.mcap", json.loads((d / "summary.json").read_text()))
     return out
 
 
@@ -222,12 +236,11 @@ def test_ksp_open_loop_step_identifies_the_scenarios_own_model(tmp_path):
     assert (tmp_path / "fit.png").exists()
 
 
-def test_run_writes_the_plot(tmp_path):
-    proc = arc_sitl("run", "--in-process", "--out", str(tmp_path))
-    assert proc.returncode == 0, proc.stderr
-    png = (tmp_path / "flight.png").read_bytes()
+def test_run_writes_the_plot(flights, printed):
+    """The fixture's in-process flight is flown without --no-plot."""
+    png = (flights["inproc"][0].parent / "flight.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
-    assert "realtime_factor" in proc.stdout
+    assert "realtime_factor" in printed["inproc"]
 
 
 def test_vanguard_flight_meets_the_thesis_figures(flights):
