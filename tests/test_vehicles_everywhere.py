@@ -104,10 +104,18 @@ def test_a_ground_station_sees_and_tunes_the_vehicle_and_replay_keeps_the_change
 
 def _pty_link() -> tuple[subprocess.Popen, str, str]:
     proc = subprocess.Popen([sys.executable, "-m", "bridge.tools.cli", "pty-link", "--baud",
-                             "230400", "--idle-exit", "3"], cwd=ROOT, stdout=subprocess.PIPE,
+                             "230400"], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     a, b = proc.stdout.readline().split()
     return proc, a, b
+
+
+def _stop_link(link: subprocess.Popen) -> None:
+    """Stop the relay once both ends are done with it (not after a silence, which a loaded
+    machine can make at any time), as tests/test_hil.py does."""
+    link.terminate()
+    _, err = link.communicate(timeout=30)
+    assert link.returncode == 0, err
 
 
 # The tPVTOL's 250 Hz loop flies HIL at 100 Hz here: on a shared two-core machine the serial
@@ -136,7 +144,7 @@ def test_the_vehicle_flies_hil_over_a_pty_with_the_serial_flight_computer(tmp_pa
                    "--max-time", "3", "--out", str(tmp_path / "run"), "--no-plot", "--port",
                    str(free_port_pair()), timeout=120)
     fc_out, fc_err = fc.communicate(timeout=30)
-    link.communicate(timeout=30)
+    _stop_link(link)
     assert run.returncode == 0, run.stderr
     assert fc.returncode == 0, fc_err
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
