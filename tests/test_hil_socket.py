@@ -58,8 +58,14 @@ def _truth(path: Path) -> list[dict]:
                   key=lambda r: r["seq"])
 
 
-def _rms(path: Path) -> float:
-    p = np.array([r["roll_rate_rad_s"] for r in _truth(path)])
+def _rms(path: Path, until_s: float | None = None) -> float:
+    """RMS roll rate of a log's truth records, or of those at or before ``until_s``: a
+    lockstep flight's first records are the same flight's with ``--max-time until_s``, value
+    for value (in-process lockstep is deterministic)."""
+    rows = _truth(path)
+    if until_s is not None:
+        rows = [r for r in rows if r["t_ns"] <= round(until_s * 1e9)]
+    p = np.array([r["roll_rate_rad_s"] for r in rows])
     return float(np.sqrt(np.mean(p ** 2)))
 
 
@@ -172,8 +178,8 @@ def test_the_c_program_flies_in_real_time(tmp_path, program, python_flight):
     assert h["samples_sent"] == h["commands"] == 400 and h["dropped_missing_commands"] == 0
     assert 0 < h["latency_median_s"] < 0.01  # most answers inside the period
     assert h["latency_median_s"] <= h["latency_p99_s"] <= h["latency_max_s"]
-    reference = python_flight("ksp", "--max-time", "4")
-    assert _rms(tmp_path / "flight.mcap") == pytest.approx(_rms(reference),
+    reference = python_flight("ksp")  # the whole lockstep flight, its first 4 s
+    assert _rms(tmp_path / "flight.mcap") == pytest.approx(_rms(reference, until_s=4),
                                                             rel=RMS_REALTIME_KSP)
 
 
