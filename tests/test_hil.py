@@ -440,7 +440,8 @@ def test_the_end_of_a_flight_waits_for_a_live_flight_computer_s_counters():
     stop = threading.Event()
 
     def slow_flight_computer():
-        """Beats at 5 Hz; answers the end 2.5 s late (more than the old fixed wait of 1 s)."""
+        """Beats at 5 Hz; answers the end 1.5 s after it sees it (more than the old fixed
+        wait of 1 s and the 0.5 s grace; a loaded machine only makes the answer later)."""
         answer_at = None
         while not stop.is_set():
             os.write(fd, fc.heartbeat())
@@ -449,7 +450,7 @@ def test_the_end_of_a_flight_waits_for_a_live_flight_computer_s_counters():
             except BlockingIOError:
                 seen = b""
             if answer_at is None and b"flight over" in seen:
-                answer_at = time.monotonic() + 2.5
+                answer_at = time.monotonic() + 1.5
             if answer_at is not None and time.monotonic() >= answer_at:
                 os.write(fd, fc.named_value_int(0, "steps", 123)
                          + fc.named_value_int(0, PEER_DONE, 0))
