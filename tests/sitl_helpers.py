@@ -20,6 +20,25 @@ def arc_sitl(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
                           text=True, timeout=timeout, cwd=ROOT, stdin=subprocess.DEVNULL)
 
 
+def pty_link(*extra: str, baud: int = 230400) -> tuple[subprocess.Popen, str, str]:
+    """``arc-sitl pty-link``: a relay between two pseudo-terminals, a serial cable for HIL
+    without hardware; (its process, one end, the other)."""
+    proc = subprocess.Popen([sys.executable, "-m", "bridge.tools.cli", "pty-link", "--baud",
+                             str(baud), *extra], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    a, b = proc.stdout.readline().split()
+    return proc, a, b
+
+
+def stop_link(link: subprocess.Popen) -> str:
+    """Stop the relay once both ends are done with it (not after a silence, which a loaded
+    machine can make at any time); returns its report."""
+    link.terminate()
+    _, err = link.communicate(timeout=30)
+    assert link.returncode == 0, err
+    return err
+
+
 def free_port_pair() -> int:
     """A base port P with P and P+1 free now (each test gets its own)."""
     for _ in range(50):

@@ -18,7 +18,7 @@ from bridge.wire import contract as c
 from bridge.wire.ingress import Decoder
 from plant_server.vehicles.rocket import ImuSample
 
-from sitl_helpers import ROOT, arc_sitl, free_port_pair, read_messages
+from sitl_helpers import ROOT, arc_sitl, free_port_pair, pty_link, read_messages, stop_link
 
 pytestmark = pytest.mark.integration
 
@@ -33,23 +33,6 @@ FLIGHT_S = "4"
 RMS_TOLERANCE_KSP = 0.50
 
 
-def _pty_link(*extra: str) -> tuple[subprocess.Popen, str, str]:
-    proc = subprocess.Popen([sys.executable, "-m", "bridge.tools.cli", "pty-link", "--baud",
-                             str(BAUD), *extra], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    a, b = proc.stdout.readline().split()
-    return proc, a, b
-
-
-def _stop_link(link: subprocess.Popen) -> str:
-    """Stop the relay once both ends are done with it (not after a silence, which a loaded
-    machine can make at any time); returns its report."""
-    link.terminate()
-    _, err = link.communicate(timeout=30)
-    assert link.returncode == 0, err
-    return err
-
-
 def _roll_rates(path: Path) -> np.ndarray:
     rows = sorted((json.loads(d) for _, d in read_messages(path)[c.KEY_TRUTH]),
                   key=lambda r: r["seq"])
@@ -57,13 +40,13 @@ def _roll_rates(path: Path) -> np.ndarray:
 
 
 def _fly_hil(out: Path, peer_cmd: list[str], *extra: str):
-    link, a, b = _pty_link()
+    link, a, b = pty_link(baud=BAUD)
     peer = subprocess.Popen([*peer_cmd, b], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     run = arc_sitl("run", "--hil", f"{a}:{BAUD}", "--out", str(out), "--no-plot",
                    "--port", str(free_port_pair()), *extra, timeout=120)
     peer_out, peer_err = peer.communicate(timeout=60)  # it stops at the end of the flight
-    link_err = _stop_link(link)
+    link_err = stop_link(link)
     assert run.returncode == 0, run.stderr
     return run, peer, peer_out, peer_err, link_err
 
@@ -315,7 +298,7 @@ def test_a_flight_computer_killed_mid_flight_neither_stalls_the_bridge_nor_flies
     a few milliseconds late would already count as a loss.)"""
     from bridge.tools.bench import wait_for_flight_time
 
-    link, a, b = _pty_link()
+    link, a, b = pty_link(baud=BAUD)
     port = free_port_pair()
     fc = subprocess.Popen([sys.executable, "-m", "flightsw.node", "--scenario", "ksp",
                            "--serial", b], cwd=ROOT, stdout=subprocess.PIPE,
@@ -343,7 +326,7 @@ def test_a_flight_computer_killed_mid_flight_neither_stalls_the_bridge_nor_flies
         for p in (fc, run):
             if p.poll() is None:
                 p.kill()
-        _stop_link(link)
+        stop_link(link)
     assert run.returncode == 0, err
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
     h = s["hil"]

@@ -21,7 +21,7 @@ import pytest
 from bridge.wire import contract as c
 from bridge.wire.mavlink import Encoder
 
-from sitl_helpers import ROOT, arc_sitl, free_port_pair, read_messages, scenario_copy
+from sitl_helpers import ROOT, arc_sitl, free_port_pair, pty_link, read_messages, scenario_copy
 
 pytestmark = pytest.mark.integration
 
@@ -182,13 +182,6 @@ def test_the_flight_computer_gives_up_when_no_data_ever_comes(pty):
 # --- signing on the line ------------------------------------------------------------------------
 
 
-def _pty_link() -> tuple[subprocess.Popen, str, str]:
-    link = subprocess.Popen([sys.executable, "-m", "bridge.tools.cli", "pty-link", "--baud",
-                             str(BAUD)], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    a, b = link.stdout.readline().split()
-    return link, a, b
-
 
 def _stop(*procs: subprocess.Popen) -> None:
     for p in procs:
@@ -211,7 +204,7 @@ def key_file(tmp_path) -> Path:
 def test_a_signed_line_flies_with_flightsw_signing_too(tmp_path, key_file):
     """--signing-key on both ends: every HIL_SENSOR the bridge wrote is signed with the key,
     and the flight computer, taking only signed frames, flew every sample."""
-    link, a, b = _pty_link()
+    link, a, b = pty_link(baud=BAUD)
     fc = _flight_computer(b, "--signing-key", str(key_file))
     try:
         run = arc_sitl("run", "--hil", f"{a}:{BAUD}", "--scenario", "ksp", "--max-time", "2",
@@ -235,7 +228,7 @@ def test_a_signed_line_flies_with_flightsw_signing_too(tmp_path, key_file):
 def test_a_signing_flight_computer_takes_no_unsigned_sample(tmp_path, key_file):
     """The bridge has no key: the flight computer drops each of its samples as unsigned and
     never flies (it is stopped when the flight is over)."""
-    link, a, b = _pty_link()
+    link, a, b = pty_link(baud=BAUD)
     fc = _flight_computer(b, "--signing-key", str(key_file))
     try:
         run = arc_sitl("run", "--hil", f"{a}:{BAUD}", "--scenario", "ksp", "--max-time", "2",
@@ -256,7 +249,7 @@ def test_a_signing_flight_computer_takes_no_unsigned_sample(tmp_path, key_file):
 def test_a_signing_bridge_takes_nothing_unsigned_from_the_line(tmp_path, key_file):
     """The flight computer has no key: the bridge drops its heartbeats as unsigned, so it
     never hears one and the flight never starts."""
-    link, a, b = _pty_link()
+    link, a, b = pty_link(baud=BAUD)
     fc = _flight_computer(b)
     try:
         r = subprocess.run([sys.executable, "-m", "bridge.node", "--hil", f"{a}:{BAUD}",

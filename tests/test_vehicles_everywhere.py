@@ -15,7 +15,7 @@ import pytest
 from bridge.wire import contract as c
 from bridge.wire import scenario as scn
 
-from sitl_helpers import ROOT, arc_sitl, free_port_pair, free_ports
+from sitl_helpers import ROOT, arc_sitl, free_port_pair, free_ports, pty_link, stop_link
 
 pytestmark = pytest.mark.integration
 
@@ -102,22 +102,6 @@ def test_a_ground_station_sees_and_tunes_the_vehicle_and_replay_keeps_the_change
                 or "every step before it agrees" in proc.stdout), proc.stdout
 
 
-def _pty_link() -> tuple[subprocess.Popen, str, str]:
-    proc = subprocess.Popen([sys.executable, "-m", "bridge.tools.cli", "pty-link", "--baud",
-                             "230400"], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    a, b = proc.stdout.readline().split()
-    return proc, a, b
-
-
-def _stop_link(link: subprocess.Popen) -> None:
-    """Stop the relay once both ends are done with it (not after a silence, which a loaded
-    machine can make at any time), as tests/test_hil.py does."""
-    link.terminate()
-    _, err = link.communicate(timeout=30)
-    assert link.returncode == 0, err
-
-
 # The tPVTOL's 250 Hz loop flies HIL at 100 Hz here: on a shared two-core machine the serial
 # flight computer is starved for tenths of a second at times, which a 4 ms period cannot
 # absorb (the flight software's stale-sample failsafe is 25 periods).
@@ -133,7 +117,7 @@ def test_the_vehicle_flies_hil_over_a_pty_with_the_serial_flight_computer(tmp_pa
         path, data = scn.read(scenario)
         scenario = str(scn.write(scn.apply_sets(data, sets, path), path,
                                  tmp_path / "scenario" / f"{scenario}.toml"))
-    link, a, b = _pty_link()
+    link, a, b = pty_link()
     fc = subprocess.Popen([sys.executable, "-m", "flightsw.node", "--scenario", scenario,
                            "--serial", b], cwd=ROOT, stdout=subprocess.PIPE,
                           stderr=subprocess.PIPE, text=True)
@@ -144,7 +128,7 @@ def test_the_vehicle_flies_hil_over_a_pty_with_the_serial_flight_computer(tmp_pa
                    "--max-time", "3", "--out", str(tmp_path / "run"), "--no-plot", "--port",
                    str(free_port_pair()), timeout=120)
     fc_out, fc_err = fc.communicate(timeout=30)
-    _stop_link(link)
+    stop_link(link)
     assert run.returncode == 0, run.stderr
     assert fc.returncode == 0, fc_err
     s = json.loads((tmp_path / "run" / "summary.json").read_text())
