@@ -298,3 +298,19 @@ def test_bad_input_is_refused_before_anything_is_flown_or_written(files, tmp_pat
     assert r.returncode == 2
     assert "bad.toml: [dispersions] 'motor.scael': no field 'scael' in [motor]" in r.stderr
     assert not (tmp_path / "x").exists()
+
+
+def test_a_local_cluster_takes_no_fixed_port():
+    """Dask's scheduler starts an HTTP server even without a dashboard, on its fixed port
+    8787 unless told otherwise: a local campaign's takes a free loopback port, so that two
+    campaigns (or a campaign and anything else on 8787) never contend for it."""
+    from bridge.tools.campaign.run import connect
+
+    client, cluster = connect(None, 1)
+    try:
+        http = cluster.scheduler.http_server
+        assert http.address == "127.0.0.1" and http.port not in (0, 8787), (http.address,
+                                                                           http.port)
+    finally:
+        client.close()
+        cluster.close()

@@ -209,8 +209,12 @@ def connect(scheduler: str | None, workers: int | None):
     except ValueError:  # not the main thread: leave signals alone
         previous = None
     try:
+        # No dashboard; the scheduler's HTTP server (health, metrics), which Dask starts even
+        # so, on a free loopback port rather than Dask's fixed 8787: two campaigns at once
+        # must not contend for it.
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address=None,
+                               host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                               scheduler_kwargs={"dashboard": False},
                                silence_logs=logging.ERROR)
     finally:
         if previous is not None:
