@@ -20,11 +20,11 @@ def arc_sitl(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
                           text=True, timeout=timeout, cwd=ROOT, stdin=subprocess.DEVNULL)
 
 
-def pty_link(*extra: str, baud: int = 230400) -> tuple[subprocess.Popen, str, str]:
+def pty_link(baud: int = 230400) -> tuple[subprocess.Popen, str, str]:
     """``arc-sitl pty-link``: a relay between two pseudo-terminals, a serial cable for HIL
     without hardware; (its process, one end, the other)."""
     proc = subprocess.Popen([sys.executable, "-m", "bridge.tools.cli", "pty-link", "--baud",
-                             str(baud), *extra], cwd=ROOT, stdout=subprocess.PIPE,
+                             str(baud)], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     a, b = proc.stdout.readline().split()
     return proc, a, b

@@ -182,7 +182,6 @@ def test_the_flight_computer_gives_up_when_no_data_ever_comes(pty):
 # --- signing on the line ------------------------------------------------------------------------
 
 
-
 def _stop(*procs: subprocess.Popen) -> None:
     for p in procs:
         if p.poll() is None:

@@ -282,10 +282,9 @@ def _forces(t: float, x: tuple, u: tuple, p: dict, mp: tuple) -> tuple:
     return pa, rho, w, vrx, vrz, speed, qbar, alpha, mach, thrust, drag, normal, moment
 
 
-def forces(t: float, x: tuple, u: tuple, p: dict, mp: dict | None = None) -> dict[str, float]:
+def forces(t: float, x: tuple, u: tuple, p: dict) -> dict[str, float]:
     """Every force and moment on the vehicle at ``(t, x)`` with gimbal ``u[0]``."""
-    m = _mass(p, t) if mp is None else tuple(mp[k] for k in _MASS_FIELDS)
-    return dict(zip(_FORCE_FIELDS, _forces(t, x, u, p, m), strict=True))
+    return dict(zip(_FORCE_FIELDS, _forces(t, x, u, p, _mass(p, t)), strict=True))
 
 
 def dynamics(t: float, x: tuple, u: tuple, p: dict) -> tuple[float, ...]:
@@ -402,8 +401,10 @@ class BoosterSpec(StateVehicleSpec):
 
     def truth_fields(self, plant) -> dict[str, float]:
         x = plant.x
-        mp = mass_properties(plant.params, plant.t_s)
-        f = forces(plant.t_s, x, plant.actuators.position, plant.params, mp)
+        m = _mass(plant.params, plant.t_s)
+        mp = dict(zip(_MASS_FIELDS, m, strict=True))
+        f = dict(zip(_FORCE_FIELDS, _forces(plant.t_s, x, plant.actuators.position,
+                                            plant.params, m), strict=True))
         return {"x_m": x[0], "z_m": x[1], "vx_m_s": x[2], "vz_m_s": x[3], "pitch_rad": x[4],
                 "pitch_rate_rad_s": x[5], "alpha_rad": f["alpha"], "qbar_pa": f["qbar"],
                 "mach": f["mach"], "mass_kg": mp["mass"], "thrust_n": f["thrust"],
