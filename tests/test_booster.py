@@ -93,6 +93,52 @@ def test_the_airframe_is_unstable_and_the_centre_of_mass_follows_the_propellant(
     assert bo.forces(60.0, x, (0.01,), still)["moment"] < f["moment"]
 
 
+# --- the compiled physics (plant_server/vehicles/_booster_kernel.py) ---------------------------
+
+
+def test_the_compiled_step_is_the_generic_plants_rk4_bit_for_bit():
+    """The plant's compiled RK4 step and ``StatePlant``'s Python one (``plant.rk4`` over
+    ``dynamics``), each from the same state with the same gimbal commands, through the
+    gust, max-q and staging: the same bits, step after step."""
+    from plant_server.plant import StatePlant
+
+    sc = scn.load("booster")
+    compiled, generic = bo.VEHICLE.plant(sc), bo.VEHICLE.plant(sc)
+    for t0, state in ((59.0, (3_000.0, 9_000.0, 40.0, 450.0, math.radians(91.0), 0.01)),
+                      (STAGE1_BURN_S - 0.3, (60_000.0, 70_000.0, 500.0, 2_500.0, 1.5, -0.02))):
+        for plant in (compiled, generic):
+            plant.t_ns, plant.x = round(t0 * 1e9), state
+        for i in range(40):
+            command = [0.02 * math.sin(i)]
+            compiled.advance(command, 4)
+            StatePlant.advance(generic, command, 4)
+            assert compiled.x == generic.x and compiled.t_ns == generic.t_ns
+            assert compiled.actuators.position == generic.actuators.position
+    assert compiled.stage() == 2
+
+
+def test_the_angle_of_attack_wraps_as_math_remainder():
+    import random
+
+    from plant_server.vehicles._booster_kernel import remainder_tau
+
+    rng = random.Random(7)
+    angles = [rng.uniform(-5 * math.pi, 5 * math.pi) for _ in range(20_000)]
+    angles += [k * math.pi for k in range(-5, 6)] + [-0.0, math.nextafter(math.pi, 4.0)]
+    assert [remainder_tau(a) for a in angles] == [math.remainder(a, math.tau) for a in angles]
+
+
+def test_the_ambient_air_is_the_isa_below_its_top_and_falls_on_smoothly_above():
+    from bridge.wire.atmosphere import isa
+    from plant_server.vehicles._booster_kernel import ISA_TOP_M
+
+    for z in (-4_000.0, 0.0, 5_000.0, 11_000.0, 20_000.0, 47_000.0, 80_000.0, ISA_TOP_M):
+        assert bo.ambient(z) == pytest.approx(isa(z)[1:], rel=1e-12)
+    below, above = bo.ambient(ISA_TOP_M), bo.ambient(ISA_TOP_M + 1e-3)
+    assert above == pytest.approx(below, rel=1e-6) and above[0] < below[0]
+    assert bo.ambient(ISA_TOP_M + 20_000.0)[0] < 0.1 * below[0]
+
+
 # --- the design -------------------------------------------------------------------------------
 
 

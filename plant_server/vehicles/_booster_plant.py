@@ -4,10 +4,12 @@ stage's)."""
 
 from __future__ import annotations
 
+import numpy as np
+
 from bridge.wire.contract import PlantEvent
 from plant_server.plant import Actuators, StatePlant
 from plant_server.sensors import Channel, streams
-from plant_server.vehicles.booster import mass_properties
+from plant_server.vehicles import _booster_kernel as kn
 
 
 class BoosterPlant(StatePlant):
@@ -26,6 +28,9 @@ class BoosterPlant(StatePlant):
         super().__init__(sc, spec.f, params, spec.x0(sc), acts, spec.input_name, sensors,
                          spec.sample, spec.truth, spec.truth_fields, ends=_ended,
                          sample_fields=_clock_and_stage)
+        self.packed = kn.pack(params)
+        self._y = np.zeros(6)
+        self._scratch = np.zeros((5, 6))
         s1, s2 = params["s1"], params["s2"]
         t1 = s1["burn_s"]
         t2 = t1 + params["coast_s"]
@@ -41,10 +46,21 @@ class BoosterPlant(StatePlant):
         lim = self._stage_limits[stage - 1]
         self.actuators.limits = (lim,)
 
+    def stage(self) -> int:
+        return kn.mass(self.t_s, self.packed.k)[kn.M_STAGE]
+
     def advance(self, commands, steps: int) -> None:
+        """``StatePlant.advance`` with the compiled RK4 step (``kn.rk4_step``)."""
+        self.actuators.set(commands)
+        step, y, t_ns, step_ns = self.actuators.step, self._y, self.t_ns, self.step_ns
+        y[:] = self.x  # the state is ``x``, as for any StatePlant; ``y`` the kernel's copy
+        for i in range(steps):
+            kn.rk4_step(y, t_ns + i * step_ns, step_ns, step()[0], *self.packed, kn.LAYERS,
+                        self._scratch)
+        self.x = tuple(y.tolist())
+        self.t_ns += steps * step_ns
         # the stage's gimbal limit holds through the step in which it changes
-        super().advance(commands, steps)
-        self._set_limit(mass_properties(self.params, self.t_s)["stage"])
+        self._set_limit(self.stage())
 
     def events(self) -> list[PlantEvent]:
         out = []
@@ -57,8 +73,7 @@ class BoosterPlant(StatePlant):
 
 
 def _clock_and_stage(plant) -> dict[str, float]:
-    return {"met_s": plant.t_s, "stage": float(mass_properties(plant.params, plant.t_s)
-                                               ["stage"])}
+    return {"met_s": plant.t_s, "stage": float(plant.stage())}
 
 
 def _ended(plant, until: str) -> str | None:

@@ -37,16 +37,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
-from bridge.wire.atmosphere import EARTH_RADIUS_M, GAMMA_AIR, R_AIR, TOP_GEOPOTENTIAL_M, isa
+import numpy as np
+
 from bridge.wire.contract import Message, doc
 from bridge.wire.mavlink import mavlink2
 from bridge.wire.scenario import Scenario, check
 from bridge.wire.vehicle import Actuator, Model, Panel, reference_at, state_study_metrics
 from plant_server.sensors import ChannelConfig
+from plant_server.vehicles import _booster_kernel as kn
+from plant_server.vehicles._booster_kernel import MU_EARTH, R_EARTH
 from plant_server.vehicles._state_space import StateVehicleSpec, nonnegative, positive
-
-MU_EARTH = 3.986004418e14  # [m^3/s^2]; the document's appendix has 3.956004415e14
-R_EARTH = 6_371_000.0
 
 
 @dataclass(frozen=True)
@@ -175,150 +175,56 @@ class BoosterTruth(Message, frozen=True):
 # --- the physics ------------------------------------------------------------------------------
 
 
-# the geometric height of the ISA's top (84.852 km geopotential), less a metre
-_ISA_TOP_M = TOP_GEOPOTENTIAL_M * EARTH_RADIUS_M / (EARTH_RADIUS_M - TOP_GEOPOTENTIAL_M) - 1.0
-
-
-def ambient(z: float) -> tuple[float, float, float]:
-    """Pressure [Pa], density [kg/m^3], speed of sound [m/s] at height ``z``: the ISA, and
-    above its top its last layer's temperature held, pressure falling exponentially."""
-    top = _ISA_TOP_M
-    if z <= top:
-        t, p, rho, a = isa(max(z, -4000.0))
-        return p, rho, a
-    t, p, rho, a = isa(top)
-    scale = R_AIR * t / 9.5  # [m]: the scale height there
-    f = math.exp(-(z - top) / scale)
-    return p * f, rho * f, math.sqrt(GAMMA_AIR * R_AIR * t)
-
-
-def _interp(xs, ys, x: float) -> float:
-    if x <= xs[0]:
-        return ys[0]
-    for i in range(1, len(xs)):
-        if x <= xs[i]:
-            return ys[i - 1] + (ys[i] - ys[i - 1]) * (x - xs[i - 1]) / (xs[i] - xs[i - 1])
-    return ys[-1]
-
-
-def wind(p: dict, z: float, t: float) -> float:
-    w = _interp(p["wind_z"], p["wind_v"], z)
-    t0, dur = p["gust_t0"], p["gust_dt"]
-    if dur > 0 and t0 <= t < t0 + dur:
-        w += 0.5 * p["gust"] * (1.0 - math.cos(2.0 * math.pi * (t - t0) / dur))
-    return w
-
-
-# The physics runs four times a physics step (RK4), so its hot path passes tuples, not dicts:
-# ``_mass`` and ``_forces`` are what ``dynamics`` calls, ``mass_properties`` and ``forces`` the
-# same numbers by name for the truth record, the design and the tests.
+# The equations are compiled (``_booster_kernel``): the plant integrates them 400,000 times a
+# flight. These are the same numbers by name, for the truth record, the design and the tests.
 _MASS_FIELDS = ("stage", "mass", "cm", "inertia", "burning", "l_t", "l_cp", "limit")
 _FORCE_FIELDS = ("pa", "rho", "wind", "vrx", "vrz", "speed", "qbar", "alpha", "mach",
                  "thrust", "drag", "normal", "moment")
 
 
-def _mass(p: dict, t: float) -> tuple:
-    """``mass_properties`` as a tuple in the order of ``_MASS_FIELDS``."""
-    s1, s2 = p["s1"], p["s2"]
-    t1 = s1["burn_s"]
-    if t < t1:
-        stage, prop1, prop2 = 1, s1["prop"] - s1["mdot"] * t, s2["prop"]
-        burning = s1
-    else:
-        stage, prop1 = 2, 0.0
-        burning_t = t - t1 - p["coast_s"]
-        prop2 = s2["prop"] - s2["mdot"] * min(max(burning_t, 0.0), s2["burn_s"])
-        burning = s2 if 0.0 <= burning_t < s2["burn_s"] else None
-    r2 = (p["diameter"] / 2.0) ** 2
-    # the parts as (mass, centre above the vehicle's bottom, length), the lowest first: the
-    # first stage's structure and propellant while it flies, the second's, the payload
-    base = s1["length"] if stage == 1 else 0.0
-    len2, pay_len, nose = s2["length"], p["payload_len"], p["nose_to_payload"]
-    fill2 = s2["tank_len"] * prop2 / s2["prop"]
-    top = base + len2 + nose + pay_len
-    parts = ((s2["dry"], base + len2 / 2.0, len2),
-             (prop2, base + s2["tank_bottom"] + fill2 / 2.0, fill2),
-             (p["payload"], top - nose - pay_len / 2.0, pay_len))
-    if stage == 1:
-        fill = s1["tank_len"] * prop1 / s1["prop"]
-        parts = ((s1["dry"], s1["length"] / 2.0, s1["length"]),
-                 (prop1, s1["tank_bottom"] + fill / 2.0, fill)) + parts
-    mass = moment = 0.0  # summed in the parts' order, as sum() would
-    for m, c, _ in parts:
-        mass += m
-        moment += m * c
-    cm = moment / mass
-    inertia = 0.0
-    for m, c, length in parts:
-        inertia += m * (length * length / 12.0 + r2 / 4.0 + (c - cm) ** 2)
-    gimbal = s1["gimbal_z"] if stage == 1 else base + s2["gimbal_z"]
-    return (stage, mass, cm, inertia, burning, cm - gimbal, (top - p["cp_from_nose"]) - cm,
-            (s1 if stage == 1 else s2)["limit"])
+def ambient(z: float) -> tuple[float, float, float]:
+    """Pressure [Pa], density [kg/m^3], speed of sound [m/s] at height ``z``: the ISA, and
+    above its top its last layer's temperature held, pressure falling exponentially."""
+    return kn.ambient(z, kn.LAYERS)
 
 
-def mass_properties(p: dict, t: float) -> dict[str, Any]:
-    """Stage, mass, centre of mass, inertia, thrust (in vacuum) and nozzle area, gimbal arm
-    and centre of pressure arm at time ``t`` (the mass flows are fixed, so all follow time)."""
-    return dict(zip(_MASS_FIELDS, _mass(p, t), strict=True))
-
-
-def _forces(t: float, x: tuple, u: tuple, p: dict, mp: tuple) -> tuple:
-    """``forces`` as a tuple in the order of ``_FORCE_FIELDS``, from ``_mass``'s tuple."""
-    _, z, vx, vz, theta, q = x
-    pa, rho, a = ambient(z)
-    w = wind(p, z, t)
-    vrx, vrz = vx - w, vz
-    speed = math.hypot(vrx, vrz)
-    qbar = 0.5 * rho * speed * speed
-    gamma = math.atan2(vrz, vrx) if speed > 1e-3 else theta
-    alpha = math.remainder(theta - gamma, math.tau)
-    mach = speed / a
-    burning = mp[4]
-    thrust = burning["engines"] * (burning["t_vac"] - pa * burning["area"]) if burning else 0.0
-    drag = qbar * p["area"] * p["cd"](mach)
-    normal = qbar * p["area"] * p["cna"] * math.sin(alpha)
-    delta = u[0]
-    moment = mp[6] * normal - mp[5] * thrust * math.sin(delta)
-    return pa, rho, w, vrx, vrz, speed, qbar, alpha, mach, thrust, drag, normal, moment
+def mass_properties(p: dict, t: float, packed: kn.Packed | None = None) -> dict[str, Any]:
+    """Stage, mass, centre of mass, inertia, the burning stage's parameters (None while
+    coasting), gimbal arm, centre of pressure arm and gimbal limit at time ``t`` (the mass
+    flows are fixed, so all follow time). ``packed``: ``kn.pack(p)``, if at hand."""
+    out = dict(zip(_MASS_FIELDS, kn.mass(t, (packed or kn.pack(p)).k), strict=True))
+    out["burning"] = {kn.S1: p["s1"], kn.S2: p["s2"]}.get(out["burning"])
+    return out
 
 
 def forces(t: float, x: tuple, u: tuple, p: dict) -> dict[str, float]:
     """Every force and moment on the vehicle at ``(t, x)`` with gimbal ``u[0]``."""
-    return dict(zip(_FORCE_FIELDS, _forces(t, x, u, p, _mass(p, t)), strict=True))
+    packed = kn.pack(p)
+    mp = kn.mass(t, packed.k)
+    return dict(zip(_FORCE_FIELDS, kn.forces(t, tuple(x), u[0], *packed, kn.LAYERS, mp),
+                    strict=True))
 
 
 def dynamics(t: float, x: tuple, u: tuple, p: dict) -> tuple[float, ...]:
-    mp = _mass(p, t)
-    _, _, _, vrx, vrz, speed, _, _, _, thrust, drag, normal, moment = _forces(t, x, u, p, mp)
-    _, z, vx, vz, theta, q = x
-    m = mp[1]
-    ang = theta + u[0]
-    ax = thrust * math.cos(ang) - normal * math.sin(theta)
-    az = thrust * math.sin(ang) + normal * math.cos(theta)
-    if speed > 1e-3:
-        ax -= drag * vrx / speed
-        az -= drag * vrz / speed
-    g = MU_EARTH / (R_EARTH + z) ** 2
-    dvx, dvz = ax / m, az / m - g
-    if z <= 0.0 and dvz < 0.0 and vz <= 0.0:  # on the pad, the clamps carry the weight
-        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    return vx, vz, dvx, dvz, q, moment / mp[3]
+    """dx/dt at ``(t, x)`` with gimbal ``u[0]`` (the plant integrates ``kn.advance``)."""
+    dx = np.zeros(6)
+    kn.derivs(t, np.array(x, dtype=float), u[0], *kn.pack(p), kn.LAYERS, dx)
+    return tuple(dx.tolist())
 
 
-def pitch_model(p: dict, t: float, speed: float, z: float, mp: dict | None = None
+def pitch_model(p: dict, t: float, speed: float, z: float, packed: kn.Packed | None = None
                 ) -> dict[str, float]:
     """The linear pitch dynamics at a point of the flight, ``theta'' = a (theta - gamma) +
     b delta`` for small angles (the design model: the short-period attitude, the path held):
     ``a = l_cp qbar S C_Na / I``, ``b = -l_T T / I``."""
-    mp = mp or mass_properties(p, t)
+    k = (packed or kn.pack(p)).k
+    stage, mass, _, inertia, burning, l_t, l_cp, limit = kn.mass(t, k)
     pa, rho, _ = ambient(z)
-    burning = mp["burning"]
-    thrust = burning["engines"] * (burning["t_vac"] - pa * burning["area"]) if burning else 0.0
+    thrust = kn.thrust_at(pa, burning, k)
     qbar = 0.5 * rho * speed * speed
-    return {"a": mp["l_cp"] * qbar * p["area"] * p["cna"] / mp["inertia"],
-            "b": -mp["l_t"] * thrust / mp["inertia"], "qbar": qbar, "thrust": thrust,
-            "stage": mp["stage"], "limit": mp["limit"], "mass": mp["mass"],
-            "inertia": mp["inertia"]}
+    return {"a": l_cp * qbar * p["area"] * p["cna"] / inertia, "b": -l_t * thrust / inertia,
+            "qbar": qbar, "thrust": thrust, "stage": stage, "limit": limit, "mass": mass,
+            "inertia": inertia}
 
 
 def programme(ref: BoosterState) -> tuple:
@@ -400,11 +306,11 @@ class BoosterSpec(StateVehicleSpec):
         return BoosterPlant(sc, self)
 
     def truth_fields(self, plant) -> dict[str, float]:
-        x = plant.x
-        m = _mass(plant.params, plant.t_s)
+        x, t, packed = plant.x, plant.t_s, plant.packed
+        m = kn.mass(t, packed.k)
         mp = dict(zip(_MASS_FIELDS, m, strict=True))
-        f = dict(zip(_FORCE_FIELDS, _forces(plant.t_s, x, plant.actuators.position,
-                                            plant.params, m), strict=True))
+        f = dict(zip(_FORCE_FIELDS, kn.forces(t, x, plant.actuators.position[0], *packed,
+                                              kn.LAYERS, m), strict=True))
         return {"x_m": x[0], "z_m": x[1], "vx_m_s": x[2], "vz_m_s": x[3], "pitch_rad": x[4],
                 "pitch_rate_rad_s": x[5], "alpha_rad": f["alpha"], "qbar_pa": f["qbar"],
                 "mach": f["mach"], "mass_kg": mp["mass"], "thrust_n": f["thrust"],
@@ -429,6 +335,7 @@ class BoosterSpec(StateVehicleSpec):
         nominal conditions), as a launch vehicle's autopilot is designed on its reference
         trajectory."""
         p = self.design_params(sc)
+        packed = kn.pack(p)
         t1 = p["s1"]["burn_s"]
         t_end = t1 + p["coast_s"] + p["s2"]["burn_s"]
         t2 = t1 + p["coast_s"]
@@ -444,21 +351,20 @@ class BoosterSpec(StateVehicleSpec):
             while t < target - 1e-9:
                 h = min(dt, target - t)
                 theta = _pitch_at(sc, points, t)
-                mp = mass_properties(p, t)
+                m = kn.mass(t, packed.k)
                 pa, rho, a = ambient(z)
-                b = mp["burning"]
-                thrust = b["engines"] * (b["t_vac"] - pa * b["area"]) if b else 0.0
+                thrust = kn.thrust_at(pa, m[kn.M_BURNING], packed.k)
                 speed = math.hypot(vx, vz)
                 drag = 0.5 * rho * speed * p["area"] * p["cd"](speed / a)  # over the speed
                 g = MU_EARTH / (R_EARTH + z) ** 2
-                ax = (thrust * math.cos(theta) - drag * vx) / mp["mass"]
-                az = (thrust * math.sin(theta) - drag * vz) / mp["mass"] - g
+                ax = (thrust * math.cos(theta) - drag * vx) / m[kn.M_MASS]
+                az = (thrust * math.sin(theta) - drag * vz) / m[kn.M_MASS] - g
                 if z <= 0.0 and az < 0.0 and vz <= 0.0:
                     ax = az = 0.0
                 vx, vz = vx + ax * h, vz + az * h
                 z = max(z + vz * h, 0.0)
                 t += h
-            pm = pitch_model(p, t, math.hypot(vx, vz), z)
+            pm = pitch_model(p, t, math.hypot(vx, vz), z, packed)
             if pm["thrust"] <= 0.0:  # coasting: no control authority to design for
                 continue
             theta = _pitch_at(sc, points, t)
