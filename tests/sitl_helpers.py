@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -14,10 +15,12 @@ from bridge.tools.launcher import free_ports
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def arc_sitl(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
-    """Run ``arc-sitl`` as a user would, as its own process."""
+def arc_sitl(*args: str, timeout: float = 300.0, env: dict | None = None
+             ) -> subprocess.CompletedProcess:
+    """Run ``arc-sitl`` as a user would, as its own process (``env``: variables to set)."""
     return subprocess.run([sys.executable, "-m", "bridge.tools.cli", *args], capture_output=True,
-                          text=True, timeout=timeout, cwd=ROOT, stdin=subprocess.DEVNULL)
+                          text=True, timeout=timeout, cwd=ROOT, stdin=subprocess.DEVNULL,
+                          env={**os.environ, **env} if env else None)
 
 
 def pty_link(baud: int = 230400) -> tuple[subprocess.Popen, str, str]:

@@ -128,6 +128,19 @@ def test_the_angle_of_attack_wraps_as_math_remainder():
     assert [remainder_tau(a) for a in angles] == [math.remainder(a, math.tau) for a in angles]
 
 
+@pytest.mark.integration
+def test_the_physics_run_as_python_flies_the_compiled_flight(tmp_path):
+    """``NUMBA_DISABLE_JIT=1`` (the README's way to debug the physics) runs the kernel as
+    plain Python: the same flight, command for command and truth for truth."""
+    compiled = _fly(tmp_path, name="compiled", max_time=2.0)[1]
+    proc = arc_sitl("run", "--scenario", "booster", "--in-process", "--no-plot", "--max-time",
+                    "2", "--out", str(tmp_path / "python"), env={"NUMBA_DISABLE_JIT": "1"})
+    assert proc.returncode == 0, proc.stderr
+    python = FlightLog(tmp_path / "python" / "flight.mcap")
+    assert len(python.control) == len(compiled.control) == 100
+    assert python.control == compiled.control and python.truth == compiled.truth
+
+
 def test_the_ambient_air_is_the_isa_below_its_top_and_falls_on_smoothly_above():
     from bridge.wire.atmosphere import isa
     from plant_server.vehicles._booster_kernel import ISA_TOP_M

@@ -222,9 +222,10 @@ def pitch_model(p: dict, t: float, speed: float, z: float, packed: kn.Packed | N
     pa, rho, _ = ambient(z)
     thrust = kn.thrust_at(pa, burning, k)
     qbar = 0.5 * rho * speed * speed
-    return {"a": l_cp * qbar * p["area"] * p["cna"] / inertia, "b": -l_t * thrust / inertia,
-            "qbar": qbar, "thrust": thrust, "stage": stage, "limit": limit, "mass": mass,
-            "inertia": inertia}
+    return {"a": float(l_cp * qbar * p["area"] * p["cna"] / inertia),
+            "b": float(-l_t * thrust / inertia), "qbar": float(qbar), "thrust": float(thrust),
+            "stage": int(stage), "limit": float(limit), "mass": float(mass),
+            "inertia": float(inertia)}
 
 
 def programme(ref: BoosterState) -> tuple:
@@ -311,13 +312,14 @@ class BoosterSpec(StateVehicleSpec):
         mp = dict(zip(_MASS_FIELDS, m, strict=True))
         f = dict(zip(_FORCE_FIELDS, kn.forces(t, x, plant.actuators.position[0], *packed,
                                               kn.LAYERS, m), strict=True))
-        return {"x_m": x[0], "z_m": x[1], "vx_m_s": x[2], "vz_m_s": x[3], "pitch_rad": x[4],
-                "pitch_rate_rad_s": x[5], "alpha_rad": f["alpha"], "qbar_pa": f["qbar"],
-                "mach": f["mach"], "mass_kg": mp["mass"], "thrust_n": f["thrust"],
-                "cm_m": mp["cm"], "inertia_kg_m2": mp["inertia"], "wind_m_s": f["wind"],
-                "gimbal_cmd_rad": float(plant.actuators.command[0]),
-                "gimbal_rad": float(plant.actuators.position[0]),
-                "stage": float(mp["stage"])}
+        out = {"x_m": x[0], "z_m": x[1], "vx_m_s": x[2], "vz_m_s": x[3], "pitch_rad": x[4],
+               "pitch_rate_rad_s": x[5], "alpha_rad": f["alpha"], "qbar_pa": f["qbar"],
+               "mach": f["mach"], "mass_kg": mp["mass"], "thrust_n": f["thrust"],
+               "cm_m": mp["cm"], "inertia_kg_m2": mp["inertia"], "wind_m_s": f["wind"],
+               "gimbal_cmd_rad": plant.actuators.command[0],
+               "gimbal_rad": plant.actuators.position[0], "stage": mp["stage"]}
+        # floats, also where the kernel runs as Python (NUMBA_DISABLE_JIT) and gives numpy's
+        return {name: float(v) for name, v in out.items()}
 
     # --- design ---------------------------------------------------------------------------
 
