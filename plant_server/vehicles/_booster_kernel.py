@@ -1,12 +1,12 @@
 """The booster's physics, compiled with numba: its mass properties, forces and moment, and one
 classical RK4 step with the gimbal held (``StatePlant`` moves its actuators between steps).
 
-A booster flight is 500 s of simulated time at a 200 Hz physics step: 400,000 evaluations of
-the dynamics. In plain CPython they were two thirds of a whole in-process flight's time; here
-each costs well under a microsecond. The equations are those of ``booster.py``'s docstring;
-``booster.py``'s ``mass_properties``, ``forces``, ``ambient`` and ``dynamics`` call these
-functions, so the design, the tests and the plant read one implementation. They are ordinary
-Python (``NUMBA_DISABLE_JIT=1`` runs them as such).
+A booster flight is 520 s of simulated time at a 200 Hz physics step: 416,000 evaluations of
+the dynamics. In plain CPython they were two thirds of a whole in-process flight's time;
+compiled, the flight loop takes 0.4 of the time it took (docs/speed.md). The equations are
+those of ``booster.py``'s docstring; ``booster.py``'s ``mass_properties``, ``forces``,
+``ambient`` and ``dynamics`` call these functions, so the design, the tests and the plant read
+one implementation. They are ordinary Python (``NUMBA_DISABLE_JIT=1`` runs them as such).
 
 Layouts (float64 arrays):
 

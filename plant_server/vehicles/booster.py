@@ -188,11 +188,11 @@ def ambient(z: float) -> tuple[float, float, float]:
     return kn.ambient(z, kn.LAYERS)
 
 
-def mass_properties(p: dict, t: float, packed: kn.Packed | None = None) -> dict[str, Any]:
+def mass_properties(p: dict, t: float) -> dict[str, Any]:
     """Stage, mass, centre of mass, inertia, the burning stage's parameters (None while
     coasting), gimbal arm, centre of pressure arm and gimbal limit at time ``t`` (the mass
-    flows are fixed, so all follow time). ``packed``: ``kn.pack(p)``, if at hand."""
-    out = dict(zip(_MASS_FIELDS, kn.mass(t, (packed or kn.pack(p)).k), strict=True))
+    flows are fixed, so all follow time)."""
+    out = dict(zip(_MASS_FIELDS, kn.mass(t, kn.pack(p).k), strict=True))
     out["burning"] = {kn.S1: p["s1"], kn.S2: p["s2"]}.get(out["burning"])
     return out
 
@@ -206,7 +206,7 @@ def forces(t: float, x: tuple, u: tuple, p: dict) -> dict[str, float]:
 
 
 def dynamics(t: float, x: tuple, u: tuple, p: dict) -> tuple[float, ...]:
-    """dx/dt at ``(t, x)`` with gimbal ``u[0]`` (the plant integrates ``kn.advance``)."""
+    """dx/dt at ``(t, x)`` with gimbal ``u[0]`` (the plant steps ``kn.rk4_step``)."""
     dx = np.zeros(6)
     kn.derivs(t, np.array(x, dtype=float), u[0], *kn.pack(p), kn.LAYERS, dx)
     return tuple(dx.tolist())
