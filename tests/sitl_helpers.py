@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
 
 from mcap.reader import make_reader
 
-from bridge.tools.launcher import free_ports
+from bridge.tools.launcher import ephemeral_low
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -42,19 +44,57 @@ def stop_link(link: subprocess.Popen) -> str:
     return err
 
 
+SPAN = 10  # the ports a test may use from its base: P (plant), P+1 (flight software), ... P+9
+
+
+def _worker_bases() -> itertools.cycle[int]:
+    """Base ports for this pytest process, SPAN apart, from its own block of the lower half of
+    the ports below the kernel's ephemeral range. A port the kernel hands out can be taken by
+    any process's outgoing connection between the moment a test chose it and the moment its
+    flight binds it (a flight once failed "Address already in use" so); the kernel never hands
+    these out, the flights that choose their own ports take them from the upper half
+    (``launcher.free_ports``), and each xdist worker has a block of its own."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    index = int(worker[2:]) if worker[2:].isdigit() else 0
+    count = max(int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1), index + 1)
+    half = ephemeral_low() // 2
+    size = (half - 1024) // count
+    top = half - size * index
+    return itertools.cycle(range(top - size, top - SPAN + 1, SPAN))
+
+
+_BASES = _worker_bases()
+
+
+def _free(port: int) -> bool:
+    """Nothing listens on ``port``, TCP or UDP."""
+    for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
+        with socket.socket(socket.AF_INET, kind) as s:
+            if kind == socket.SOCK_STREAM:
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                return False
+    return True
+
+
+def own_ports(n: int = 2) -> list[int]:
+    """``n`` (at most SPAN) consecutive ports that no other test of this run is given while
+    this one can still be using them: the next base of this worker's block whose SPAN ports
+    are all free now."""
+    assert 1 <= n <= SPAN, n
+    for _ in range(2000):
+        base = next(_BASES)
+        if all(_free(p) for p in range(base, base + SPAN)):
+            return list(range(base, base + n))
+    raise RuntimeError("no free span of ports left in this worker's block")
+
+
 def free_port_pair() -> int:
-    """A base port P with P and P+1 free now (each test gets its own)."""
-    for _ in range(50):
-        (p,) = free_ports(1)
-        if p < 65000 and free_ports_ok(p + 1):
-            return p
-    raise RuntimeError("no two adjacent free ports")
-
-
-def free_ports_ok(port: int) -> bool:
-    from bridge.tools.launcher import port_free
-
-    return port_free(port)
+    """A base port P with P and P+1 free now, P+SPAN-1 the last this test may take (each test
+    gets its own)."""
+    return own_ports(2)[0]
 
 
 def read_messages(path: Path) -> dict[str, list]:

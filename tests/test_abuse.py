@@ -23,7 +23,7 @@ import pytest
 import zenoh
 
 from bridge.tools.bench import pids_with, wait_for_flight_time
-from bridge.tools.launcher import GRACE_S, RunOptions, free_ports, run
+from bridge.tools.launcher import GRACE_S, RunOptions, run
 from bridge.tools.summary import FlightLog, summarize
 from bridge.wire import contract as c
 from bridge.wire import scenario as scn
@@ -36,6 +36,7 @@ from sitl_helpers import (
     ROOT,
     fin_commands,
     free_port_pair,
+    own_ports,
     read_messages,
     recv_within,
     start_flight,
@@ -142,7 +143,7 @@ def test_garbage_on_every_key_is_counted_by_key_and_never_used(tmp_path, referen
     sc = scn.with_overrides(scn.load("vanguard"), max_time_s=1.0)
     garbage = _garbage(sc)
     port = free_port_pair()
-    (own,) = free_ports(1)
+    (own,) = own_ports(1)
     out = tmp_path / "flight"
     opts = RunOptions(max_time=1.0, plot=False, out=out, port=port,
                       extra={c.NODE_PLANT: ["--wait-for", INTRUDER],

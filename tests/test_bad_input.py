@@ -61,6 +61,26 @@ def test_port_in_use_is_reported(tmp_path, port):
     assert f"port {port}" in line and "already in use" in line
 
 
+def test_ports_a_flight_picks_itself_are_ones_the_kernel_never_hands_out():
+    """Between the launcher's choice and a node's bind, the kernel may give an ephemeral port
+    to any process's outgoing connection; the launcher chooses below that range, and skips a
+    port in use."""
+    from bridge.tools.launcher import ephemeral_low, free_ports
+
+    top = ephemeral_low()
+    picks = [free_ports(2) for _ in range(200)]
+    assert all(b == a + 1 and top // 2 <= a and b < top for a, b in picks)
+    assert len({a for a, _ in picks}) > 150  # spread, not one port every time
+    import random
+
+    (first,) = free_ports(1, random.Random(7))  # what this seed picks while it is free ...
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", first))
+        s.listen()
+        (second,) = free_ports(1, random.Random(7))  # ... and while it is in use
+    assert second != first
+
+
 def test_node_alone_reports_a_port_in_use(port):
     with socket.socket() as s:
         s.bind(("127.0.0.1", port))

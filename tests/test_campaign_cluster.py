@@ -19,9 +19,7 @@ import pyarrow.ipc as ipc
 import pyarrow.parquet as pq
 import pytest
 
-from bridge.tools.launcher import free_ports
-
-from sitl_helpers import ROOT, arc_sitl
+from sitl_helpers import ROOT, arc_sitl, own_ports
 
 pytestmark = pytest.mark.integration
 
@@ -111,7 +109,7 @@ def dask_cluster():
     scheduler's address and a client to watch it with."""
     from distributed import Client
 
-    (port,) = free_ports(1)
+    (port,) = own_ports(1)
     address = f"tcp://127.0.0.1:{port}"
     dask = [sys.executable, "-m", "dask"]
     procs = [subprocess.Popen([*dask, "scheduler", "--host", "127.0.0.1", "--port", str(port),
@@ -280,7 +278,7 @@ def test_ctrl_c_stops_a_local_campaign_in_order_for_resume(files, tmp_path):
 
 
 def test_an_unreachable_scheduler_is_a_clear_error_within_10_s(files, tmp_path):
-    (port,) = free_ports(1)
+    (port,) = own_ports(1)
     t0 = time.monotonic()
     r = campaign(str(files / "short.toml"), "--scheduler", f"tcp://127.0.0.1:{port}",
                  "--out", str(tmp_path / "x"))

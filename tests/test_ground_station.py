@@ -13,7 +13,7 @@ import pytest
 
 from bridge.wire import contract as c
 
-from sitl_helpers import ROOT, arc_sitl, free_ports, read_messages
+from sitl_helpers import ROOT, arc_sitl, own_ports, read_messages
 
 pytestmark = pytest.mark.integration
 
@@ -104,11 +104,11 @@ PEER = textwrap.dedent("""
 @pytest.fixture(scope="module")
 def session(tmp_path_factory):
     out = tmp_path_factory.mktemp("gcs")
-    (udp,) = free_ports(1)
+    (udp,) = own_ports(1)
     peer = subprocess.Popen([sys.executable, "-c", PEER, f"udpin:127.0.0.1:{udp}", str(NEW_KP)],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=ROOT)
     assert peer.stdout.readline().strip() == "ready"
-    base = free_ports(1)[0]
+    base = own_ports(1)[0]
     run = arc_sitl("run", "--scenario", "ksp", "--mode", "realtime", "--max-time", "5",
                    "--out", str(out), "--no-plot", "--port", str(base),
                    "--gcs", f"udpout:127.0.0.1:{udp}")
@@ -298,12 +298,12 @@ HOSTILE = textwrap.dedent("""
 
 
 def test_hostile_input_from_the_ground_station_is_counted_and_dropped(tmp_path):
-    (udp,) = free_ports(1)
+    (udp,) = own_ports(1)
     peer = subprocess.Popen([sys.executable, "-c", HOSTILE, str(udp)], stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, text=True, cwd=ROOT)
     assert peer.stdout.readline().strip() == "ready"
     run = arc_sitl("run", "--scenario", "ksp", "--mode", "realtime", "--max-time", "3",
-                   "--out", str(tmp_path), "--no-plot", "--port", str(free_ports(1)[0]),
+                   "--out", str(tmp_path), "--no-plot", "--port", str(own_ports(1)[0]),
                    "--gcs", f"udpout:127.0.0.1:{udp}")
     seen = _told_the_run_is_over(peer)
     assert run.returncode == 0, run.stderr
@@ -377,12 +377,12 @@ SIGNED_PEER = textwrap.dedent("""
 def test_with_a_signing_key_unsigned_commands_are_refused_and_signed_ones_applied(tmp_path):
     key = tmp_path / "gcs.key"
     key.write_text(bytes(range(1, 33)).hex() + "\n")
-    (udp,) = free_ports(1)
+    (udp,) = own_ports(1)
     peer = subprocess.Popen([sys.executable, "-c", SIGNED_PEER, str(udp), str(key)],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=ROOT)
     assert peer.stdout.readline().strip() == "ready"
     run = arc_sitl("run", "--scenario", "ksp", "--mode", "realtime", "--max-time", "3",
-                   "--out", str(tmp_path / "run"), "--no-plot", "--port", str(free_ports(1)[0]),
+                   "--out", str(tmp_path / "run"), "--no-plot", "--port", str(own_ports(1)[0]),
                    "--gcs", f"udpout:127.0.0.1:{udp}", "--signing-key", str(key))
     seen = _told_the_run_is_over(peer)
     assert run.returncode == 0, run.stderr

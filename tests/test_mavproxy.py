@@ -23,7 +23,7 @@ from bridge.wire.scenario import load
 from flightsw.core import initial_state, make_config
 from flightsw.params import table
 
-from sitl_helpers import ROOT, free_ports, read_messages
+from sitl_helpers import ROOT, own_ports, read_messages
 
 pytestmark = pytest.mark.integration
 pytest.importorskip("MAVProxy")
@@ -113,7 +113,7 @@ def session(tmp_path_factory, table_in_force):
     out = tmp_path_factory.mktemp("mavproxy")
     home = out / "home"
     home.mkdir()
-    (udp,) = free_ports(1)
+    (udp,) = own_ports(1)
     mp = Console([f"--master=udpin:127.0.0.1:{udp}", "--no-state", "--nowait"], home)
     run = None
     seen: dict = {}
@@ -123,7 +123,7 @@ def session(tmp_path_factory, table_in_force):
         run = subprocess.Popen(
             [sys.executable, "-m", "bridge.tools.cli", "run", "--scenario", SCENARIO,
              "--mode", "realtime", "--max-time", FLIGHT_S, "--out", str(out / "run"),
-             "--no-plot", "--port", str(free_ports(1)[0]), "--gcs", f"udpout:127.0.0.1:{udp}"],
+             "--no-plot", "--port", str(own_ports(1)[0]), "--gcs", f"udpout:127.0.0.1:{udp}"],
             cwd=ROOT, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
         i, t_detected, _ = mp.wait_for(r"Detected vehicle 1:1 on link", timeout=90.0)
         # MAVProxy asks for @PARAM/param.pck over FTP first, is refused, and falls back to the

@@ -15,7 +15,7 @@ import pytest
 from bridge.wire import contract as c
 from bridge.wire import scenario as scn
 
-from sitl_helpers import ROOT, arc_sitl, free_port_pair, free_ports, pty_link, stop_link
+from sitl_helpers import ROOT, arc_sitl, free_port_pair, own_ports, pty_link, stop_link
 
 pytestmark = pytest.mark.integration
 
@@ -67,7 +67,7 @@ SLOW = pytest.mark.slow
 def test_a_ground_station_sees_and_tunes_the_vehicle_and_replay_keeps_the_change(
         tmp_path, scenario, param, value):
     sc = scn.load(scenario)
-    (udp,) = free_ports(1)
+    (udp,) = own_ports(1)
     peer = subprocess.Popen([sys.executable, "-c", PEER, f"udpin:127.0.0.1:{udp}", param,
                              str(value)], stdout=subprocess.PIPE, text=True, cwd=ROOT)
     assert peer.stdout.readline().strip() == "ready"

@@ -215,7 +215,7 @@ def crash_loss(mode: str, at_s: float) -> float:
     from bridge.tools.launcher import free_ports
     from bridge.wire.zenoh_link import tcp
 
-    port = free_ports(1)[0]
+    port = free_ports(2)[0]
     with tempfile.TemporaryDirectory() as tmp:
         launcher = subprocess.Popen(
             [sys.executable, "-m", "bridge.tools.cli", "run", "--mode", mode, "--max-time", "60",

@@ -85,7 +85,7 @@ def bench_live(runs: int = 5, scenario: str = "vanguard", progress: bool = False
           bar(len(CONFIGS) * runs, "bench", "flight", progress) as done):
         for i in range(runs):
             for label in CONFIGS:
-                port = None if label == "without" else free_ports(1)[0]
+                port = None if label == "without" else free_ports(2)[0]
                 client = Subscriber(port) if label == "serving_to_a_client" else None
                 if client is not None:
                     client.start()

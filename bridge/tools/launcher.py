@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import random
 import shutil
 import signal
 import socket
@@ -93,18 +94,28 @@ def port_free(port: int, host: str = "127.0.0.1") -> bool:
     return True
 
 
-def free_ports(n: int) -> list[int]:
-    """n distinct ports the kernel says are free now."""
-    socks = []
+def ephemeral_low() -> int:
+    """The lowest port the kernel hands out by itself (a bind to port 0, the source port of an
+    outgoing connection); 32768 where the system does not say."""
     try:
-        for _ in range(n):
-            s = socket.socket()
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
+def free_ports(n: int, rng: random.Random | None = None) -> list[int]:
+    """n consecutive ports, free now, at a random place in the upper half of the ports below
+    the kernel's ephemeral range. A port the kernel had handed out could be taken as the source
+    of any process's outgoing connection between this choice and the node's bind ("Address
+    already in use"); these it never hands out by itself."""
+    top = ephemeral_low()
+    low = max(1024, top // 2)
+    rng = rng or random.Random()
+    for _ in range(1000):
+        base = rng.randrange(low, top - n + 1)
+        if all(port_free(p) for p in range(base, base + n)):
+            return list(range(base, base + n))
+    raise LaunchError(f"no {n} consecutive free ports in {low}-{top - 1} on 127.0.0.1")
 
 
 def default_out_dir(sc_name: str) -> Path:
