@@ -29,7 +29,10 @@ from typing import NamedTuple
 import numpy as np
 
 from bridge.wire.atmosphere import _BASES, EARTH_RADIUS_M, GAMMA_AIR, R_AIR, TOP_GEOPOTENTIAL_M
-from plant_server.vehicles._rocket_kernel import _jit, air, interp
+from plant_server.vehicles import _rocket_kernel as _rk
+
+_rk.compile()  # the rocket's air and interp, which these call, as numba's (see the end)
+from plant_server.vehicles._rocket_kernel import _jit, air, interp  # noqa: E402
 
 MU_EARTH = 3.986004418e14  # [m^3/s^2]; the document's appendix has 3.956004415e14
 R_EARTH = 6_371_000.0
@@ -229,8 +232,9 @@ def rk4_step(y, t_ns, step_ns, delta, k, wind_z, wind_v, mach_tab, cd_tab, layer
         y[j] += s * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
 
-# Compiled here rather than by decorators, as in ``_rocket_kernel``: the functions stay plain
-# functions of the module's source, for mutation testing.
+# Compiled here, as ``_rocket_kernel.compile`` compiles that kernel, rather than by decorators:
+# the functions stay plain functions of the module's source, for mutation testing. At import,
+# unlike the rocket's: every booster flight and design integrates hundreds of simulated seconds.
 (ambient, wind, _part_inertia, mass, thrust_at, forces, remainder_tau, derivs, rk4_step) = (
     _jit(fn) for fn in (ambient, wind, _part_inertia, mass, thrust_at, forces, remainder_tau,
                         derivs, rk4_step))

@@ -33,8 +33,6 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
-
 from bridge.wire.atmosphere import EARTH_RADIUS_M, G0, GAMMA_AIR, P_SL, R_AIR
 
 Y_X, Y_H, Y_V, Y_GAMMA, Y_PHI, Y_P, Y_RAIL, Y_FIN, Y_Z0 = range(9)
@@ -57,6 +55,8 @@ def _jit(fn):
     """Compile with numba, caching the machine code beside this file (or wherever numba's
     cache locators find room). Where no cache can be written, compile on every start instead
     of failing: a few seconds of start-up, the same code."""
+    from numba import njit
+
     try:
         return njit(cache=True)(fn)
     except RuntimeError:  # "cannot cache function ...: no locator available"
@@ -241,8 +241,33 @@ def advance(y, t0_ns, step_ns, steps, fin, k, curve_t, curve_f, mach_tab, cd_tab
            k1, out)
 
 
-# Compiled here rather than by decorators: the functions above stay plain functions of the
-# module's source, which is what mutation testing mutates (it leaves decorated functions
-# alone); numba resolves the calls between them at the first call, when all are compiled.
-interp, air, atmosphere, tf_output, derivs, servo_step, advance = (
-    _jit(fn) for fn in (interp, air, atmosphere, tf_output, derivs, servo_step, advance))
+COMPILE_AT_STEPS = 5_000  # physics steps; about what numba's start costs, interpreted
+_planned = 0  # the steps this process has been told of
+
+
+def plan(steps: int) -> None:
+    """A flight of ``steps`` physics steps is about to run in this process: compile the kernel
+    once the steps told of so far reach ``COMPILE_AT_STEPS``. Rent until buying pays, so a
+    process never spends more than twice what the better choice would have cost it."""
+    global _planned
+    _planned += max(0, int(steps))
+    if _planned >= COMPILE_AT_STEPS:
+        compile()
+
+
+def compiled() -> bool:
+    """Whether the kernel's functions are numba's now."""
+    return type(advance).__module__.startswith("numba")
+
+
+def compile() -> None:  # noqa: A001  (the module's own verb; builtins' compile is not used here)
+    """Put the compiled functions in the place of the interpreted ones (once; the module's
+    callers read them through the module, ``kn.advance``). Compiled here rather than by
+    decorators: the functions above stay plain functions of the module's source, which is what
+    mutation testing mutates (it leaves decorated functions alone); numba resolves the calls
+    between them at the first call, when all are compiled."""
+    global interp, air, atmosphere, tf_output, derivs, servo_step, advance
+    if compiled():
+        return
+    interp, air, atmosphere, tf_output, derivs, servo_step, advance = (
+        _jit(fn) for fn in (interp, air, atmosphere, tf_output, derivs, servo_step, advance))

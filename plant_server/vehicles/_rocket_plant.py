@@ -101,6 +101,7 @@ class RocketPlant(Plant):
         self.faults = FaultSchedule(sc.faults)
         self._last_gyro: tuple[float, float, float] | None = None
         self._body_gyro = (0.0, 0.0, 0.0)
+        kn.plan(int(sc.timing.max_time_s * 1e9) // self.step_ns)  # compiled if it pays
         self._advance(0.0, 0)
 
     def _set_transfer_function(self, k, tf) -> None:
