@@ -1,9 +1,8 @@
 """The plant's fixed-step integration kernel, compiled with numba.
 
 This is the one hot loop of the stack: 1,000 steps per simulated second, four derivative
-evaluations each. In plain CPython the same code runs the default flight at about 75 times real
-time, which leaves no room for the flight software and the recorder in an in-process run; under
-numba it costs well under a microsecond a step. The functions are ordinary Python (numba
+evaluations each. Interpreted, a step costs about 258 us here (the flight at about 4 times real
+time, before any flight software or recording); under numba, about 2.6 us. The functions are ordinary Python (numba
 compiles them on first use and caches the result beside this file), so they read, and can be
 debugged with ``NUMBA_DISABLE_JIT=1``, like the rest of the code.
 
