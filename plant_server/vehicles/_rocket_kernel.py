@@ -2,9 +2,9 @@
 
 This is the one hot loop of the stack: 1,000 steps per simulated second, four derivative
 evaluations each. Interpreted, a step costs about 258 us here (the flight at about 4 times real
-time, before any flight software or recording); under numba, about 2.6 us. The functions are ordinary Python (numba
-compiles them on first use and caches the result beside this file), so they read, and can be
-debugged with ``NUMBA_DISABLE_JIT=1``, like the rest of the code.
+time, before any flight software or recording); under numba, about 2.6 us. The functions are
+ordinary Python (numba compiles them on first use and caches the result beside this file), so
+they read, and can be debugged with ``NUMBA_DISABLE_JIT=1``, like the rest of the code.
 
 Layouts (float64 arrays, indices below):
 
