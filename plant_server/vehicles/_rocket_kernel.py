@@ -6,6 +6,13 @@ time, before any flight software or recording); under numba, about 2.6 us. The f
 ordinary Python (numba compiles them on first use and caches the result beside this file), so
 they read, and can be debugged with ``NUMBA_DISABLE_JIT=1``, like the rest of the code.
 
+Compiling has a price of its own: numba's import and the load of its cache cost about 1.5 s of
+a process's start here, what the interpreted kernel takes for about 6,000 steps. So the
+functions stay interpreted until ``plan`` has been told of ``COMPILE_AT_STEPS`` steps in this
+process (one long flight, or the flights of a campaign worker together), and ``compile`` then
+puts the compiled ones in their place. Both fly the same flight, bit for bit
+(``tests/test_kernel_modes.py``).
+
 Layouts (float64 arrays, indices below):
 
 - state ``y``: x, h, V, gamma, phi, p, rail, fin (servo position), z0..z3 (states of a
