@@ -569,6 +569,9 @@ def test_parse_reads_the_common_sections():
     ({"answer_timeout_s": 0.0}, "[timing] answer_timeout_s: must be positive"),
     ({"imu_rate_hz": 2000, "physics_rate_hz": 2000, "control_rate_hz": 1000},
      "[timing] imu_rate_hz: at most 1000 Hz"),
+    ({"imu_rate_hz": 400}, "[timing] imu_rate_hz: must divide physics_rate_hz"),
+    ({"control_rate_hz": 40}, "[timing] control_rate_hz: must divide imu_rate_hz"),
+    ({"physics_rate_hz": 0}, "[timing] physics_rate_hz: must divide 1e9 ns evenly, got 0"),
 ])
 def test_the_timing_rules(changes, message):
     sc = scn.load("vanguard")
@@ -585,6 +588,10 @@ def test_the_timing_edges_are_accepted():
     assert scn.until(dataclasses.replace(sc, timing=dataclasses.replace(t, until=""))) == \
         "apogee"
     assert scn.until(dataclasses.replace(sc, timing=t)) == "landing"
+    # every rate 1 Hz, a flight and a lockstep wait under a second
+    slow = dataclasses.replace(sc.timing, physics_rate_hz=1, imu_rate_hz=1, control_rate_hz=1,
+                               max_time_s=0.5, answer_timeout_s=0.5)
+    scn.validate(dataclasses.replace(sc, timing=slow))
 
 
 @pytest.mark.parametrize(("fault", "message"), [
@@ -622,6 +629,7 @@ def test_fault_edges_are_accepted():
                                    scn.Fault("gyro", "delay", 0.0, 0.0, 0.03),
                                    scn.Fault("gyro", "stuck", 0.0, 0.0, -5.0)))
     assert scn.whole(3.0 + 1e-10) and not scn.whole(3.0 + 1e-8) and scn.whole(-2.0)
+    assert scn.whole(1e-10) and not scn.whole(1e-9)  # within 1e-9, not at it
 
 
 @pytest.mark.parametrize(("changes", "message"), [
@@ -646,7 +654,8 @@ def test_the_verdict_rules(changes, message):
 def test_verdict_edges_are_accepted():
     sc = scn.load("pendulum")
     for v in (scn.Verdict(max_saturated_fraction=0.0), scn.Verdict(max_saturated_fraction=1.0),
-              scn.Verdict(limit_cycle_swings=2, max_abs={"theta_rad": 1e-9})):
+              scn.Verdict(limit_cycle_swings=2, max_abs={"theta_rad": 1e-9}),
+              scn.Verdict(max_saturated_run_s=0.5, limit_cycle_gap_s=0.5)):
         scn.validate(dataclasses.replace(sc, verdict=v))
 
 
@@ -754,7 +763,9 @@ def test_resolve_and_builtin_names(tmp_path):
     assert scn.resolve("vanguard") == scn.BUILTIN_DIR / "vanguard.toml"
     with pytest.raises(ScenarioError, match="^scenario file not found: "):
         scn.resolve(str(tmp_path / "none.toml"))
-    with pytest.raises(ScenarioError, match=r"^unknown scenario 'nope' \(built in: booster, "):
+    with pytest.raises(ScenarioError, match="^" + re.escape(
+            f"unknown scenario 'nope' (built in: {', '.join(scn.builtin_names())}; or give a "
+            "path to a .toml file)") + "$"):
         scn.resolve("nope")
     (tmp_path / "bad.toml").write_text("a = ")
     with pytest.raises(ScenarioError, match="^bad.toml: not valid TOML: "):
