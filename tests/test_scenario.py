@@ -479,6 +479,16 @@ def test_convert_returns_each_type():
         scn.convert(P, "w", dict[str, float], {"a": 1.0, "b": "c"})
     with pytest.raises(AssertionError, match="unhandled field type"):
         scn.convert(P, "w", complex, 1)
+    assert scn.convert(P, "w", typing.List, [1, "a"]) == [1, "a"]  # noqa: UP006
+
+
+def test_convert_takes_tables_in_a_list_and_names_each_by_its_place():
+    fault = {"target": "gyro", "kind": "off", "start_s": 1}
+    got = scn.convert(P, "f", tuple[scn.Fault, ...], [fault])
+    assert got == (scn.Fault("gyro", "off", 1.0),)
+    assert scn.convert(P, "faults.0", scn.Fault, fault) == scn.Fault("gyro", "off", 1.0)
+    with pytest.raises(ScenarioError, match=r"^x.toml: \[f\[1\]\] missing field 'start_s'$"):
+        scn.convert(P, "f", list[scn.Fault], [fault, {"target": "g", "kind": "off"}])
 
 
 def test_is_optional():
@@ -487,6 +497,18 @@ def test_is_optional():
     assert scn._is_optional(float) == (False, float)
     assert scn._is_optional(int | str) == (False, int | str)
     assert scn._is_optional(int | str | None) == (False, int | str | None)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Derived:
+    first: float = 1.0
+    twice: float = dataclasses.field(init=False, default=0.0)  # not read: computed
+    last: str = "z"
+
+
+def test_parse_table_skips_a_field_the_class_computes_and_reads_the_rest():
+    assert scn.parse_table(P, "d", _Derived, {"first": 2, "last": "a"}) == \
+        _Derived(first=2.0, last="a")
 
 
 def test_parse_table_converts_refuses_and_defaults():
@@ -545,6 +567,31 @@ def test_parse_refuses_a_bad_whole_file():
         "pendulum.toml: [controller] law: 'roll' flies rocket, not pendulum"
 
 
+def test_a_table_of_an_array_or_inside_a_section_is_named_by_its_toml_path():
+    d = _data()
+    fault = {"target": "gyro", "kind": "off", "start_s": 1.0}
+    assert _parse_error({**d, "faults": [fault, {"target": "gyro"}]}) == \
+        "vanguard.toml: [faults.1] missing field 'kind'"
+    assert _parse_error({**d, "study": [{"label": "a"}, {"label": "b", "zz": 1}]}) == \
+        "vanguard.toml: [study.1] unknown field 'zz'"
+    p = _data("pendulum")
+    assert _parse_error({**p, "sensors": {"theta_rad": {"zz": 1.0}}}, "pendulum") == \
+        "pendulum.toml: [sensors.theta_rad] unknown field 'zz'"
+    assert _parse_error({**p, "sensors": {"omega_rad_s": {"noise_std": "x"}}}, "pendulum") == \
+        "pendulum.toml: [sensors.omega_rad_s] noise_std: expected a number, got 'x'"
+
+
+def test_a_law_that_flies_other_vehicles_names_them_all(monkeypatch):
+    from types import SimpleNamespace
+
+    real = scn.plugins.law
+    monkeypatch.setattr(scn.plugins, "law", lambda name: SimpleNamespace(
+        vehicles=("rocket", "booster")) if name == "two" else real(name))
+    p = _data("pendulum")
+    assert _parse_error({**p, "controller": {"law": "two"}}, "pendulum") == \
+        "pendulum.toml: [controller] law: 'two' flies rocket, booster, not pendulum"
+
+
 def test_parse_reads_the_common_sections():
     d = _data("pendulum")
     sc = scn.parse({**d, "faults": [{"target": "theta_rad", "kind": "off", "start_s": 1.0}],
@@ -554,6 +601,7 @@ def test_parse_reads_the_common_sections():
     assert sc.verdict == scn.Verdict(max_saturated_run_s=3.0)
     assert [s.label for s in sc.study] == ["lqr", "pid"]
     assert sc.plant == "pendulum" and sc.name == "pendulum"
+    assert sc.description == d["description"] != ""
     assert sc.controller.law == "lqr" and set(sc.controllers) == {"lqr", "pid"}
     # a file that names no plant is the rocket; a [controller] without a law is the vehicle's
     v = _data()
