@@ -726,6 +726,9 @@ def test_parse_fault_reads_every_part():
             "--fault ':off@1': unknown fault (kinds: off, stuck, noise, nan, delay, drop, "
             "jam, slow)") + "$"):
         scn.parse_fault(":off@1")
+    with pytest.raises(ScenarioError, match="^" + re.escape(
+            "--fault 'gyro:x:off@1': unknown fault (kinds: ")):
+        scn.parse_fault("gyro:x:off@1")  # the kind is all after the first colon
 
 
 def test_parse_value_is_toml_or_a_bare_word():
@@ -775,6 +778,17 @@ def test_sets_apply_in_order_plant_and_law_first():
     assert put == {"a": {"b": {"c": 2}}}
 
 
+def test_the_last_plant_and_law_set_decide_the_schema_of_every_other_item():
+    path, data = scn.read("cart-pendulum")
+    out = scn.apply_sets(data, ["plant=pendulum", "cart.length_m=3.5", "plant=cart-pendulum"],
+                         path)
+    assert out["plant"] == "cart-pendulum" and out["cart"]["length_m"] == 3.5
+    path, data = scn.read("pendulum")
+    out = scn.apply_sets(data, ["controller.law=pid", "controller.r=[0.5]",
+                                "controller.law=lqr"], path)
+    assert out["controller"]["law"] == "lqr" and out["controller"]["r"] == [0.5]
+
+
 def test_to_toml_writes_scalars_tables_and_arrays_of_tables():
     text = scn.to_toml({"name": "n", "ok": True, "no": False, "n": 3, "x": 0.5,
                         "v": [1.0, "a", [True]], "t": {"a": 1, "u": {"b": "q\"r"}},
@@ -784,6 +798,9 @@ def test_to_toml_writes_scalars_tables_and_arrays_of_tables():
                     '[[faults]]\ntarget = "g"\n\n[[faults]]\ntarget = "h"\n')
     assert tomllib.loads(text)["t"]["u"]["b"] == 'q"r'
     assert scn.to_toml({"t": {"a": 1}}) == "[t]\na = 1\n"  # no blank line before a first table
+    assert scn.to_toml({"Xa": 1}) == "Xa = 1\n"
+    assert scn.to_toml({"s": [{"a": 1, "t": {"b": 2}}]}) == \
+        "[[s]]\na = 1\n\n[s.t]\nb = 2\n"
     with pytest.raises(TypeError, match="^cannot write NoneType to TOML$"):
         scn.to_toml({"a": None})
     assert not scn._is_table_array([]) and not scn._is_table_array([{}, 1])
