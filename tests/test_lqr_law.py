@@ -249,6 +249,35 @@ def test_a_weight_set_before_any_step_takes_the_design_and_the_first_point(boost
     assert flown_new.bias == (pytest.approx(0.001 + jump, rel=1e-12, abs=1e-15),)
 
 
+def test_a_discrete_schedule_designs_every_point_discretely_and_again_on_a_weight_set(booster):
+    from flightsw.laws.lqr import _tuple2, gains
+
+    sc = dataclasses.replace(booster, controllers={
+        **booster.controllers, "lqr": _section(booster, discrete=True)})
+    cfg = make_config(sc, "lqr")
+    assert cfg.discrete and cfg.points
+    dt, ii = cfg.nominal_dt_s, cfg.integral_index
+
+    def designed(points, q):
+        for p in points:
+            k = gains(p[2], p[3], q, cfg.r, True, dt, ii, zoh=False)[0]
+            continuous = gains(p[2], p[3], q, cfg.r, False, dt, ii, zoh=False)[0]
+            assert p[4] == _tuple2(k) != _tuple2(continuous)
+
+    designed(cfg.points, cfg.q)
+    new_cfg, _ = LAW.apply_param(cfg, _scheduled_state(cfg, 1.0), "LQ_Q1", 40.0)
+    designed(new_cfg.points, (40.0, *cfg.q[1:]))
+
+
+def test_the_schedules_value_is_the_last_samples_time_or_before_any_the_first_points(pend):
+    from flightsw.laws.lqr import LqrLaw
+
+    cfg = _small(pend, points=(_point(1.0, 4.0, 1.0), _point(1.0, 8.0, 2.0)))
+    assert LqrLaw._value(cfg, LqrState(last_t_ns=-1)) == 4.0
+    assert LqrLaw._value(cfg, LqrState(last_t_ns=0)) == 0.0
+    assert LqrLaw._value(cfg, LqrState(last_t_ns=2_500_000_000)) == 2.5
+
+
 # --- the info record and the attitude --------------------------------------------------------
 
 
@@ -305,6 +334,22 @@ def test_configure_refuses_what_it_does_not_take(cart):
         LAW.configure(cart, fin_deg=1.0, a=2)
     with pytest.raises(ValueError, match=re.escape("the scenario's controllers: none") + "$"):
         LAW.configure(dataclasses.replace(cart, controllers={}), preset="fast")
+
+
+def test_a_vehicle_the_input_cannot_steer_is_refused_with_the_rank():
+    from types import SimpleNamespace
+
+    # x0' = u, x1' = -x1: the input never reaches x1
+    model = SimpleNamespace(f=lambda t, x, u, p: (u[0], -x[1]), states=("a", "b"),
+                            inputs=("u",), params={}, x0=(0.0, 0.0), u0=(0.0,))
+    spec = SimpleNamespace(kind="twin", model=lambda sc: model)
+    section = LAW.controller(law="lqr", q=[1.0, 1.0], r=[1.0])
+    sc = SimpleNamespace(vehicle_spec=spec, controller=section, controllers={},
+                         timing=SimpleNamespace(control_period_ns=10_000_000))
+    with pytest.raises(ValueError, match="^" + re.escape(
+            "twin is not controllable at its operating point: the controllability matrix "
+            "has rank 1 of 2") + "$"):
+        LAW.configure(sc, section=section)
 
 
 def test_an_estimator_on_two_states_that_do_not_observe_names_both(cart):
@@ -400,6 +445,18 @@ def test_the_measured_state_fed_back(pend):
     part = _small(pend, measure=("b",), measure_index=(1,))
     new, out, _ = _step(part, LAW.initial_state(part), (-1.0,))
     assert new.x_est == (0.1, -1.0) and out == (pytest.approx(0.2 - (0.2 - 1.0)),)
+
+
+def test_without_a_filter_a_state_not_measured_is_the_operating_points_with_one_its_estimate(
+        pend):
+    part = _small(pend, measure=("b",), measure_index=(1,))
+    moved = LAW.initial_state(part)._replace(x_est=(0.7, 0.3))
+    new, _, _ = _step(part, moved, (-1.0,))
+    assert new.x_est == (0.1, -1.0)
+    # a filter not started yet starts from the estimate it holds, the measurement put in
+    kalman = part._replace(m=((0.5,), (0.25,)))
+    new, _, _ = _step(kalman, moved, (-1.0,))
+    assert new.x_est == (0.7, -1.0)
 
 
 def test_the_command_is_limited_and_says_so(pend):
