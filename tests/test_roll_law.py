@@ -74,6 +74,7 @@ def test_each_rule_names_its_field_and_why(ksp, fields, message):
 
 def test_the_edges_of_the_rules_are_accepted(ksp):
     LAW.validate(ksp, _section(ksp, **SCHEDULE), "[x]")
+    LAW.validate(ksp, _section(ksp, **{**SCHEDULE, "schedule_qbar_pa": [0.5, 1000.0]}), "[x]")
     LAW.validate(ksp, _section(ksp, **{**SCHEDULE, "schedule_kp": [0.0, 0.0],
                                        "schedule_ki": [0.0, 0.0]}), "[x]")
     LAW.validate(ksp, _section(ksp, stale_periods=1, output_rate_limit_deg_s=1.0, kp=0.0,
