@@ -399,6 +399,7 @@ def test_a_state_plants_sensors_are_read_through_their_faults():
     assert pl.read_sensors(pl.sensors)["x"] != 0.0  # the fault is not in force until updated
     pl.update_faults()
     assert pl.read_sensors(pl.sensors) == {"x": 0.0}
+    assert pl.sample()["x"] == 0.0  # a fault in force that is not a drop keeps the sample
 
 
 def test_a_dropped_sample_still_counts():
