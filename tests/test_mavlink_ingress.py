@@ -531,3 +531,47 @@ def test_the_replay_window_is_inclusive_at_both_ends(offset, accepted):
         enc = Encoder(system_id=255, component_id=190, signing_key=key, clock=lambda t=ts: t)
         assert len(ing.feed(enc.heartbeat())) == int(accepted), ts
         assert ing.stats.replayed == int(not accepted)
+
+
+def test_with_a_key_a_wrongly_signed_frame_is_searched_from_its_second_byte():
+    """A frame that starts one byte into a frame signed with another key is found: with a key,
+    a wrong signature makes the whole frame suspect, not only its signature block. Here the
+    outer frame's length byte (253) is the inner frame's STX."""
+    from bridge.wire.signing import Signing
+
+    inner = pack_frame(0, b"\x07", seq=255, system_id=190, component_id=0x6E)  # HEARTBEAT
+    payload = bytes([0, 0x07]) + inner[11:13] + bytes([0x11]) * 249
+    outer = pack_frame(110, payload, system_id=255, component_id=190,
+                       signing_key=bytes(32))  # FILE_TRANSFER_PROTOCOL, another key
+    assert outer[1:14] == inner
+    ing = Ingress(signing=Signing(bytes(range(32)), unsigned_types={"HEARTBEAT"}))
+    assert raw(feed_whole(ing, outer)) == [inner]
+    assert nonzero_drops(ing.stats) == {"truncated": 1, "garbage_runs": 1}
+    check_books(ing)
+
+
+def test_a_bad_frame_holding_the_start_of_an_incomplete_one_is_decided_with_its_datagram():
+    bad = bytearray(param_set(gcs()))
+    bad[-5:-2] = b"\xfd\xc8\x00"  # inside: an STX claiming 200 bytes the datagram has not
+    assert bad.count(0xFD) == 2
+    ing = Ingress(datagrams=True)
+    assert ing.feed(bytes(bad)) == [] and ing.pending == 0
+    assert nonzero_drops(ing.stats) == {"bad_crc": 1}
+    good = param_set(gcs())
+    assert raw(ing.feed(good)) == [good]
+    check_books(ing)
+
+
+def test_a_signed_frame_starting_in_a_bad_one_is_found_before_its_signature_is_all_there():
+    """The start of a valid frame inside a bad one needs only the bytes its CRC covers: a
+    datagram that ends in the found frame's signature block still cuts the bad frame there."""
+    signer = Encoder(system_id=255, component_id=190, signing_key=bytes(range(32)))
+    cut = signer.heartbeat()[:-5]  # 8 of the 13 bytes of the signature block
+    hb = gcs().heartbeat()
+    bad = _with_len(hb, len(hb) + len(cut) - 12)  # claims up to the datagram's end
+    assert (bad + cut).count(0xFD) == 2
+    ing = Ingress(datagrams=True)
+    assert ing.feed(bad + cut) == []
+    assert nonzero_drops(ing.stats) == {"truncated": 2}
+    assert ing.stats.frame_bytes == len(bad + cut) and ing.pending == 0
+    check_books(ing)
