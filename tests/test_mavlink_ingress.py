@@ -575,3 +575,26 @@ def test_a_signed_frame_starting_in_a_bad_one_is_found_before_its_signature_is_a
     assert nonzero_drops(ing.stats) == {"truncated": 2}
     assert ing.stats.frame_bytes == len(bad + cut) and ing.pending == 0
     check_books(ing)
+
+
+def test_a_frame_the_decoder_cannot_build_is_counted_undecodable_with_its_bytes(monkeypatch):
+    """The dialect's decoder builds every frame the scanner passes (same ids, same CRC_EXTRA),
+    so its refusal is stood in for: the frame is dropped and counted, the next one kept."""
+    ing = Ingress()
+    real = ing._mav.decode
+    calls = []
+
+    def refuse_first(buf):
+        calls.append(bytes(buf))
+        if len(calls) == 1:
+            raise mavlink2.MAVError("cannot build it")
+        return real(buf)
+
+    monkeypatch.setattr(ing._mav, "decode", refuse_first)
+    enc = gcs()
+    first, second = param_set(enc, 1.0), param_set(enc, 2.0)
+    assert raw(feed_whole(ing, first + second)) == [second]
+    assert calls == [first, second]
+    assert nonzero_drops(ing.stats) == {"undecodable": 1}
+    assert ing.stats.frame_bytes == len(first + second)
+    check_books(ing)
