@@ -132,6 +132,17 @@ def test_conditional_anti_windup_stops_short_of_the_limit_and_recovers_at_once()
     assert info.output == pytest.approx(state.integrator - step - 0.1, rel=1e-12)
 
 
+def test_conditional_anti_windup_lets_the_integrator_grow_onto_the_limit_exactly():
+    """An output that reaches the limit and does not pass it is not saturated: the
+    integrator takes its step."""
+    gains = PidGains(kp=0.0, ki=1.0)
+    limits = PidLimits(output_limit=1.0, anti_windup="conditional")
+    for sign in (1.0, -1.0):
+        state = PidState(integrator=0.5 * sign, started=True)
+        new, info = pid_step(gains, limits, state, 0.5 * sign, 0.0, 1.0)
+        assert new.integrator == info.output == sign and not info.saturated
+
+
 def test_conditional_anti_windup_lets_integrator_unwind_while_saturated():
     # a large filtered derivative holds the output at the upper limit while the error is
     # negative: the integrator moves back towards zero, which it may
