@@ -423,6 +423,10 @@ def test_the_schedule_between_points_and_with_a_zero_gain():
     assert scheduled_gains(s, -5.0) == (4.0, 0.0)
     assert _log_lerp(2.0, 0.0, 0.25) == 1.5 and _log_lerp(0.0, 2.0, 0.25) == 0.5
     assert _log_lerp(-1.0, 1.0, 0.5) == 0.0
+    # at the last point its own gains, not the last segment's end (6.43 (1.87 / 6.43) is not
+    # 1.87 in floating point)
+    last = GainSchedule((100.0, 200.0), (6.43, 1.87), (1.0, 1.0))
+    assert scheduled_gains(last, 200.0) == (1.87, 1.0)
 
 
 def test_a_long_schedule_interpolates_in_the_segment_around_the_value():
