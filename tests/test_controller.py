@@ -333,6 +333,8 @@ def test_make_config_from_scenario(vanguard):
     assert cfg.sign == -1
     assert cfg.control_period_ns == 10_000_000
     assert cfg.nominal_dt_s == pytest.approx(0.01, rel=1e-15)
+    # the default law's own name, with no [controllers] table of that name: the default
+    assert core.make_config(vanguard, "roll") == core.make_config(vanguard)
 
 
 def test_make_config_uses_the_smaller_deflection_and_controller_units(vanguard):
