@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import socket
 import subprocess
 from pathlib import Path
 
@@ -27,6 +26,7 @@ from flightsw.serial_link import sample_time
 from plant_server.vehicles.rocket import ImuSample, hil_to_imu, imu_to_hil
 
 from float32_bound import LoopMirror, float32_config
+from sitl_helpers import own_ports
 
 pytestmark = pytest.mark.integration
 
@@ -66,12 +66,6 @@ def program(request) -> tuple[Path, dict | None]:
         return c_law.PROGRAM, None
     c_law.build("asan")
     return c_law.SANITIZED / "arc-fsw-c", c_law.sanitizer_env()
-
-
-def _free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _start(path: Path, link: str, *flags: str, env=None) -> subprocess.Popen:
@@ -184,7 +178,7 @@ def test_the_c_program_flies_as_the_python_loop_does(program, vanguard):
     loop's command; the stale-gyro failsafe after 3 periods without data and its clearing;
     END_TEXT answered with the counters; duplicate and corrupted frames counted."""
     path, env = program
-    port = _free_port()
+    port = own_ports(1)[0]  # free for TCP and UDP
     peer = Peer(f"udpin:127.0.0.1:{port}")
     proc = _start(path, f"udpout:127.0.0.1:{port}", *PATIENT, env=env)
     try:
@@ -249,8 +243,7 @@ def test_the_c_program_flies_as_the_python_loop_does(program, vanguard):
 
 @pytest.mark.parametrize("kind", ["udpout", "udpin", "tcp"])
 def test_each_link_kind_carries_the_flight(plain, vanguard, kind):
-    sock = socket.SOCK_STREAM if kind == "tcp" else socket.SOCK_DGRAM
-    port = _free_port(sock)
+    port = own_ports(1)[0]  # free for TCP and UDP
     ours, theirs = {"udpout": ("udpin", "udpout"), "udpin": ("udpout", "udpin"),
                     "tcp": ("tcpin", "tcp")}[kind]
     peer = Peer(f"{ours}:127.0.0.1:{port}") if kind != "udpin" else None
@@ -275,7 +268,7 @@ def test_each_link_kind_carries_the_flight(plain, vanguard, kind):
 
 
 def test_no_data_is_an_error_that_says_so(plain):
-    port = _free_port()
+    port = own_ports(1)[0]  # free for TCP and UDP
     proc = _start(plain, f"udpout:127.0.0.1:{port}", "--startup-timeout", "0.3")
     out, err = proc.communicate(timeout=WAIT_S)
     assert proc.returncode == 1
@@ -284,7 +277,7 @@ def test_no_data_is_an_error_that_says_so(plain):
 
 
 def test_data_that_stops_is_an_error_after_the_data_timeout(plain, vanguard):
-    port = _free_port()
+    port = own_ports(1)[0]  # free for TCP and UDP
     peer = Peer(f"udpin:127.0.0.1:{port}")
     proc = _start(plain, f"udpout:127.0.0.1:{port}", "--data-timeout", "0.3")
     try:
@@ -318,6 +311,6 @@ def test_bad_arguments_are_refused_by_name(plain, args, message):
     ("tcp:127.0.0.1:{port}", "cannot connect 127.0.0.1:"),
 ])
 def test_a_link_that_cannot_open_is_an_error_naming_it(plain, link, message):
-    link = link.format(port=_free_port(socket.SOCK_STREAM))
+    link = link.format(port=own_ports(1)[0])
     proc = subprocess.run([str(plain), link], capture_output=True, text=True, timeout=WAIT_S)
     assert proc.returncode == 1 and message in proc.stderr, proc.stderr

@@ -20,7 +20,7 @@ import pytest
 from bridge.wire import contract as c
 from flightsw import c_law
 
-from sitl_helpers import ROOT, arc_sitl, read_messages
+from sitl_helpers import ROOT, arc_sitl, own_ports, read_messages
 
 pytestmark = pytest.mark.integration
 
@@ -144,22 +144,13 @@ def test_the_c_program_flies_the_whole_flight_in_lockstep_every_sample_answered(
     assert _rms(log) == pytest.approx(_rms(reference), rel=_lockstep_margin(timer))
 
 
-def _free_port(kind: str) -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM if kind.startswith("tcp")
-                       else socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 @pytest.mark.parametrize("kind, peer", [("udpout", "c"), ("tcp", "peer")])
 def test_each_line_kind_carries_the_flight(tmp_path, program, kind, peer):
     """The program listening, where the whole flights above have the bridge listen (udpin,
     tcpin): on udpout the bridge's own heartbeat tells it where to answer; on tcp the bridge
     connects, and connects again until it can (arc-fsw-c does not listen on TCP, so the
     scripted peer does, on pymavlink's tcpin)."""
-    port = 0 if kind in ("udpin", "tcpin") else _free_port(kind)
+    port = 0 if kind in ("udpin", "tcpin") else own_ports(1)[0]
     command = _c_command(program, "ksp") if peer == "c" else PEER
     _, s = _fly(tmp_path, "--scenario", "ksp", "--max-time", "1", "--hil",
                 f"{kind}:127.0.0.1:{port}", "--fsw-exec", command)
