@@ -521,7 +521,8 @@ def main(argv: list[str] | None = None) -> int:
             recorder.close()
             print(f"arc-bridge: {exc}", file=sys.stderr)
             return 2
-        Signals(lambda sig: bridge.interrupt(f"error: stopped by signal {sig}"))
+        Signals(lambda sig: (bridge.interrupt(f"error: stopped by signal {sig}"),
+                             node.interrupt(f"stopped by signal {sig}")))
         try:
             node.wait_for(args.wait_for, args.startup_timeout)
             # The flight starts when the bridge announces itself: in HIL, not before the flight

@@ -377,7 +377,8 @@ def main(argv: list[str] | None = None) -> int:
         with Node(c.NODE_FSW, args.listen, args.connect, args.zenoh_config) as node:
             fsw = FlightSoftware(node, sc, args.controller, args.anti_windup, args.fin_deg,
                                  args.mode, args.step_at)
-            Signals(lambda sig: fsw.interrupt(f"error: stopped by signal {sig}"))
+            Signals(lambda sig: (fsw.interrupt(f"error: stopped by signal {sig}"),
+                                 node.interrupt(f"stopped by signal {sig}")))
             node.wait_for(args.wait_for, args.startup_timeout)
             node.announce()
             code = fsw.run()

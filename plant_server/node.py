@@ -265,7 +265,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with Node(c.NODE_PLANT, args.listen, args.connect, args.zenoh_config) as node:
             flight = Flight(node, sc, args.mode, args.wait_for)
-            Signals(lambda sig: flight.interrupt(f"error: stopped by signal {sig}"))
+            Signals(lambda sig: (flight.interrupt(f"error: stopped by signal {sig}"),
+                                 node.interrupt(f"stopped by signal {sig}")))
             node.announce()
             node.wait_for(args.wait_for, args.startup_timeout)
             code = flight.run()

@@ -81,6 +81,37 @@ def test_ports_a_flight_picks_itself_are_ones_the_kernel_never_hands_out():
     assert second != first
 
 
+@pytest.mark.parametrize("node", ["plant_server.node", "flightsw.node", "bridge.node"])
+def test_a_node_stopped_while_it_waits_for_its_peers_stops_at_once(tmp_path, port, node):
+    """SIGTERM (the launcher stopping a flight that failed to start, Ctrl-C) reaches a node
+    that waits for peers that will not come: it stops then, naming the signal, rather than at
+    the end of its start-up time-out."""
+    from bridge.wire.zenoh_link import tcp
+
+    args = {"plant_server.node": ["--listen", tcp(port)],
+            "flightsw.node": ["--listen", tcp(port)],
+            "bridge.node": ["--listen", tcp(port), "--out", str(tmp_path / "flight.mcap")]}
+    proc = subprocess.Popen([sys.executable, "-m", node, *args[node], "--wait-for", "nobody",
+                             "--startup-timeout", "600"], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while True:  # its session listens: main has blocked the signals, it is starting
+            with socket.socket() as probe:
+                if probe.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            assert time.monotonic() < deadline and proc.poll() is None, proc.stderr
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)  # not the 600 s of its time-out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 3, err
+    assert "stopped by signal 15 while waiting for nobody" in err, err
+
+
 def test_node_alone_reports_a_port_in_use(port):
     with socket.socket() as s:
         s.bind(("127.0.0.1", port))

@@ -102,6 +102,7 @@ class Node:
         self._watch = None
         self._alive: set[str] = set()
         self._alive_cv = threading.Condition()
+        self._interrupted: str | None = None
         self._on_lost: list[Callable[[str], None]] = []
         try:
             self._peer_watch = self.session.liveliness().declare_subscriber(
@@ -130,14 +131,23 @@ class Node:
         the token also sees those subscriptions (declarations travel in order)."""
         self._token = self.session.liveliness().declare_token(alive_key(self.name))
 
+    def interrupt(self, why: str) -> None:
+        """Stop waiting for peers (a signal came): ``wait_for`` raises, ``wait_gone`` returns."""
+        with self._alive_cv:
+            self._interrupted = why
+            self._alive_cv.notify_all()
+
     def wait_for(self, peers: Iterable[str], timeout_s: float) -> None:
         peers = set(peers)
         deadline = time.monotonic() + timeout_s
         with self._alive_cv:
             while not peers <= self._alive:
+                missing = ", ".join(sorted(peers - self._alive))
+                if self._interrupted is not None:
+                    raise LinkError(f"{self.name}: {self._interrupted} while waiting for "
+                                    f"{missing}")
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    missing = ", ".join(sorted(peers - self._alive))
                     raise LinkError(f"{self.name}: no sign of {missing} after {timeout_s:.0f} s")
                 self._alive_cv.wait(left)
 
@@ -148,7 +158,7 @@ class Node:
         with self._alive_cv:
             while peers & self._alive:
                 left = deadline - time.monotonic()
-                if left <= 0:
+                if left <= 0 or self._interrupted is not None:
                     return False
                 self._alive_cv.wait(left)
         return True
