@@ -136,11 +136,14 @@ def _check_served(tmp_path: Path, run: subprocess.Popen, info: dict, channel: di
     assert len(received) >= 50 and received[0][2], received[:1]
     assert set((t, d) for t, d, _ in received) <= set(logged)
     times = [t for t, _, _ in received]
-    seqs = [cls.decode(d).seq for _, d, _ in received]
-    # in real time a control step may answer a sample a second time (it came late): the same
-    # time, the next step
-    assert all(a <= b for a, b in zip(times, times[1:], strict=False))
+    msgs = [cls.decode(d) for _, d, _ in received]
+    seqs = [m.seq for m in msgs]
     assert all(a < b for a, b in zip(seqs, seqs[1:], strict=False))
+    # in time: a message's time is never before the one before it, but in real time a control
+    # step that held without a sample (``sample_seq`` -1, the time its own clock's) can be
+    # followed by the step answering the sample that came late, at that sample's time
+    for (a, m), b in zip(zip(times, msgs, strict=True), times[1:], strict=False):
+        assert a <= b or getattr(m, "sample_seq", None) == -1, (a, b, m)
     assert times[-1] - times[0] >= 0.5e9
     for t, payload, _ in received:
         assert cls.decode(payload).t_ns == t
