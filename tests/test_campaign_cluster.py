@@ -298,7 +298,7 @@ def test_bad_input_is_refused_before_anything_is_flown_or_written(files, tmp_pat
     assert not (tmp_path / "x").exists()
 
 
-def test_a_local_cluster_takes_no_fixed_port():
+def test_a_local_cluster_takes_no_fixed_port_and_its_workers_shut_down_quietly():
     """Dask's scheduler starts an HTTP server even without a dashboard, on its fixed port
     8787 unless told otherwise: a local campaign's takes a free loopback port, so that two
     campaigns (or a campaign and anything else on 8787) never contend for it."""
@@ -309,6 +309,21 @@ def test_a_local_cluster_takes_no_fixed_port():
         http = cluster.scheduler.http_server
         assert http.address == "127.0.0.1" and http.port not in (0, 8787), (http.address,
                                                                            http.port)
+        # and its workers drop the heartbeat's lost-scheduler error of a shutdown, nothing else
+        seen = client.run(_what_the_worker_log_keeps)
+        assert list(seen.values()) == [[False, True, True]], seen
     finally:
         client.close()
         cluster.close()
+
+
+def _what_the_worker_log_keeps() -> list[bool]:
+    """In a worker: whether its ``distributed.worker`` logger keeps each of three records."""
+    import logging
+
+    from bridge.tools.campaign.flight import HEARTBEAT_LOST
+
+    log = logging.getLogger("distributed.worker")
+    return [log.filter(logging.LogRecord("distributed.worker", logging.ERROR, __file__, 1, m,
+                                         None, None))
+            for m in (f"{HEARTBEAT_LOST}.", "Heartbeat to scheduler failed", "Stopping worker")]

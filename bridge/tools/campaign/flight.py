@@ -1,11 +1,12 @@
 """What a Dask worker runs: one dispersed flight, flown by every controller, as result rows;
 and, for the logs a campaign keeps, one flight again with its full log.
 
-Workers import this module once and keep it, with the plant's compiled kernel, across
-flights (``WarmWorker`` flies a one-period flight when a worker joins, so the first real
-flight does not pay for the start-up). The scenario travels with the plan as file contents
-(``Plan.files``), so a worker on another machine flies exactly the files the campaign was
-started with; each worker process writes them to a folder of its own once.
+Workers import this module once and keep it across flights (``WarmWorker`` flies a one-period
+flight when a worker joins, so the first real flight does not pay for the imports; the rocket's
+kernel compiles once a worker's flights add up to what compiling costs, ``_rocket_kernel.plan``).
+The scenario travels with the plan as file contents (``Plan.files``), so a worker on another
+machine flies exactly the files the campaign was started with; each worker process writes them
+to a folder of its own once.
 """
 
 from __future__ import annotations
@@ -142,9 +143,32 @@ def same_row(a: dict, b: dict, skip=("wall_time_s", "realtime_factor")) -> bool:
     return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a if k not in skip)
 
 
+HEARTBEAT_LOST = "Failed to communicate with scheduler during heartbeat"
+
+
+class QuietShutdown(WorkerPlugin):
+    """For the workers of a campaign's own local cluster: Dask's worker logs an error with a
+    traceback when the scheduler closes their connection as the cluster shuts down between two
+    heartbeats (dask/distributed#5371, #7105), which on Ctrl-C reads as if the campaign had
+    failed. The scheduler lives in the campaign's process, so its loss is only ever that; the
+    message is dropped, everything else the workers log stays."""
+
+    name = "arc-sitl-quiet-shutdown"
+
+    def setup(self, worker) -> None:
+        import logging
+
+        logging.getLogger("distributed.worker").addFilter(drop_heartbeat_lost)
+
+
+def drop_heartbeat_lost(record) -> bool:
+    """A logging filter: False for the heartbeat's lost-scheduler error, True for the rest."""
+    return not str(record.msg).startswith(HEARTBEAT_LOST)
+
+
 class WarmWorker(WorkerPlugin):
-    """On every worker, now and when one joins later: write the scenario, load the flight
-    modules and the plant's compiled kernel, by flying one control period."""
+    """On every worker, now and when one joins later: write the scenario and load the flight
+    modules, by flying one control period."""
 
     name = "arc-sitl-campaign"
 

@@ -33,6 +33,7 @@ from pathlib import Path
 from bridge.tools.campaign import report, spec, store
 from bridge.tools.campaign.flight import (
     Plan,
+    QuietShutdown,
     WarmWorker,
     error_row,
     fly_flight,
@@ -219,7 +220,9 @@ def connect(scheduler: str | None, workers: int | None):
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
-    return Client(cluster), cluster
+    client = Client(cluster)
+    client.register_plugin(QuietShutdown())
+    return client, cluster
 
 
 def _fly(client, plan: Plan, todo: list[int], st: store.ResultStore, progress: bool,
