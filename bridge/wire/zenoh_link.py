@@ -132,7 +132,8 @@ class Node:
         self._token = self.session.liveliness().declare_token(alive_key(self.name))
 
     def interrupt(self, why: str) -> None:
-        """Stop waiting for peers (a signal came): ``wait_for`` raises, ``wait_gone`` returns."""
+        """Stop waiting for peers to come (a signal came): ``wait_for`` raises. ``wait_gone``
+        still waits its bounded time for them to leave, so a last report reaches them."""
         with self._alive_cv:
             self._interrupted = why
             self._alive_cv.notify_all()
@@ -158,7 +159,7 @@ class Node:
         with self._alive_cv:
             while peers & self._alive:
                 left = deadline - time.monotonic()
-                if left <= 0 or self._interrupted is not None:
+                if left <= 0:
                     return False
                 self._alive_cv.wait(left)
         return True
