@@ -12,7 +12,7 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from bridge.tools.launcher import ephemeral_low
+from bridge.tools.launcher import ephemeral_low, port_free
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -67,15 +67,14 @@ _BASES = _worker_bases()
 
 
 def _free(port: int) -> bool:
-    """Nothing listens on ``port``, TCP or UDP."""
-    for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
-        with socket.socket(socket.AF_INET, kind) as s:
-            if kind == socket.SOCK_STREAM:
-                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                return False
+    """Nothing listens on ``port``, TCP (the launcher's own check) or UDP."""
+    if not port_free(port):
+        return False
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
     return True
 
 
