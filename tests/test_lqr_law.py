@@ -634,3 +634,88 @@ def test_the_linear_model_is_taken_at_the_operating_point_with_the_models_parame
     assert a.dtype == b.dtype == np.float64
     assert np.allclose(a, [[0.0, 1.0], [-3.0 * np.cos(0.5), 0.0]], rtol=1e-5, atol=1e-7)
     assert np.allclose(b, [[12.0, 0.0], [1.0, 2.0]], rtol=1e-5, atol=1e-7)
+
+
+# --- the design's pieces are python-control's, without importing it in flight ----------------
+
+
+def _models():
+    """Every vehicle model an LQR design linearises: each scenario's operating point, and
+    the booster's design points."""
+    for name in ("pendulum", "cart-pendulum", "booster", "tpvtol"):
+        sc = scn.load(name)
+        yield name, sc.vehicle_spec.model(sc)
+        if name == "booster":
+            for stage, value, model, _ in sc.vehicle_spec.design_points(sc):
+                yield f"booster stage {stage} at {value}", model
+
+
+def test_the_linear_model_is_python_controls_linearize_to_the_bit():
+    import control
+    import numpy as np
+
+    from flightsw.laws.lqr import linear_model
+
+    seen = 0
+    for name, model in _models():
+        def f(t, x, u, params, model=model):
+            return np.array(model.f(t, tuple(x), tuple(u), params))
+
+        sys = control.nlsys(f, None, states=len(model.states), inputs=len(model.inputs),
+                            outputs=len(model.states), params=model.params)
+        lin = control.linearize(sys, list(model.x0), list(model.u0), params=model.params)
+        a, b = linear_model(model)
+        assert np.array_equal(a, lin.A) and np.array_equal(b, lin.B), name
+        seen += 1
+    assert seen > 4  # the booster's design points are among them
+
+
+def test_the_ranks_and_the_filters_riccati_solution_are_python_controls():
+    import control
+    import numpy as np
+
+    from flightsw.laws.lqr import gains, kalman_gain, linear_model, ranks
+
+    rng = np.random.default_rng(7)
+    for name, model in _models():
+        a, b = linear_model(model)
+        n = len(a)
+        for rows in ([0], list(range(n)), [n - 1]):
+            c = np.eye(n)[rows]
+            expected = (np.linalg.matrix_rank(control.ctrb(a, b)),
+                        np.linalg.matrix_rank(control.obsv(a, c)))
+            assert ranks(a, b, c) == expected, (name, rows)
+        _, _, ad, _ = gains(a, b, (1.0,) * n, (1.0,) * b.shape[1], True, 0.01)
+        c = np.eye(n)[: max(1, n // 2)]
+        process = tuple(rng.uniform(0.01, 0.1, n))
+        measurement = tuple(rng.uniform(0.01, 0.1, len(c)))
+        if np.linalg.matrix_rank(control.obsv(ad, c)) < n:
+            continue
+        _, p, _ = control.dlqe(ad, np.eye(n), c, np.diag(np.square(process)),
+                               np.diag(np.square(measurement)))
+        v = np.diag(np.square(measurement))
+        assert np.allclose(kalman_gain(ad, c, process, measurement),
+                           p @ c.T @ np.linalg.inv(c @ p @ c.T + v), rtol=1e-12, atol=0.0), name
+    # an uncontrollable pair: B in the kernel of everything A does
+    assert ranks(np.diag([1.0, 2.0]), np.array([[1.0], [0.0]]), np.array([[0.0, 1.0]])) == (1, 1)
+
+
+def test_the_flight_software_never_imports_python_control():
+    """python-control's import alone (matplotlib, scipy.signal) is seconds of every start of
+    an LQR flight software; a fresh process configures each LQR vehicle without it."""
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom bridge.wire import scenario as scn\n"
+            "from flightsw.core import make_config\n"
+            "for name in ('pendulum', 'cart-pendulum', 'booster'):\n"
+            "    sc = scn.load(name)\n"
+            "    for c in sc.controllers: make_config(sc, c)\n"
+            "bad = sorted(m for m in ('control', 'matplotlib', 'scipy.signal') if m in sys.modules)\n"
+            "print(','.join(bad) or 'none')\n")
+    from sitl_helpers import ROOT
+
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "none"

@@ -1,16 +1,18 @@
 """State feedback: LQR on the measured state, or LQG with a discrete Kalman filter.
 
 Design, when the flight software is configured (``configure``), from the vehicle's own
-nonlinear equations (``VehicleSpec.model``): python-control linearises them at the operating
-point (``control.linearize``), then scipy's Riccati solvers give K for the scenario's Q and
-R, continuous or (``discrete = true``) on the model discretised at the control rate with a
-zero-order hold: ``control.lqr`` and ``control.dlqr``'s K, computed ten times faster, as a
-weight changed in flight needs (``gains``); with
-``estimator = "kalman"``, ``control.dlqe`` solves the filter's Riccati equation for the
-measurements the scenario names (``measure``) and the filter runs in its "current" form
-(``M = P C' (C P C' + V)^-1``): the estimate of step k already uses sample k. An estimator
-needs an observable (A, C), full-state feedback needs every state measured; a design that
-cannot be flown is refused with the rank that says why.
+nonlinear equations (``VehicleSpec.model``): they are linearised at the operating point
+(``linear_model``, python-control's ``linearize`` to the bit), then scipy's Riccati solvers
+give K for the scenario's Q and R, continuous or (``discrete = true``) on the model
+discretised at the control rate with a zero-order hold: ``control.lqr`` and
+``control.dlqr``'s K, computed ten times faster, as a weight changed in flight needs
+(``gains``); with ``estimator = "kalman"``, scipy solves the filter's Riccati equation
+(``control.dlqe``'s P) for the measurements the scenario names (``measure``) and the filter
+runs in its "current" form (``M = P C' (C P C' + V)^-1``): the estimate of step k already
+uses sample k. An estimator needs an observable (A, C), full-state feedback needs every state
+measured; a design that cannot be flown is refused with the rank that says why. The flight
+software never imports python-control (its import alone is seconds of every start); the
+tests hold each of these pieces to python-control's own.
 
 The step (``step``) is C-style: the configuration is numbers (tuples), the state a record,
 the arithmetic plain loops; no library is called in flight::
@@ -147,18 +149,30 @@ def _tuple2(m) -> tuple:
     return tuple(tuple(float(x) for x in row) for row in m)
 
 
-def linear_model(model):
-    """(A, B) of a vehicle ``Model`` at its operating point, by python-control."""
-    import control
+def linear_model(model, eps: float = 1e-6):
+    """(A, B) of a vehicle ``Model`` at its operating point: the Jacobians of its right-hand
+    side by forward differences of step ``eps``, the numerical linearisation of python-control
+    (``control.linearize``, the same numbers bit for bit: ``tests/test_lqr_law.py`` holds them
+    equal for every vehicle and design point). The flight software does not import
+    python-control: its import (matplotlib, scipy.signal) costs about 4 s, more than all the
+    rest of a flight software's start; the design tools use python-control itself."""
     import numpy as np
 
-    def f(t, x, u, params):
-        return np.array(model.f(t, tuple(x), tuple(u), params))
+    def rhs(x, u):
+        return np.asarray(model.f(0, tuple(x), tuple(u), model.params)).reshape(-1)
 
-    sys = control.nlsys(f, None, states=len(model.states), inputs=len(model.inputs),
-                        outputs=len(model.states), params=model.params)
-    lin = control.linearize(sys, list(model.x0), list(model.u0), params=model.params)
-    return np.asarray(lin.A, dtype=float), np.asarray(lin.B, dtype=float)
+    x0, u0 = np.array(model.x0, dtype=float), np.array(model.u0, dtype=float)
+    f0 = rhs(x0, u0)
+    a, b = np.zeros((len(x0), len(x0))), np.zeros((len(x0), len(u0)))
+    for i in range(len(x0)):
+        dx = np.zeros(len(x0))
+        dx[i] = eps
+        a[:, i] = (rhs(x0 + dx, u0) - f0) / eps
+    for i in range(len(u0)):
+        du = np.zeros(len(u0))
+        du[i] = eps
+        b[:, i] = (rhs(x0, u0 + du) - f0) / eps
+    return a, b
 
 
 def augmented(a, b, integral_index=()):
@@ -219,23 +233,31 @@ def zoh_discretise(a, b, dt: float):
 
 
 def ranks(a, b, c) -> tuple[int, int]:
-    """(controllability rank of (A, B), observability rank of (A, C))."""
-    import control
+    """(controllability rank of (A, B), observability rank of (A, C)): the ranks of
+    ``[B, AB, ..., A^(n-1) B]`` and of ``[C; CA; ...; C A^(n-1)]``, python-control's
+    ``ctrb`` and ``obsv``."""
     import numpy as np
 
-    return (int(np.linalg.matrix_rank(control.ctrb(a, b))),
-            int(np.linalg.matrix_rank(control.obsv(a, c))))
+    a, b, c = (np.asarray(m, dtype=float) for m in (a, b, c))
+    ctrb, obsv = [b], [c]
+    for _ in range(1, len(a)):
+        ctrb.append(a @ ctrb[-1])
+        obsv.append(obsv[-1] @ a)
+    return int(np.linalg.matrix_rank(np.hstack(ctrb))), int(np.linalg.matrix_rank(np.vstack(obsv)))
 
 
 def kalman_gain(ad, c, process_noise, measurement_noise):
     """The current-form filter gain ``M = P C' (C P C' + V)^-1`` with P, the prior's
-    covariance, from ``control.dlqe`` (process noise on each state, white, per period)."""
-    import control
+    covariance, the solution of the filter's Riccati equation (process noise on each state,
+    white, per period): scipy's ``solve_discrete_are`` of the dual problem, as
+    ``control.dlqe`` solves it (the same P, ``tests/test_lqr_law.py``)."""
     import numpy as np
+    import scipy.linalg as sl
 
+    ad, c = np.asarray(ad, dtype=float), np.asarray(c, dtype=float)
     w = np.diag([s * s for s in process_noise])
     v = np.diag([s * s for s in measurement_noise])
-    _, p, _ = control.dlqe(ad, np.eye(len(ad)), c, w, v)
+    p = sl.solve_discrete_are(ad.T, c.T, w, v)
     return p @ c.T @ np.linalg.inv(c @ p @ c.T + v)
 
 
