@@ -200,6 +200,58 @@ def test_kernel_integrates_the_same_roll_equation_as_the_first_order_model(vangu
     assert dy[kn.Y_P] == pytest.approx((gain * delta - 2.0) / tau, rel=1e-6)
 
 
+@pytest.mark.parametrize("num, den", [
+    ([1.0], [1.0, 2.0]),
+    ([0.6, -2.1], [2.0, 3.0, 7.5]),
+    ([3.0, 0.0, 1.0], [1.0, 0.4, 2.0, 0.5]),
+    ([1e-15, 2.0], [1.0, 1.0, 1.0]),  # a numerator's near-zero lead is dropped, as scipy does
+    ([0.0, 0.0, 0.5, 1.0], [4.0, 1.0, 3.0, 2.0, 1.0]),
+])
+def test_the_transfer_functions_state_space_is_scipys_tf2ss_to_the_bit(num, den):
+    import warnings
+
+    import numpy as np
+    from scipy.signal import tf2ss
+
+    from plant_server.vehicles._rocket_plant import controller_canonical
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # scipy's BadCoefficients on a near-zero lead
+        expected = tf2ss(num, den)
+    for ours, theirs in zip(controller_canonical(num, den), expected, strict=True):
+        assert ours.shape == theirs.shape and np.array_equal(ours, theirs)
+
+
+def test_the_ksp_plant_takes_its_roll_model_without_scipy_signal():
+    """scipy.signal's import is about 2 s of a plant's start; a fresh process builds the KSP
+    plant (its roll a transfer function) without it, from the same matrices tf2ss gives."""
+    import subprocess
+    import sys
+
+    from sitl_helpers import ROOT
+
+    code = ("import sys\nimport numpy as np\nfrom bridge.wire import scenario\n"
+            "from plant_server.vehicles._rocket_plant import RocketPlant\n"
+            "p = RocketPlant(scenario.load('ksp'))\n"
+            "print(sorted(m for m in ('scipy.signal', 'scipy.stats') if m in sys.modules))\n"
+            "print(repr(np.concatenate([p.tfa.ravel(), p.tfb, p.tfc]).tolist()))\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr
+    imported, matrices = out.stdout.splitlines()
+    assert imported == "[]"
+    import numpy as np
+    from scipy.signal import tf2ss
+
+    tf = scenario.load("ksp").roll_tf
+    a, b, c, _ = tf2ss(tf.num, tf.den)
+    n = len(a)
+    ta, tb, tc = (np.zeros((kn.TF_MAX_ORDER, kn.TF_MAX_ORDER)), np.zeros(kn.TF_MAX_ORDER),
+                  np.zeros(kn.TF_MAX_ORDER))
+    ta[:n, :n], tb[:n], tc[:n] = a, b[:, 0], c[0]
+    assert eval(matrices) == np.concatenate([ta.ravel(), tb, tc]).tolist()
+
+
 def test_trajectory_does_not_depend_on_how_the_flight_is_cut_into_steps(vanguard):
     whole, pieces = Plant(vanguard), Plant(vanguard)
     for _ in range(200):

@@ -105,9 +105,7 @@ class RocketPlant(Plant):
         self._advance(0.0, 0)
 
     def _set_transfer_function(self, k, tf) -> None:
-        from scipy.signal import tf2ss
-
-        a, b, c, d = tf2ss(tf.num, tf.den)
+        a, b, c, d = controller_canonical(tf.num, tf.den)
         n = a.shape[0]
         self.tfa[:n, :n], self.tfb[:n], self.tfc[:n] = a, b[:, 0], c[0, :]
         k[kn.K_ROLL_TF] = 1.0
@@ -296,3 +294,25 @@ class RocketSensors:
         self.accel = Inertial(sc.sensors.accel, accel, period)
         self.baro = Baro(sc.sensors.baro, baro, period)
         self.pitot = PitotProbe(sc.sensors.pitot, pitot)
+
+
+def controller_canonical(num, den):
+    """(A, B, C, D) of the transfer function ``num(s) / den(s)`` in the controller canonical
+    form: ``scipy.signal.tf2ss``'s, to the bit (``tests/test_plant.py`` holds them equal). The
+    plant does not import scipy.signal for it: that import (scipy.stats with it) costs about
+    2 s of every KSP plant's start, longer than many of its flights."""
+    num, den = np.atleast_1d(np.asarray(num, dtype=float)), np.asarray(den, dtype=float)
+    den = np.trim_zeros(den, "f")
+    num, den = num / den[0], den / den[0]
+    lead = 0  # tf2ss drops a numerator's leading (near-)zeros, at least one term kept
+    while lead < len(num) - 1 and abs(num[lead]) <= 1e-14:
+        lead += 1
+    num = num[lead:]
+    if len(num) > len(den):
+        raise ValueError("improper transfer function: num is longer than den")
+    order = len(den) - 1
+    num = np.concatenate([np.zeros(len(den) - len(num)), num])
+    a = np.vstack([-den[1:][None, :], np.eye(order - 1, order)])
+    b = np.eye(order, 1)
+    c = num[None, 1:] - np.outer(num[:1], den[1:])
+    return a, b, c, num[:1].reshape(1, 1)
