@@ -325,7 +325,7 @@ class BoosterSpec(StateVehicleSpec):
 
     def model(self, sc: BoosterScenario) -> Model:
         """The pitch model at liftoff (the first design point)."""
-        return self.design_points(sc)[0][2]
+        return next(self._design_points(sc, (10.0, 40.0)))[2]
 
     def design_points(self, sc: BoosterScenario, every_s: tuple[float, float] = (10.0, 40.0)):
         """``(stage, met_s, Model, gimbal limit)`` along the nominal flight: the thrust along
@@ -336,6 +336,10 @@ class BoosterSpec(StateVehicleSpec):
         This is the design's knowledge of the flight (the plant's own equations, the
         nominal conditions), as a launch vehicle's autopilot is designed on its reference
         trajectory."""
+        return list(self._design_points(sc, every_s))
+
+    def _design_points(self, sc: BoosterScenario, every_s: tuple[float, float]):
+        """``design_points`` one at a time, each integrated only as far as it needs."""
         p = self.design_params(sc)
         packed = kn.pack(p)
         t1 = p["s1"]["burn_s"]
@@ -348,7 +352,6 @@ class BoosterSpec(StateVehicleSpec):
         points = self.reference_points(sc)
         z = vx = vz = 0.0
         t, dt = 0.0, 0.05
-        out = []
         for target in times:
             while t < target - 1e-9:
                 h = min(dt, target - t)
@@ -371,10 +374,9 @@ class BoosterSpec(StateVehicleSpec):
                 continue
             theta = _pitch_at(sc, points, t)
             params = {"a": pm["a"], "b": pm["b"], "theta0": theta}
-            out.append((pm["stage"], t, Model(f=_pitch_f, states=self.states,
-                                              inputs=("gimbal",), params=params,
-                                              x0=(theta, 0.0), u0=(0.0,)), pm["limit"]))
-        return out
+            yield (pm["stage"], t, Model(f=_pitch_f, states=self.states, inputs=("gimbal",),
+                                         params=params, x0=(theta, 0.0), u0=(0.0,)),
+                   pm["limit"])
 
     def reference_points(self, sc: BoosterScenario) -> tuple:
         """The pitch programme as a law follows it: ``(met_s, (pitch, pitch rate))``, the
