@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -27,7 +30,7 @@ from flightsw.laws.lqr import scheduled
 from plant_server.vehicles import booster as bo
 from plant_server.vehicles.booster import BoosterSample
 
-from sitl_helpers import arc_sitl
+from sitl_helpers import ROOT, arc_sitl
 
 STAGE1_BURN_S = 395_700.0 / (9 * 266.89)  # 164.74 s
 STAGE2_BURN_S = 92_670.0 / 266.89
@@ -130,13 +133,27 @@ def test_the_angle_of_attack_wraps_as_math_remainder():
 
 @pytest.mark.integration
 def test_the_physics_run_as_python_flies_the_compiled_flight(tmp_path):
-    """``NUMBA_DISABLE_JIT=1`` (the README's way to debug the physics) runs the kernel as
-    plain Python: the same flight, command for command and truth for truth."""
+    """``NUMBA_DISABLE_JIT=1`` (the README's way to debug the physics) keeps the kernel plain
+    Python even where it would be compiled: the same flight, command for command and truth for
+    truth, as the compiled kernel's."""
+    from plant_server.vehicles import _booster_kernel as bk
+
+    bk.compile()
+    assert bk.compiled() or os.environ.get("NUMBA_DISABLE_JIT") == "1"
     compiled = _fly(tmp_path, name="compiled", max_time=2.0)[1]
-    proc = arc_sitl("run", "--scenario", "booster", "--in-process", "--no-plot", "--max-time",
-                    "2", "--out", str(tmp_path / "python"), env={"NUMBA_DISABLE_JIT": "1"})
+    code = ("import sys\nfrom bridge.tools import inprocess\nfrom bridge.wire import scenario\n"
+            "from plant_server.vehicles import _booster_kernel as bk\n"
+            "bk.COMPILE_AT_STEPS = 1  # any flight compiles: but numba is told not to\n"
+            "sc = scenario.with_overrides(scenario.load('booster'), max_time_s=2.0)\n"
+            "inprocess.fly(sc, sys.argv[1])\n"
+            "print(bk.compiled(), type(bk.rk4_step).__name__)\n")
+    out = tmp_path / "python.mcap"
+    proc = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True,
+                          text=True, timeout=300, cwd=ROOT,
+                          env={**os.environ, "NUMBA_DISABLE_JIT": "1"})
     assert proc.returncode == 0, proc.stderr
-    python = FlightLog(tmp_path / "python" / "flight.mcap")
+    assert proc.stdout.split() == ["False", "function"]
+    python = FlightLog(out)
     assert len(python.control) == len(compiled.control) == 100
     assert python.control == compiled.control and python.truth == compiled.truth
 

@@ -1,5 +1,6 @@
-"""The rocket's kernel runs interpreted until compiling pays (``_rocket_kernel.plan``); the two
-give the same flight, bit for bit, so which one ran never shows in a log."""
+"""The rocket's and the booster's kernels run interpreted until compiling pays
+(``_rocket_kernel.plan``, ``_booster_kernel.plan``); the two give the same flight, bit for bit,
+so which one ran never shows in a log."""
 
 from __future__ import annotations
 
@@ -22,17 +23,18 @@ import json, sys
 from pathlib import Path
 from bridge.tools import fixed_runs, inprocess
 from bridge.wire import scenario as scn
-from plant_server.vehicles import _rocket_kernel as kn
+from plant_server.vehicles import _booster_kernel, _rocket_kernel
 
 name, seconds, out = sys.argv[1], float(sys.argv[2]), Path(sys.argv[3])
 sc = scn.with_overrides(scn.load(name), max_time_s=seconds)
-kn.COMPILE_AT_STEPS = 10**15
+kn = _booster_kernel if name == "booster" else _rocket_kernel
+_rocket_kernel.COMPILE_AT_STEPS = _booster_kernel.COMPILE_AT_STEPS = 10**15
 modes = []
 for mode in ("interpreted", "compiled"):
     if mode == "compiled":
         kn.compile()
     inprocess.fly(sc, out / f"{mode}.mcap")
-    if sc.roll is not None:
+    if getattr(sc, "roll", None) is not None:
         point = fixed_runs.fixed_scenario(sc, *fixed_runs.TABLE_4_1[2])
         fixed_runs.fly_point(point, out / f"{mode}-point.mcap", 2.0)
     modes.append("compiled" if kn.compiled() else "interpreted")
@@ -41,7 +43,8 @@ print(json.dumps(modes))
 
 
 @pytest.mark.integration
-@pytest.mark.parametrize("name", ["vanguard", "ksp"])  # ISA and physics roll; KSP's air, its TF
+@pytest.mark.parametrize("name", ["vanguard", "ksp", "booster"])  # ISA, physics roll; KSP's air,
+# its TF; the booster's own kernel (and its design, in the flight software, along the way)
 def test_the_interpreted_and_the_compiled_kernel_fly_the_same_flight(name, tmp_path):
     proc = subprocess.run([sys.executable, "-c", BOTH_WAYS, name, "3", str(tmp_path)],
                           capture_output=True, text=True, timeout=300, cwd=ROOT)
@@ -84,3 +87,18 @@ def test_a_long_flight_compiles_the_kernel_and_a_short_one_does_not(monkeypatch)
     RocketPlant(scn.with_overrides(sc, max_time_s=2.0))
     RocketPlant(sc)
     assert told == [2_000, round(sc.timing.max_time_s * sc.timing.physics_rate_hz)]
+
+
+def test_a_long_booster_flight_compiles_its_kernel_and_a_short_one_does_not(monkeypatch):
+    from bridge.wire import scenario as scn
+    from plant_server.vehicles import _booster_kernel as bk
+
+    told = []
+    monkeypatch.setattr(bk, "plan", told.append)
+    sc = scn.load("booster")
+    for seconds in (2.0, sc.timing.max_time_s):
+        flight = scn.with_overrides(sc, max_time_s=seconds)
+        flight.vehicle_spec.plant(flight)
+    rate = 1e9 / sc.timing.physics_step_ns
+    assert told == [round(2.0 * rate), round(sc.timing.max_time_s * rate)]
+    assert told[0] < bk.COMPILE_AT_STEPS <= told[1]

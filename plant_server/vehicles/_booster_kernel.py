@@ -31,7 +31,7 @@ import numpy as np
 from bridge.wire.atmosphere import _BASES, EARTH_RADIUS_M, GAMMA_AIR, R_AIR, TOP_GEOPOTENTIAL_M
 from plant_server.vehicles import _rocket_kernel as _rk
 
-_rk.compile()  # the rocket's air and interp, which these call, as numba's (see the end)
+# the rocket's air and interp, interpreted until ``compile`` puts numba's in their place
 from plant_server.vehicles._rocket_kernel import _jit, air, interp  # noqa: E402
 
 MU_EARTH = 3.986004418e14  # [m^3/s^2]; the document's appendix has 3.956004415e14
@@ -232,9 +232,39 @@ def rk4_step(y, t_ns, step_ns, delta, k, wind_z, wind_v, mach_tab, cd_tab, layer
         y[j] += s * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
 
-# Compiled here, as ``_rocket_kernel.compile`` compiles that kernel, rather than by decorators:
-# the functions stay plain functions of the module's source, for mutation testing. At import,
-# unlike the rocket's: every booster flight and design integrates hundreds of simulated seconds.
-(ambient, wind, _part_inertia, mass, thrust_at, forces, remainder_tau, derivs, rk4_step) = (
-    _jit(fn) for fn in (ambient, wind, _part_inertia, mass, thrust_at, forces, remainder_tau,
-                        derivs, rk4_step))
+# Interpreted until compiling pays, as the rocket's kernel (``_rocket_kernel.plan``): numba's
+# import and the load of its cache cost about as much as the interpreted physics of
+# ``COMPILE_AT_STEPS`` steps. A whole flight (520 s, 104,000 steps) compiles at once; a short
+# one, and the design of the flight software (which calls ``mass`` and ``thrust_at`` along its
+# reference trajectory, no RK4), never do. Compiled here rather than by decorators: the
+# functions stay plain functions of the module's source, for mutation testing.
+COMPILE_AT_STEPS = 10_000
+_planned = 0
+
+
+def plan(steps: int) -> None:
+    """A flight of ``steps`` physics steps is about to run in this process: compile once the
+    steps told of so far reach ``COMPILE_AT_STEPS``."""
+    global _planned
+    _planned += max(0, int(steps))
+    if _planned >= COMPILE_AT_STEPS:
+        compile()
+
+
+def compiled() -> bool:
+    """Whether the kernel's functions are numba's now."""
+    return type(rk4_step).__module__.startswith("numba")
+
+
+def compile() -> None:  # noqa: A001  (the module's own verb, as ``_rocket_kernel.compile``)
+    """Put the compiled functions in the place of the interpreted ones, the rocket kernel's
+    ``air`` and ``interp`` they call first (once; callers read them through the module)."""
+    global air, interp, ambient, wind, _part_inertia, mass, thrust_at, forces, remainder_tau
+    global derivs, rk4_step
+    if compiled():
+        return
+    _rk.compile()
+    air, interp = _rk.air, _rk.interp
+    (ambient, wind, _part_inertia, mass, thrust_at, forces, remainder_tau, derivs, rk4_step) = (
+        _jit(fn) for fn in (ambient, wind, _part_inertia, mass, thrust_at, forces,
+                            remainder_tau, derivs, rk4_step))

@@ -29,6 +29,7 @@ class BoosterPlant(StatePlant):
                          spec.sample, spec.truth, spec.truth_fields, ends=_ended,
                          sample_fields=_clock_and_stage)
         self.packed = kn.pack(params)
+        kn.plan(int(sc.timing.max_time_s * 1e9) // sc.timing.physics_step_ns)  # if it pays
         self._y = np.zeros(6)
         self._scratch = np.zeros((5, 6))
         s1, s2 = params["s1"], params["s2"]
@@ -50,7 +51,7 @@ class BoosterPlant(StatePlant):
         return kn.mass(self.t_s, self.packed.k)[kn.M_STAGE]
 
     def advance(self, commands, steps: int) -> None:
-        """``StatePlant.advance`` with the compiled RK4 step (``kn.rk4_step``)."""
+        """``StatePlant.advance`` with the kernel's RK4 step (``kn.rk4_step``)."""
         self.actuators.set(commands)
         step, y, t_ns, step_ns = self.actuators.step, self._y, self.t_ns, self.step_ns
         y[:] = self.x  # the state is ``x``, as for any StatePlant; ``y`` the kernel's copy
