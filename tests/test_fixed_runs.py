@@ -47,6 +47,18 @@ def test_the_average_time_constant_is_the_thesis_s_but_not_its_gain(fixed_points
     assert len(list(fixed_points[1].parent.glob("*.mcap"))) == 6
 
 
+def test_each_points_log_read_back_identifies_as_the_run_did(fixed_points):
+    """The run identifies each point from the messages it wrote, not by reading its log back;
+    the log, read as any log is, gives the same model to the last bit."""
+    from bridge.tools.identify import fit, series
+
+    logs_ = sorted(fixed_points[1].parent.glob("point*.mcap"), key=lambda p: int(p.stem[5]))
+    assert len(logs_) == 6
+    for log, point in zip(logs_, fixed_points[0]["points"], strict=True):
+        model = fit(*series(log), "first", 5.0, offset=False)
+        assert model.to_json() == point["model"], log.name
+
+
 def test_a_fixed_condition_holds_speed_height_and_qbar():
     sc = fixed_scenario(scn.load("vanguard"), *TABLE_4_1[1])
     plant = Plant(sc)

@@ -23,6 +23,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from bridge import logs
 from bridge.recorder import Recorder
 from bridge.tools.identify import RollModel, fit, series
 from bridge.wire import contract as c
@@ -87,9 +88,12 @@ def fixed_scenario(sc: scn.Scenario, mass_kg: float, speed_m_s: float,
     return out
 
 
-def fly_point(sc: scn.Scenario, out: Path, duration_s: float) -> Path:
+def fly_point(sc: scn.Scenario, out: Path, duration_s: float,
+              kept: list | None = None) -> Path:
     """Fly one fixed-condition step and record the plant's truth (and faults, none) to
-    ``out``. ``sc`` must already be fixed (``fixed_scenario``)."""
+    ``out``. ``sc`` must already be fixed (``fixed_scenario``). ``kept``: a list that also
+    gets each message as written, ``(topic, t_ns, bytes)`` (the identification reads them
+    there rather than reading the whole log back)."""
     from plant_server.vehicles._rocket_plant import RocketPlant as Plant
 
     plant = Plant(sc)
@@ -105,15 +109,20 @@ def fly_point(sc: scn.Scenario, out: Path, duration_s: float) -> Path:
         rec.attach_scenario(sc)
         done = 0
         while done < n_total:
-            truth = plant.truth()
-            rec.write_contract(c.KEY_TRUTH, truth.t_ns, truth.encode())
+            _write_truth(rec, plant.truth(), kept)
             plant.advance((fin if done >= step_at else 0.0,), every)
             done += every
-        truth = plant.truth()
-        rec.write_contract(c.KEY_TRUTH, truth.t_ns, truth.encode())
+        _write_truth(rec, plant.truth(), kept)
     finally:
         rec.close()
     return out
+
+
+def _write_truth(rec: Recorder, truth, kept: list | None) -> None:
+    data = truth.encode()
+    rec.write_contract(c.KEY_TRUTH, truth.t_ns, data)
+    if kept is not None:
+        kept.append((c.KEY_TRUTH, truth.t_ns, data))
 
 
 def identify_points(sc: scn.Scenario, out_dir: Path, points=TABLE_4_1,
@@ -130,16 +139,17 @@ def identify_points(sc: scn.Scenario, out_dir: Path, points=TABLE_4_1,
         for i, (m, v, q) in enumerate(points):
             fsc = fixed_scenario(sc, m, v, q)
             gain_rad, tau = roll_first_order(fsc, m, v, q)
-            log = fly_point(fsc, out_dir / f"point{i + 1}-q{q:.0f}.mcap",
-                            STEP_AT_S + DURATION_TAUS * tau)
-            t, u, y = series(log)
+            path, written = out_dir / f"point{i + 1}-q{q:.0f}.mcap", []
+            fly_point(fsc, path, STEP_AT_S + DURATION_TAUS * tau, written)
+            # the bytes the log holds (tests/test_fixed_runs.py reads the files back to compare)
+            t, u, y = series(logs.Log(path, messages=written), c.topics(fsc))
             model = fit(t, u, y, "first", STEP_DEG, offset=False)
             thesis = TABLE_4_2[TABLE_4_1.index((m, v, q))] if (m, v, q) in TABLE_4_1 else None
             results.append(PointResult(
                 mass_kg=m, speed_m_s=v, qbar_pa=q, model=model,
                 predicted_gain=gain_rad * unit, predicted_tau_s=tau,
                 thesis_gain=thesis[0] if thesis else None,
-                thesis_tau_s=thesis[1] if thesis else None, log=log))
+                thesis_tau_s=thesis[1] if thesis else None, log=path))
             done.update()
     return results
 

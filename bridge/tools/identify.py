@@ -76,9 +76,10 @@ class RollModel:
                 f"R^2 = {self.fit_r2:.6f} over {self.samples} samples")
 
 
-def series(log: Path | logs.Log) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """t [s], fin position [rad], true roll rate [rad/s] of a log (a path, or one read)."""
-    rows = logs.truth_rows(log if isinstance(log, logs.Log) else logs.read(log))
+def series(log: Path | logs.Log, topics=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """t [s], fin position [rad], true roll rate [rad/s] of a log (a path, or one read);
+    ``topics``, the flight's types, where the log does not carry its scenario."""
+    rows = logs.truth_rows(log if isinstance(log, logs.Log) else logs.read(log), topics)
     t = np.array([r.t_ns * 1e-9 for r in rows])
     u = np.array([r.fin_pos_rad for r in rows])
     y = np.array([r.roll_rate_rad_s for r in rows])
