@@ -711,8 +711,8 @@ def test_the_flight_software_never_imports_python_control():
             "for name in ('pendulum', 'cart-pendulum', 'booster'):\n"
             "    sc = scn.load(name)\n"
             "    for c in sc.controllers: make_config(sc, c)\n"
-            "bad = sorted(m for m in ('control', 'matplotlib', 'scipy.signal') if m in sys.modules)\n"
-            "print(','.join(bad) or 'none')\n")
+            "heavy = ('control', 'matplotlib', 'scipy.signal')\n"
+            "print(','.join(sorted(m for m in heavy if m in sys.modules)) or 'none')\n")
     from sitl_helpers import ROOT
 
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,

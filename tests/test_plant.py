@@ -223,7 +223,7 @@ def test_the_transfer_functions_state_space_is_scipys_tf2ss_to_the_bit(num, den)
 
 
 def test_the_ksp_plant_takes_its_roll_model_without_scipy_signal():
-    """scipy.signal's import is about 2 s of a plant's start; a fresh process builds the KSP
+    """scipy.signal's import is about 3 s of a plant's start; a fresh process builds the KSP
     plant (its roll a transfer function) without it, from the same matrices tf2ss gives."""
     import subprocess
     import sys

@@ -300,7 +300,7 @@ def controller_canonical(num, den):
     """(A, B, C, D) of the transfer function ``num(s) / den(s)`` in the controller canonical
     form: ``scipy.signal.tf2ss``'s, to the bit (``tests/test_plant.py`` holds them equal). The
     plant does not import scipy.signal for it: that import (scipy.stats with it) costs about
-    2 s of every KSP plant's start, longer than many of its flights."""
+    3 s of every KSP plant's start, longer than many of its flights."""
     num, den = np.atleast_1d(np.asarray(num, dtype=float)), np.asarray(den, dtype=float)
     den = np.trim_zeros(den, "f")
     num, den = num / den[0], den / den[0]
