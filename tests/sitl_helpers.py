@@ -25,6 +25,16 @@ def arc_sitl(*args: str, timeout: float = 300.0, env: dict | None = None
                           env={**os.environ, **env} if env else None)
 
 
+def fresh_python(code: str, *args: str, env: dict | None = None) -> str:
+    """Run ``code`` in a fresh Python process in the repository (this one may have imported or
+    compiled what the code must show it does without); its stdout, once it has exited 0."""
+    proc = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
+                          timeout=300, cwd=ROOT, stdin=subprocess.DEVNULL,
+                          env={**os.environ, **env} if env else None)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
 def pty_link(baud: int = 230400) -> tuple[subprocess.Popen, str, str]:
     """``arc-sitl pty-link``: a relay between two pseudo-terminals, a serial cable for HIL
     without hardware; (its process, one end, the other)."""

@@ -10,8 +10,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -30,7 +28,7 @@ from flightsw.laws.lqr import scheduled
 from plant_server.vehicles import booster as bo
 from plant_server.vehicles.booster import BoosterSample
 
-from sitl_helpers import ROOT, arc_sitl
+from sitl_helpers import arc_sitl, fresh_python
 
 STAGE1_BURN_S = 395_700.0 / (9 * 266.89)  # 164.74 s
 STAGE2_BURN_S = 92_670.0 / 266.89
@@ -148,11 +146,8 @@ def test_the_physics_run_as_python_flies_the_compiled_flight(tmp_path):
             "inprocess.fly(sc, sys.argv[1])\n"
             "print(bk.compiled(), type(bk.rk4_step).__name__)\n")
     out = tmp_path / "python.mcap"
-    proc = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True,
-                          text=True, timeout=300, cwd=ROOT,
-                          env={**os.environ, "NUMBA_DISABLE_JIT": "1"})
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.split() == ["False", "function"]
+    shown = fresh_python(code, str(out), env={"NUMBA_DISABLE_JIT": "1"})
+    assert shown.split() == ["False", "function"]
     python = FlightLog(out)
     assert len(python.control) == len(compiled.control) == 100
     assert python.control == compiled.control and python.truth == compiled.truth

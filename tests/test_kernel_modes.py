@@ -5,15 +5,13 @@ so which one ran never shows in a log."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 
 from bridge.wire import contract as c
 from plant_server.vehicles import _rocket_kernel as kn
 
-from sitl_helpers import ROOT, read_messages
+from sitl_helpers import fresh_python, read_messages
 
 # Both ways in one fresh process (this one may have compiled the kernel already): first with
 # compiling put out of reach, then compiled. The flight's own reports carry its wall-clock
@@ -46,10 +44,8 @@ print(json.dumps(modes))
 @pytest.mark.parametrize("name", ["vanguard", "ksp", "booster"])  # ISA, physics roll; KSP's air,
 # its TF; the booster's own kernel (and its design, in the flight software, along the way)
 def test_the_interpreted_and_the_compiled_kernel_fly_the_same_flight(name, tmp_path):
-    proc = subprocess.run([sys.executable, "-c", BOTH_WAYS, name, "3", str(tmp_path)],
-                          capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert proc.returncode == 0, proc.stderr
-    assert json.loads(proc.stdout) == ["interpreted", "compiled"]
+    assert json.loads(fresh_python(BOTH_WAYS, name, "3", str(tmp_path))) == [
+        "interpreted", "compiled"]
     pairs = [("interpreted.mcap", "compiled.mcap")]
     if name == "vanguard":  # a fixed condition of the thesis's table 4.1 too
         pairs.append(("interpreted-point.mcap", "compiled-point.mcap"))

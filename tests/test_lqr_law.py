@@ -703,8 +703,7 @@ def test_the_ranks_and_the_filters_riccati_solution_are_python_controls():
 def test_the_flight_software_never_imports_python_control():
     """python-control's import alone (matplotlib, scipy.signal) is seconds of every start of
     an LQR flight software; a fresh process configures each LQR vehicle without it."""
-    import subprocess
-    import sys
+    from sitl_helpers import fresh_python
 
     code = ("import sys\nfrom bridge.wire import scenario as scn\n"
             "from flightsw.core import make_config\n"
@@ -713,9 +712,4 @@ def test_the_flight_software_never_imports_python_control():
             "    for c in sc.controllers: make_config(sc, c)\n"
             "heavy = ('control', 'matplotlib', 'scipy.signal')\n"
             "print(','.join(sorted(m for m in heavy if m in sys.modules)) or 'none')\n")
-    from sitl_helpers import ROOT
-
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
-                         timeout=300)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "none"
+    assert fresh_python(code).strip() == "none"

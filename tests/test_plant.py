@@ -225,20 +225,14 @@ def test_the_transfer_functions_state_space_is_scipys_tf2ss_to_the_bit(num, den)
 def test_the_ksp_plant_takes_its_roll_model_without_scipy_signal():
     """scipy.signal's import is about 3 s of a plant's start; a fresh process builds the KSP
     plant (its roll a transfer function) without it, from the same matrices tf2ss gives."""
-    import subprocess
-    import sys
-
-    from sitl_helpers import ROOT
+    from sitl_helpers import fresh_python
 
     code = ("import sys\nimport numpy as np\nfrom bridge.wire import scenario\n"
             "from plant_server.vehicles._rocket_plant import RocketPlant\n"
             "p = RocketPlant(scenario.load('ksp'))\n"
             "print(sorted(m for m in ('scipy.signal', 'scipy.stats') if m in sys.modules))\n"
             "print(repr(np.concatenate([p.tfa.ravel(), p.tfb, p.tfc]).tolist()))\n")
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
-                         timeout=300)
-    assert out.returncode == 0, out.stderr
-    imported, matrices = out.stdout.splitlines()
+    imported, matrices = fresh_python(code).splitlines()
     assert imported == "[]"
     import numpy as np
     from scipy.signal import tf2ss

@@ -177,6 +177,8 @@ class BoosterTruth(Message, frozen=True):
 
 # The equations are compiled (``_booster_kernel``): the plant integrates them 400,000 times a
 # flight. These are the same numbers by name, for the truth record, the design and the tests.
+# seconds between design points: the first stage's, the second's (in vacuum only its mass changes)
+DESIGN_EVERY_S = (10.0, 40.0)
 _MASS_FIELDS = ("stage", "mass", "cm", "inertia", "burning", "l_t", "l_cp", "limit")
 _FORCE_FIELDS = ("pa", "rho", "wind", "vrx", "vrz", "speed", "qbar", "alpha", "mach",
                  "thrust", "drag", "normal", "moment")
@@ -325,9 +327,9 @@ class BoosterSpec(StateVehicleSpec):
 
     def model(self, sc: BoosterScenario) -> Model:
         """The pitch model at liftoff (the first design point)."""
-        return next(self._design_points(sc, (10.0, 40.0)))[2]
+        return next(self._design_points(sc, DESIGN_EVERY_S))[2]
 
-    def design_points(self, sc: BoosterScenario, every_s: tuple[float, float] = (10.0, 40.0)):
+    def design_points(self, sc: BoosterScenario, every_s: tuple[float, float] = DESIGN_EVERY_S):
         """``(stage, met_s, Model, gimbal limit)`` along the nominal flight: the thrust along
         the reference attitude (held, or the programme's), the angle of attack and the wind
         zero, a point mass integrated here at 0.05 s; the pitch model
