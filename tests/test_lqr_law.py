@@ -384,7 +384,7 @@ def _point(stage, value, k, limit=1.0):
 
 
 POINTS = (_point(1.0, 10.0, 1.0, 0.1), _point(1.0, 20.0, 3.0, 0.2), _point(1.0, 40.0, 7.0, 0.3),
-          _point(2.0, 50.0, 100.0, 0.5))
+          _point(2.0, 50.0, 100.0, 0.5), _point(4.0, 0.0, 1.0, 0.1), _point(4.0, 10.0, 5.0, 0.2))
 
 
 @pytest.mark.parametrize(("stage", "value", "k", "limits"), [
@@ -397,7 +397,8 @@ POINTS = (_point(1.0, 10.0, 1.0, 0.1), _point(1.0, 20.0, 3.0, 0.2), _point(1.0, 
     (1.0, 45.0, ((7.0, 14.0),), (0.3,)),  # beyond the last: the last
     (2.0, 10.0, ((100.0, 200.0),), (0.5,)),  # a stage of one point: that point
     (2.0, 99.0, ((100.0, 200.0),), (0.5,)),
-    (3.0, 10.0, ((100.0, 200.0),), (0.5,)),  # no points of its own: the nearest stage's
+    (2.6, 10.0, ((100.0, 200.0),), (0.5,)),  # no points of its own: the nearest stage's
+    (4.0, 5.0, ((3.0, 6.0),), (0.1,)),  # a stage of two points: linear between them too
     (1.4, 15.0, ((2.0, 4.0),), (0.1,)),
     (0.0, 25.0, ((4.0, 8.0),), (0.2,)),
 ])
@@ -496,6 +497,20 @@ def test_an_integral_state_integrates_unless_it_would_push_the_limit(pend):
     back, out, _ = _step(tight, state._replace(z=(-3.0,)), (0.5, 0.0), dt=0.1)
     assert back.z == (pytest.approx(-2.95),)  # moving the command back: integrates
     assert out == (0.5,)
+
+
+def test_an_integral_step_that_leaves_the_commands_size_as_it_was_is_taken(pend):
+    """Held only when it would make the command larger: here it turns 1/64 into -1/64 (every
+    number exact in binary), both beyond the limit, and the step is taken."""
+    cfg = _small(pend, integral_index=(0,), k=((2.0, 1.0, 0.5),), u_op=(0.25,), limits=(0.01,))
+    state = LAW.initial_state(cfg)._replace(z=(-1.53125,))
+    new, out, detail = _step(cfg, state, (0.5, 0.0), dt=0.125)
+    assert detail[2] == (-0.015625,)  # held, it would have been +0.015625
+    assert new.z == (-1.46875,) and out == (-0.01,)
+    # a command exactly at its limit is not beyond it: the integrator moves
+    at = cfg._replace(limits=(0.25,))
+    new, out, _ = _step(at, state._replace(z=(-1.0625,)), (0.5, 0.0), dt=0.125)
+    assert new.z == (-1.0,) and out == (-0.25,)  # held, it would have been -0.21875
 
 
 def test_a_reference_programme_over_a_sample_field(pend):
@@ -624,9 +639,10 @@ def test_the_linear_model_is_taken_at_the_operating_point_with_the_models_parame
 
     from flightsw.laws.lqr import linear_model
 
-    # x0' = x1 + k u0^2, x1' = -k sin(x0) + u1 u0: its Jacobians depend on x0, u0 and k
+    # x0' = x1 + k u0^2, x1' = -k sin(x0) + u1 u0 (1 + t): its Jacobians depend on x0, u0
+    # and k, and at t = 0, where control.linearize takes them, not on t
     def f(t, x, u, p):
-        return (x[1] + p["k"] * u[0] ** 2, -p["k"] * np.sin(x[0]) + u[1] * u[0])
+        return (x[1] + p["k"] * u[0] ** 2, -p["k"] * np.sin(x[0]) + u[1] * u[0] * (1.0 + t))
 
     model = SimpleNamespace(f=f, states=("a", "b"), inputs=("u", "v"), params={"k": 3.0},
                             x0=(0.5, 0.0), u0=(2.0, 1.0))
