@@ -100,11 +100,24 @@ NO_LAYERS = np.zeros((2, 4))
 G = kn.G
 
 
+# a transfer-function roll channel: its fields of k, and (A, B, C)
+TF_FIELDS = dict(ROLL_TF=1.0, TF_D=0.7, TF_INPUT=2.5, TF_DIST=0.01,
+                 N_ACTIVE=kn.Y_Z0 + kn.TF_MAX_ORDER)
+
+
+def _tf_channel(seed=3):
+    rng = np.random.default_rng(seed)
+    n = kn.TF_MAX_ORDER
+    return -np.eye(n) * 5.0 + rng.normal(size=(n, n)) * 0.1, rng.normal(size=n), rng.normal(size=n)
+
+
 def _k(**fields):
+    """The made-up rocket's parameters; its servo where it is told at once."""
     k = np.zeros(kn.N_PARAM)
     values = dict(WET=6.0, DRY=5.0, BURN=1.0, EXIT_AREA=1e-3, REF_AREA=0.01, RAIL=3.0,
                   RADIUS=0.05, DAMPING=0.02, CONTROL=0.001, MISALIGN=1e-4, ATM_EXP=1.0,
-                  RHO0=1.2, SCALE_H=8000.0, P0=100000.0, SOUND=340.0)
+                  RHO0=1.2, SCALE_H=8000.0, P0=100000.0, SOUND=340.0, SERVO_ALPHA=1.0,
+                  N_ACTIVE=kn.Y_Z0)
     values.update(fields)
     for name, v in values.items():
         k[getattr(kn, "K_" + name)] = v
@@ -118,14 +131,23 @@ def _y(h=1000.0, v=50.0, gamma=1.2, p=0.3, rail=10.0, phi=0.1, x=5.0):
     return y
 
 
-def _derivs(t, y, fin, k, curve_t=CURVE_T, curve_f=CURVE_F, tf=(None, None, None)):
+def _no_tf():
     n = kn.TF_MAX_ORDER
-    tfa = np.zeros((n, n)) if tf[0] is None else tf[0]
-    tfb = np.zeros(n) if tf[1] is None else tf[1]
-    tfc = np.zeros(n) if tf[2] is None else tf[2]
+    return np.zeros((n, n)), np.zeros(n), np.zeros(n)
+
+
+def _derivs(t, y, fin, k, curve_t=CURVE_T, curve_f=CURVE_F, tf=None):
     dy, out = np.full(kn.N_STATE, np.nan), np.full(kn.N_OUT, np.nan)
-    kn.derivs(t, y, fin, k, curve_t, curve_f, MACH, CD, NO_LAYERS, tfa, tfb, tfc, dy, out)
+    kn.derivs(t, y, fin, k, curve_t, curve_f, MACH, CD, NO_LAYERS, *(tf or _no_tf()), dy, out)
     return dy, out
+
+
+def _advance(y, t0_ns, steps, fin, k, tf=None):
+    """``steps`` steps of 1 ms from ``t0_ns``; the outputs."""
+    out, scratch = np.zeros(kn.N_OUT), np.zeros((5, kn.N_STATE))
+    kn.advance(y, t0_ns, 1_000_000, steps, fin, k, CURVE_T, CURVE_F, MACH, CD, NO_LAYERS,
+               *(tf or _no_tf()), out, scratch)
+    return out
 
 
 def test_the_forces_and_rates_of_a_powered_climb_off_the_rail():
@@ -217,13 +239,11 @@ def test_a_fixed_condition_holds_mass_speed_and_qbar_and_moves_only_the_roll():
 
 
 def test_a_transfer_function_roll_channel_drives_its_states_and_gives_the_roll_rate():
-    rng = np.random.default_rng(7)
     n = kn.TF_MAX_ORDER
-    a, b, c = rng.normal(size=(n, n)), rng.normal(size=n), rng.normal(size=n)
+    a, b, c = _tf_channel(seed=7)
     y = _y()
-    y[kn.Y_Z0:kn.Y_Z0 + n] = rng.normal(size=n)
-    k = _k(ROLL_TF=1.0, TF_D=0.7, TF_INPUT=2.5, TF_DIST=0.01)
-    dy, _ = _derivs(0.25, y, 0.02, k, tf=(a, b, c))
+    y[kn.Y_Z0:kn.Y_Z0 + n] = np.random.default_rng(8).normal(size=n)
+    dy, _ = _derivs(0.25, y, 0.02, _k(**TF_FIELDS), tf=(a, b, c))
     u = (0.02 + 0.01) * 2.5
     z = y[kn.Y_Z0:kn.Y_Z0 + n]
     assert list(dy[kn.Y_Z0:]) == pytest.approx(list(a @ z + b * u), rel=1e-12)
@@ -238,20 +258,16 @@ def test_four_stages_integrate_the_roll_at_a_fixed_condition_to_its_exact_soluti
     """At a fixed condition the roll is linear, p' = c - p / tau: p and phi have closed forms.
     Classical RK4 at h = dt / tau = 0.02 is within about 1e-10 of them after 4 tau; a second
     order scheme would be 1e-5 away."""
-    k = _k(FIXED=1.0, FIX_MASS=5.5, FIX_SPEED=120.0, FIX_QBAR=9000.0, SERVO_ALPHA=1.0)
+    k = _k(FIXED=1.0, FIX_MASS=5.5, FIX_SPEED=120.0, FIX_QBAR=9000.0)
     fin = 0.02
     rho, vel, q = 2.0 * 9000.0 / 120.0**2, 120.0, 9000.0
     inertia = 0.5 * 5.5 * 0.05**2
     k[kn.K_DAMPING] = inertia / (0.05 * rho * vel)  # tau = 0.05 s
-    k[kn.K_N_ACTIVE] = kn.Y_Z0
     tau, c = 0.05, q * (0.001 * fin + 1e-4) / inertia
     pss = c * tau
     y = _y(p=0.0, phi=0.0)
     y[kn.Y_FIN] = fin
-    n = kn.TF_MAX_ORDER
-    out, scratch = np.zeros(kn.N_OUT), np.zeros((5, kn.N_STATE))
-    kn.advance(y, 0, 1_000_000, 200, fin, k, CURVE_T, CURVE_F, MACH, CD, NO_LAYERS,
-               np.zeros((n, n)), np.zeros(n), np.zeros(n), out, scratch)
+    _advance(y, 0, 200, fin, k)
     t = 0.2
     p = pss * (1.0 - np.exp(-t / tau))
     phi = pss * t - pss * tau * (1.0 - np.exp(-t / tau))
@@ -260,36 +276,15 @@ def test_four_stages_integrate_the_roll_at_a_fixed_condition_to_its_exact_soluti
     assert (y[kn.Y_H], y[kn.Y_V], y[kn.Y_RAIL]) == (1000.0, 50.0, 10.0)  # held
 
 
-def _advance(y, t0_ns, steps, fin, k, tf=(None, None, None), step_ns=1_000_000):
-    n = kn.TF_MAX_ORDER
-    tfa = np.zeros((n, n)) if tf[0] is None else tf[0]
-    tfb = np.zeros(n) if tf[1] is None else tf[1]
-    tfc = np.zeros(n) if tf[2] is None else tf[2]
-    out, scratch = np.zeros(kn.N_OUT), np.zeros((5, kn.N_STATE))
-    kn.advance(y, t0_ns, step_ns, steps, fin, k, CURVE_T, CURVE_F, MACH, CD, NO_LAYERS, tfa,
-               tfb, tfc, out, scratch)
-    return out
-
-
-def _tf_channel(seed=3):
-    rng = np.random.default_rng(seed)
-    n = kn.TF_MAX_ORDER
-    return -np.eye(n) * 5.0 + rng.normal(size=(n, n)) * 0.1, rng.normal(size=n), rng.normal(size=n)
-
-
 @pytest.mark.parametrize("channel", ["physics", "transfer function"])
 def test_a_powered_climb_is_the_textbook_runge_kutta_of_its_derivatives(channel):
     """Four stages at t, t + dt/2 (twice) and t + dt, weighted 1, 2, 2, 1: a climb whose mass
     and thrust change with time, so that every stage's time and state matter; with a
     transfer-function roll channel, its states too, and the roll rate its output after each
     step."""
-    fin, dt, n = 0.02, 1e-3, kn.TF_MAX_ORDER
-    if channel == "physics":
-        k, tf, active = _k(SERVO_ALPHA=1.0), (None, None, None), kn.Y_Z0
-    else:
-        k = _k(ROLL_TF=1.0, TF_D=0.7, TF_INPUT=2.5, TF_DIST=0.01, SERVO_ALPHA=1.0)
-        tf, active = _tf_channel(), kn.Y_Z0 + n
-    k[kn.K_N_ACTIVE] = active
+    fin, dt = 0.02, 1e-3
+    k, tf = (_k(), None) if channel == "physics" else (_k(**TF_FIELDS), _tf_channel())
+    active = int(k[kn.K_N_ACTIVE])
     y0 = _y(h=10.0, v=30.0, gamma=1.3)
     y0[kn.Y_FIN] = fin
     y0[kn.Y_Z0:] = (0.3, -0.2, 0.1, 0.05)
@@ -307,7 +302,7 @@ def test_a_powered_climb_is_the_textbook_runge_kutta_of_its_derivatives(channel)
         k3 = f(t + dt / 2, want + dt / 2 * k2)
         k4 = f(t + dt, want + dt * k3)
         want = want + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        if channel != "physics":
+        if tf:
             want[kn.Y_P] = 0.7 * (fin + 0.01) * 2.5 + tf[2] @ want[kn.Y_Z0:]
     assert list(y[:active]) == pytest.approx(list(want), rel=1e-12, abs=1e-12)
     assert out[kn.O_APOGEE] == y[kn.Y_H]  # climbing: the highest is the last
@@ -316,8 +311,7 @@ def test_a_powered_climb_is_the_textbook_runge_kutta_of_its_derivatives(channel)
 def test_a_transfer_function_channel_sets_the_roll_rate_after_each_step():
     n = kn.TF_MAX_ORDER
     a, b, c = _tf_channel()
-    k = _k(ROLL_TF=1.0, TF_D=0.7, TF_INPUT=2.5, TF_DIST=0.01, SERVO_ALPHA=1.0)
-    k[kn.K_N_ACTIVE] = kn.Y_Z0 + n
+    k = _k(**TF_FIELDS)
     y = _y()
     y[kn.Y_FIN] = 0.02
     _advance(y, 100_000_000, 10, 0.02, k, tf=(a, b, c))
@@ -327,8 +321,7 @@ def test_a_transfer_function_channel_sets_the_roll_rate_after_each_step():
 
 
 def test_the_rail_holds_a_rocket_that_would_slide_back_and_not_one_past_its_end():
-    k = _k(SERVO_ALPHA=1.0)
-    k[kn.K_N_ACTIVE] = kn.Y_Z0
+    k = _k()
     on = _y(h=0.5, v=-0.1, gamma=np.pi / 2, rail=0.5)
     _advance(on, 2_000_000_000, 1, 0.0, k)  # after burnout: nothing holds it up but the rail
     assert on[kn.Y_V] == 0.0
@@ -338,8 +331,7 @@ def test_the_rail_holds_a_rocket_that_would_slide_back_and_not_one_past_its_end(
 
 
 def test_the_apogee_is_the_highest_altitude_seen_not_the_last():
-    k = _k(SERVO_ALPHA=1.0)
-    k[kn.K_N_ACTIVE] = kn.Y_Z0
+    k = _k()
     y = _y(h=100.0, v=5.0, gamma=0.5)  # after burnout, about to turn over
     out = _advance(y, 2_000_000_000, 2000, 0.0, k)
     assert y[kn.Y_GAMMA] < 0.0 and y[kn.Y_H] < out[kn.O_APOGEE]
