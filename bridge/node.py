@@ -52,6 +52,7 @@ from bridge.wire.hil_protocol import (
 )
 from bridge.wire.ingress import GCS_COMMANDS, Decoder, Inbound, sys_status_comm
 from bridge.wire.mavlink import Encoder, mavlink2
+from bridge.wire.pacing import CpuMeter
 from bridge.wire.screen import Rejections, whole_frames
 from bridge.wire.zenoh_link import LinkError, Node, Signals, add_link_args, pid
 
@@ -98,6 +99,7 @@ class Bridge:
         self.rejected = Rejections()  # by key; each also in dropped_bad_messages
         self.lost: list[str] = []  # the nodes that went away without their report
         self.stats: dict[str, float] = {}
+        self.cpu: CpuMeter | None = None  # from the start of run()
         self.stop_reason: str | None = None
         self.own = Encoder(component_id=BRIDGE_COMPONENT)  # the bridge's frames to the GCS
         self.next_status_ns = 0
@@ -292,6 +294,7 @@ class Bridge:
             self.waiting.discard(node)
 
     def run(self) -> str:
+        self.cpu = CpuMeter()  # to the end of finish(): the decoded copies are the recorder's
         try:
             self._record()
         except RecordError as exc:  # the disk is full: the flight cannot be recorded on
@@ -367,6 +370,8 @@ class Bridge:
                 self.hil.close()
             return
         self._decode_frames()
+        if self.cpu is not None:
+            self.stats.update(self.cpu.summary("loop"))
         self.stats["inbox_backlog_max"] = float(self.backlog_max)
         st = self.decoder.stats
         self.counters["dropped_bad_frames"] = st.bad_frames

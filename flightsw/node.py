@@ -35,7 +35,7 @@ from bridge.wire import contract as c
 from bridge.wire import scenario as scn
 from bridge.wire.ingress import GCS_COMMANDS, Inbound
 from bridge.wire.mavlink import Encoder
-from bridge.wire.pacing import Spread
+from bridge.wire.pacing import CpuMeter, Spread
 from bridge.wire.screen import Rejections, stamp_of, whole_frames
 from bridge.wire.zenoh_link import LinkError, Node, Signals, add_link_args, pid
 from flightsw.core import (
@@ -303,9 +303,10 @@ class FlightSoftware:
         return self.stop_reason
 
     def run(self) -> int:
-        t_wall = time.perf_counter()
+        t_wall, cpu = time.perf_counter(), CpuMeter()
         reason = self.run_lockstep() if self.mode == "lockstep" else self.run_realtime()
         wall = time.perf_counter() - t_wall
+        self.stats.update(cpu.summary("loop"))
         self.counters["invalid_samples"] = self.state.invalid_samples
         self.counters.update(self.params.counters, **self.gcs.counters,
                              **self.services.counters, **self.out.counters,

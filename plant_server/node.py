@@ -23,7 +23,7 @@ from bridge.wire import contract as c
 from bridge.wire import scenario as scn
 from bridge.wire.ingress import Decoder
 from bridge.wire.mavlink import fin_command_of, fin_frame_of, frame_size
-from bridge.wire.pacing import Spread
+from bridge.wire.pacing import CpuMeter, Spread
 from bridge.wire.screen import Rejections, stamp_of, whole_frames
 from bridge.wire.zenoh_link import LinkError, Node, Signals, Watchdog, add_link_args, pid
 
@@ -216,9 +216,10 @@ class Flight:
 
     def run(self) -> int:
         self.pacing: dict[str, float] = {}
-        t_wall = time.perf_counter()
+        t_wall, cpu = time.perf_counter(), CpuMeter()
         reason = self.run_lockstep() if self.mode == "lockstep" else self.run_realtime()
         wall = time.perf_counter() - t_wall
+        self.pacing.update(cpu.summary("loop"))
         st = self.decoder.stats
         counters = dict(self.counters, mavlink_frames=st.frames + self.fast_frames,
                         dropped_bad_frames=st.bad_frames, **self.rejected.counters())

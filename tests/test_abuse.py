@@ -457,3 +457,28 @@ def test_spread_keeps_three_digits_in_constant_memory():
     assert summary == {"work_median_s": s.median, "work_p99_s": s.p99, "work_max_s": 2.5,
                        "work_mean_s": s.mean}
     assert Spread().summary("work") == {}
+
+
+def test_cpu_meter_counts_every_thread_and_the_waits():
+    """A loop's CPU is its process's, all threads (Zenoh's run beside the loop): work done
+    on another thread counts, a sleep counts as a wait and costs next to nothing."""
+    from bridge.wire.pacing import CpuMeter
+
+    def burn(seconds):
+        end = time.thread_time() + seconds
+        while time.thread_time() < end:
+            pass
+
+    meter = CpuMeter()
+    worker = threading.Thread(target=burn, args=(0.2,))
+    worker.start()
+    worker.join()
+    burn(0.1)
+    busy = meter.summary("loop")
+    assert set(busy) == {"loop_cpu_s", "loop_waits", "loop_preempted"}
+    assert busy["loop_cpu_s"] >= 0.3
+    idle = CpuMeter()
+    for _ in range(5):
+        time.sleep(0.01)
+    slept = idle.summary("loop")
+    assert slept["loop_waits"] >= 5 and slept["loop_cpu_s"] < 0.05

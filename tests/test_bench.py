@@ -5,6 +5,7 @@ machine's, and are not judged here)."""
 from __future__ import annotations
 
 import json
+import os
 
 import pytest
 
@@ -39,11 +40,16 @@ def test_bench_reports_every_figure_of_the_speed_table_and_its_ratios(quick):
         period_us = 10_000 if key == "" else 1_000
         assert b["lockstep_realtime_factor" + key] == pytest.approx(period_us / lock, rel=0.01)
         assert b["dropped_messages" + key] == 0  # lockstep and in-process lose nothing
+        cpu = b["lockstep_cpu_per_step_us" + key]
+        assert set(cpu) == {"plant-server", "flightsw", "arc-bridge"}
+        assert all(v > 0 for v in cpu.values())
+        assert b["lockstep_cores_busy" + key] == pytest.approx(
+            sum(cpu.values()) / (lock * os.cpu_count()))
     split = b["lockstep_split_us"]
     assert split["plant_work"] + split["answer_wait"] == pytest.approx(
         b["lockstep_step_us"], rel=0.1)
     text = format_bench(b)
-    assert "round trips" in text and "physics kernel" in text
+    assert "round trips" in text and "physics kernel" in text and "% busy" in text
     assert ("1 kHz loop" in text) == (not quick)
 
 

@@ -4,6 +4,7 @@ cores in one process. Every log is a real MCAP file read back."""
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -164,6 +165,23 @@ def test_lockstep_step_is_split_into_the_processes_work_and_the_hops(flights):
     assert plant + wait == pytest.approx(step, rel=0.1)
     assert fsw + hops == pytest.approx(wait, rel=1e-9) or (hops == 0 and fsw >= wait)
     assert "lockstep_plant_work_mean_s" not in flights["inproc"][1]
+
+
+def test_each_process_says_what_its_loop_cost_the_machine(flights):
+    """CPU time a step, all threads of each of the three processes: some for each, and no
+    more than the machine's cores can give in the flight's wall time (the plant's loop is the
+    flight; the others wait blocked before and after it). An in-process flight has no such
+    split: its step is its CPU."""
+    _, s = flights["a"]
+    cpu, steps = s["cpu_per_step_s"], s["control_steps"]
+    assert set(cpu) == set(s["waits_per_step"]) == set(s["preempted_per_step"]) == {
+        c.NODE_PLANT, c.NODE_FSW, c.NODE_BRIDGE}
+    for node in (c.NODE_PLANT, c.NODE_FSW):
+        assert 0 < cpu[node] * steps <= (os.cpu_count() or 1) * s["wall_time_s"] + 0.05
+        # every step the flight software answers: its Zenoh threads wake for each sample
+        assert s["waits_per_step"][node] > 0
+    assert cpu[c.NODE_BRIDGE] > 0
+    assert "cpu_per_step_s" not in flights["inproc"][1]
 
 
 def test_log_timestamps_are_simulated_time(flights):

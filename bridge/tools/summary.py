@@ -138,6 +138,7 @@ def summarize(path: Path | FlightLog, processes: dict[str, dict] | None = None
             out["loop_longest_stall_s"] = st.get("longest_stall_s")
     if plant and "lockstep_wait_mean_s" in plant.stats:
         out.update(_lockstep_split(plant.stats, fsw.stats if fsw else {}))
+    out.update(_cpu(reports, len(control)))
     out.update(_links(flight, bridge))
     if processes is not None:
         out["processes"] = processes
@@ -157,6 +158,23 @@ def _lockstep_split(plant: dict, fsw: dict) -> dict[str, float]:
         out["lockstep_hops_mean_s"] = max(
             plant["lockstep_wait_mean_s"] - fsw["lockstep_work_mean_s"], 0.0)
     return out
+CPU_FIGURES = {"cpu_per_step_s": "loop_cpu_s", "waits_per_step": "loop_waits",
+               "preempted_per_step": "loop_preempted"}
+
+
+def _cpu(reports, steps: int) -> dict[str, dict[str, float]]:
+    """What each process's flight loop cost the machine, per control step, by process: the
+    CPU time of all its threads [s], how often its threads waited (voluntary context
+    switches) and how often one was preempted. Flights of separate processes only (the
+    reports of an in-process flight carry none: its step is its CPU)."""
+    out: dict[str, dict[str, float]] = {}
+    for name, stat in CPU_FIGURES.items():
+        per = {r.node: r.stats[stat] / steps for r in reports if stat in r.stats and steps}
+        if per:
+            out[name] = per
+    return out
+
+
 def _end_reason(flight: FlightLog, plant, bridge) -> str:
     """Why the flight ended: the plant's word, or, without its report, what the log says of
     how it was cut short."""

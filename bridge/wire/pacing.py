@@ -1,9 +1,13 @@
 """Timing figures a loop takes of itself, in constant memory: a flight of any length keeps one
 HdrHistogram per figure (about 100 kB) instead of every value, at three significant digits
 (0.1 %), with the maximum and the mean exact. The real-time loops' period errors and cycle
-times, and each process's share of a lockstep step, are kept this way."""
+times, and each process's share of a lockstep step, are kept this way. ``CpuMeter`` is what a
+process's flight loop cost the machine: the CPU time of all its threads (Zenoh's included) and
+how often they were switched out."""
 
 from __future__ import annotations
+
+import resource
 
 from hdrh.histogram import HdrHistogram
 
@@ -49,3 +53,19 @@ class Spread:
             return {}
         return {f"{prefix}_median_s": self.median, f"{prefix}_p99_s": self.p99,
                 f"{prefix}_max_s": self.max, f"{prefix}_mean_s": self.mean}
+
+
+class CpuMeter:
+    """The CPU time (user and system) of every thread of this process since the meter was made,
+    and its threads' context switches: voluntary (a thread waited: a blocking ``recv``, a
+    sleep) and involuntary (one was preempted). From ``getrusage``."""
+
+    def __init__(self) -> None:
+        self._start = resource.getrusage(resource.RUSAGE_SELF)
+
+    def summary(self, prefix: str) -> dict[str, float]:
+        """``{prefix}_cpu_s``, ``{prefix}_waits`` and ``{prefix}_preempted`` so far."""
+        a, b = self._start, resource.getrusage(resource.RUSAGE_SELF)
+        return {f"{prefix}_cpu_s": (b.ru_utime - a.ru_utime) + (b.ru_stime - a.ru_stime),
+                f"{prefix}_waits": float(b.ru_nvcsw - a.ru_nvcsw),
+                f"{prefix}_preempted": float(b.ru_nivcsw - a.ru_nivcsw)}
