@@ -131,8 +131,8 @@ def _figures(raw: dict, rtt: list, physics: dict, scenario: str, runs: int,
         r[f"inprocess_realtime_factor{key}"] = _med([s["realtime_factor"] for s in inproc])
         r[f"dropped_messages{key}"] = sum(s["dropped_messages"] for s in lock + inproc)
         if all("cpu_per_step_s" in s for s in lock):
-            # what a step costs the machine, by process, and how busy that keeps its cores: a
-            # step is as long as the work it takes only while the cores are left some idle
+            # what a step costs the machine, by process, and how busy that keeps its cores:
+            # near 100 %, a step waits for the CPU, not for the transport
             r[f"lockstep_cpu_per_step_us{key}"] = {
                 p: _med([s["cpu_per_step_s"][p] for s in lock]) * 1e6
                 for p in lock[0]["cpu_per_step_s"]}

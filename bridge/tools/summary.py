@@ -158,6 +158,8 @@ def _lockstep_split(plant: dict, fsw: dict) -> dict[str, float]:
         out["lockstep_hops_mean_s"] = max(
             plant["lockstep_wait_mean_s"] - fsw["lockstep_work_mean_s"], 0.0)
     return out
+
+
 CPU_FIGURES = {"cpu_per_step_s": "loop_cpu_s", "waits_per_step": "loop_waits",
                "preempted_per_step": "loop_preempted"}
 
