@@ -130,15 +130,14 @@ def _figures(raw: dict, rtt: list, physics: dict, scenario: str, runs: int,
         r[f"lockstep_realtime_factor{key}"] = _med([s["realtime_factor"] for s in lock])
         r[f"inprocess_realtime_factor{key}"] = _med([s["realtime_factor"] for s in inproc])
         r[f"dropped_messages{key}"] = sum(s["dropped_messages"] for s in lock + inproc)
-        if all("cpu_per_step_s" in s for s in lock):
-            # what a step costs the machine, by process, and how busy that keeps its cores:
-            # near 100 %, a step waits for the CPU, not for the transport
-            r[f"lockstep_cpu_per_step_us{key}"] = {
-                p: _med([s["cpu_per_step_s"][p] for s in lock]) * 1e6
-                for p in lock[0]["cpu_per_step_s"]}
-            r[f"lockstep_cores_busy{key}"] = _med(
-                [sum(s["cpu_per_step_s"].values()) / (step(s) * (os.cpu_count() or 1))
-                 for s in lock])
+        # what a step costs the machine, by process, and how busy that keeps its cores:
+        # near 100 %, a step waits for the CPU, not for the transport
+        r[f"lockstep_cpu_per_step_us{key}"] = {
+            p: _med([s["cpu_per_step_s"][p] for s in lock]) * 1e6
+            for p in lock[0]["cpu_per_step_s"]}
+        r[f"lockstep_cores_busy{key}"] = _med(
+            [sum(s["cpu_per_step_s"].values()) / (step(s) * (os.cpu_count() or 1))
+             for s in lock])
         if key == "":
             # the whole in-process command less its flight loop: imports, compiling, the
             # scenario, the summary, writing the log
@@ -167,11 +166,9 @@ def format_bench(r: dict) -> str:
             f" {r['inprocess_realtime_factor' + key]:.0f}x real time",
             f"  physics kernel, one control period {r['physics_step_us' + key]:7.1f} us",
             f"  dropped messages                   {r['dropped_messages' + key]}"]
-        cpu = r.get("lockstep_cpu_per_step_us" + key)
-        if cpu:
-            lines.append("  lockstep CPU a step                " + ", ".join(
-                f"{p} {v:.0f} us" for p, v in cpu.items())
-                + f": the cores {100 * r['lockstep_cores_busy' + key]:.0f} % busy")
+        lines.append("  lockstep CPU a step                " + ", ".join(
+            f"{p} {v:.0f} us" for p, v in r["lockstep_cpu_per_step_us" + key].items())
+            + f": the cores {100 * r['lockstep_cores_busy' + key]:.0f} % busy")
     split = r.get("lockstep_split_us", {})
     if split:
         lines.append("100 Hz lockstep step, means: " + ", ".join(
