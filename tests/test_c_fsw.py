@@ -150,6 +150,10 @@ class Flight:
         return self.peer.command_for(t_ns // 1000)
 
 
+def _last_command(received: list):
+    return next(m for m in reversed(received) if m.get_type() == "ACTUATOR_OUTPUT_STATUS")
+
+
 def _rate(k: int) -> float:
     """A roll rate that drives the fins into their stops and back out [rad/s]."""
     return 0.12 * math.sin(2 * math.pi * k / 80) + 0.02
@@ -192,7 +196,11 @@ def test_the_c_program_flies_as_the_python_loop_does(program, vanguard):
                 bad = bytearray(flight.frame(61, _rate(61))[1])
                 bad[-1] ^= 0xFF
                 peer.send(bytes(bad))
-        stale = peer.wait_for(lambda m: m.get_type() == "STATUSTEXT" and m.text == STALE_TEXT)
+        # the failsafe three periods after the last sample: not one that a hold-up of this
+        # test before that sample set off (the program's timer then ran on from sample 118)
+        t_stale = (119 + 3) * flight.period_ns // 1000
+        stale = peer.wait_for(lambda m: m.get_type() == "STATUSTEXT" and m.text == STALE_TEXT
+                              and _last_command(peer.received).time_usec == t_stale)
         for k in range(130, 200):  # 10 samples the program never saw, then data again
             flight.fly(k, _rate(k))
         counters = peer.end()
@@ -211,10 +219,12 @@ def test_the_c_program_flies_as_the_python_loop_does(program, vanguard):
     commands = [m for m in received if m.get_type() == "ACTUATOR_OUTPUT_STATUS"]
     answered = {m.time_usec * 1000 for m in commands}
     assert set(flight.sent) <= answered
-    # the stale timer after the last sample of the first part: held twice, then neutral
+    # the stale timer after the answer to the last sample of the first part: held twice,
+    # then neutral (the answer is the last command of its time: the timer's come first)
     t_last = 119 * flight.period_ns // 1000
-    last_fin = [m.actuator[0] for m in commands if m.time_usec == t_last][-1]
-    timer = [m for m in commands if t_last < m.time_usec < 130 * flight.period_ns // 1000]
+    answer = max(i for i, m in enumerate(commands) if m.time_usec == t_last)
+    last_fin = commands[answer].actuator[0]
+    timer = [m for m in commands[answer + 1:] if m.time_usec < 130 * flight.period_ns // 1000]
     assert [m.time_usec - t_last for m in timer[:3]] == [10_000, 20_000, 30_000]
     assert last_fin != 0.0
     assert [m.actuator[0] for m in timer[:3]] == [last_fin, last_fin, 0.0]
