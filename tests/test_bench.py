@@ -48,6 +48,8 @@ def test_bench_reports_every_figure_of_the_speed_table_and_its_ratios(quick):
     split = b["lockstep_split_us"]
     assert split["plant_work"] + split["answer_wait"] == pytest.approx(
         b["lockstep_step_us"], rel=0.1)
+    # one run: the hops' round trips are the run's own hops over its own round trip
+    assert b["lockstep_hops_per_rtt"] == pytest.approx(split["hops"] / b["zenoh_rtt_us"])
     text = format_bench(b)
     assert "round trips" in text and "physics kernel" in text and "% busy" in text
     assert ("1 kHz loop" in text) == (not quick)

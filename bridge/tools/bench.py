@@ -146,6 +146,10 @@ def _figures(raw: dict, rtt: list, physics: dict, scenario: str, runs: int,
             split = [k for k in lock[0] if k.startswith("lockstep_") and k.endswith("_mean_s")]
             r["lockstep_split_us"] = {k[len("lockstep_"):-len("_mean_s")]:
                                       _med([s[k] for s in lock]) * 1e6 for k in split}
+            # the two hops of a step against the ping-pong's round trip of the same run: 1
+            # would be the transport alone
+            r["lockstep_hops_per_rtt"] = _med([s["lockstep_hops_mean_s"] / t
+                                               for s, t in zip(lock, rtt, strict=True)])
     return r
 
 
@@ -172,7 +176,8 @@ def format_bench(r: dict) -> str:
     split = r.get("lockstep_split_us", {})
     if split:
         lines.append("100 Hz lockstep step, means: " + ", ".join(
-            f"{k.replace('_', ' ')} {v:.0f} us" for k, v in split.items()))
+            f"{k.replace('_', ' ')} {v:.0f} us" for k, v in split.items())
+            + f" = {r['lockstep_hops_per_rtt']:.1f} round trips")
     lines.append(f"arc-sitl run --in-process --no-plot: {r['inprocess_command_s']:.2f} s whole, "
                  f"{r['startup_s']:.2f} s of it outside the flight loop")
     return "\n".join(lines)
