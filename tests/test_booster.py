@@ -240,8 +240,13 @@ def test_staging_is_bumpless():
     jump_without_bias = sum(abs(a - b) * e for a, b, e in zip(
         state.k_now[0], k_before[0], (0.01, 0.01, 0.0), strict=True))
     assert jump_without_bias > 5e-3  # what an unprotected change would kick [rad]
-    # what is left is the integral's growth over one step
-    assert abs(u_after[0] - u_before[0]) < 2e-4
+    # what is left is the integral's growth over one step: the new gains on the integral
+    # states times what the errors added to them (the bias was zero before the change)
+    n = len(cfg.x_op)
+    growth = -sum(k * (state.x_est[i] - state.ref[i]) * dt
+                  for k, i in zip(state.k_now[0][n:], cfg.integral_index, strict=True))
+    assert growth != 0.0
+    assert u_after[0] - u_before[0] == pytest.approx(growth, rel=1e-9, abs=1e-15)
     # and the bias fades: the command converges to the second stage's own law
     for i in range(2, 400):
         state, u, _ = LQR.step(cfg, state, _sample(t1 + i * dt, 2, ref, 0.0, i), (ref, 0.0),
