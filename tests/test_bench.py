@@ -50,8 +50,13 @@ def test_bench_reports_every_figure_of_the_speed_table_and_its_ratios(quick):
         b["lockstep_step_us"], rel=0.1)
     # one run: the hops' round trips are the run's own hops over its own round trip
     assert b["lockstep_hops_per_rtt"] == pytest.approx(split["hops"] / b["zenoh_rtt_us"])
+    # and over the round trip of processes as busy before they answer, timed after the flights
+    assert b["zenoh_rtt_after_work_us"] > 0
+    assert b["lockstep_hops_per_rtt_after_work"] == pytest.approx(
+        split["hops"] / b["zenoh_rtt_after_work_us"])
     text = format_bench(b)
     assert "round trips" in text and "physics kernel" in text and "% busy" in text
+    assert "after the same work" in text
     assert ("1 kHz loop" in text) == (not quick)
 
 
@@ -64,3 +69,16 @@ def test_bench_crash_reports_what_a_killed_recorder_lost():
     assert set(losses) == {"lockstep", "realtime"}
     for mode, values in losses.items():
         assert len(values) == 1 and values[0] >= 0.0, (mode, values)
+
+
+def test_a_round_trip_after_work_leaves_the_echos_work_out():
+    """The bench's floor for a loop with work: the echo, another process, spins 20 ms before
+    each answer and each time is the round trip less that: never negative (the echo did
+    work), and far below the work (it was taken out), whatever the hops cost here."""
+    from bridge.tools.pingpong import round_trips
+
+    work = 0.020
+    times = round_trips(20, warmup=5, work_s=(0.001, work))
+    assert len(times) == 20
+    assert min(times) > 0.0
+    assert sorted(times)[10] < work

@@ -4,6 +4,9 @@ Flies the default scenario N times each in three-process lockstep and in-process
 100 Hz and with a 1 kHz IMU and loop, and measures, in the same minutes, what each figure is
 held against: a Zenoh round trip between two processes (``bridge.tools.pingpong``) for the
 lockstep step, the plant's physics kernel for one control period for the in-process step.
+After each run's flights the round trip is timed again with each side first busy as long as
+that run's 100 Hz lockstep flight's plant and flight software were: the transport's floor for
+a loop with that much work, against which the flight's own hops are held.
 A shared machine's speed drifts by a quarter from minute to minute; the ratios do not.
 """
 
@@ -91,7 +94,7 @@ def bench(runs: int = 5, scenario: str = "vanguard", progress: bool = False,
 
     configs = [(rate, mode) for rate in rates for mode in ("lockstep", "in_process")]
     raw: dict = {cfg: [] for cfg in configs}
-    rtt, physics = [], {rate: [] for rate in rates}
+    rtt, physics, worked = [], {rate: [] for rate in rates}, []
     with (tempfile.TemporaryDirectory() as tmp,
           bar(len(configs) * runs, "bench", "flight", progress) as done):
         for i in range(runs):
@@ -103,7 +106,11 @@ def bench(runs: int = 5, scenario: str = "vanguard", progress: bool = False,
                          Path(tmp) / f"{rate}-{mode}-{i}".replace(" ", ""), RATES[rate])
                 done.update()
                 raw[(rate, mode)].append(s)
-    return _figures(raw, rtt, physics, scenario, runs, rates)
+            if "100 Hz" in rates:
+                lock = raw[("100 Hz", "lockstep")][-1]
+                worked.append(statistics.median(round_trips(1000, work_s=(
+                    lock["lockstep_plant_work_mean_s"], lock["lockstep_fsw_work_mean_s"]))))
+    return _figures(raw, rtt, physics, scenario, runs, rates, worked)
 
 
 def _med(xs) -> float:
@@ -111,7 +118,7 @@ def _med(xs) -> float:
 
 
 def _figures(raw: dict, rtt: list, physics: dict, scenario: str, runs: int,
-             rates: tuple[str, ...]) -> dict:
+             rates: tuple[str, ...], worked: list) -> dict:
     def step(s):
         return s["wall_time_s"] / s["control_steps"]
 
@@ -150,6 +157,10 @@ def _figures(raw: dict, rtt: list, physics: dict, scenario: str, runs: int,
             # would be the transport alone
             r["lockstep_hops_per_rtt"] = _med([s["lockstep_hops_mean_s"] / t
                                                for s, t in zip(lock, rtt, strict=True)])
+            # and against the round trip of processes that work as long before they answer
+            r["zenoh_rtt_after_work_us"] = _med(worked) * 1e6
+            r["lockstep_hops_per_rtt_after_work"] = _med(
+                [s["lockstep_hops_mean_s"] / w for s, w in zip(lock, worked, strict=True)])
     return r
 
 
@@ -178,6 +189,9 @@ def format_bench(r: dict) -> str:
         lines.append("100 Hz lockstep step, means: " + ", ".join(
             f"{k.replace('_', ' ')} {v:.0f} us" for k, v in split.items())
             + f" = {r['lockstep_hops_per_rtt']:.1f} round trips")
+        lines.append(f"Zenoh round trip after the same work     {r['zenoh_rtt_after_work_us']:7.0f}"
+                     f" us (each side busy as long before it answers): the hops are "
+                     f"{r['lockstep_hops_per_rtt_after_work']:.1f} of it")
     lines.append(f"arc-sitl run --in-process --no-plot: {r['inprocess_command_s']:.2f} s whole, "
                  f"{r['startup_s']:.2f} s of it outside the flight loop")
     return "\n".join(lines)
